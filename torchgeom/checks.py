@@ -1,0 +1,95 @@
+"""Validation of user inputs at public boundaries.
+
+Every check raises a ``TypeError`` or ``ValueError`` whose message names the
+argument, what was given and what was expected. Library internals call these
+once, where user data enters; hot loops (the iLQR) skip them.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+
+def as_float_tensor(name: str, x: object) -> Tensor:
+    """Return ``x`` as a floating-point tensor, or raise ``TypeError``.
+
+    Tensors keep their dtype and device; other array-likes become float64.
+    """
+    if isinstance(x, Tensor):
+        if not torch.is_floating_point(x):
+            raise TypeError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
+        return x
+    try:
+        return torch.as_tensor(x, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{name} must be a tensor or array-like of numbers, got {type(x).__name__}") from err
+
+
+def check_finite(name: str, x: Tensor) -> None:
+    """Raise ``ValueError`` if ``x`` holds NaN or inf."""
+    if not bool(torch.isfinite(x).all()):
+        bad = (~torch.isfinite(x)).sum().item()
+        raise ValueError(f"{name} must be finite, got {bad} NaN/inf value(s) in a tensor of shape {tuple(x.shape)}")
+
+
+def check_last_dim(name: str, x: Tensor, size: int, what: str = "") -> None:
+    """Raise ``ValueError`` unless ``x`` has at least one dim and ``x.shape[-1] == size``."""
+    if x.dim() == 0 or x.shape[-1] != size:
+        suffix = f" ({what})" if what else ""
+        raise ValueError(f"{name} must have shape (..., {size}){suffix}, got {tuple(x.shape)}")
+
+
+def check_min_dim(name: str, x: Tensor, ndim: int, layout: str) -> None:
+    """Raise ``ValueError`` unless ``x.dim() >= ndim``; ``layout`` describes the expected shape."""
+    if x.dim() < ndim:
+        raise ValueError(f"{name} must have shape {layout}, got {tuple(x.shape)}")
+
+
+def check_same_dtype(names: Sequence[str], tensors: Sequence[Tensor]) -> None:
+    """Raise ``TypeError`` unless all tensors share one dtype and device."""
+    first = tensors[0]
+    for name, t in zip(names[1:], tensors[1:]):
+        if t.dtype != first.dtype or t.device != first.device:
+            raise TypeError(
+                f"{name} must have the dtype and device of {names[0]} ({first.dtype}, {first.device}), "
+                f"got ({t.dtype}, {t.device})"
+            )
+
+
+def check_broadcast(names: Sequence[str], shapes: Sequence[torch.Size]) -> torch.Size:
+    """Return the broadcast shape of ``shapes`` or raise ``ValueError`` naming the arguments."""
+    try:
+        return torch.broadcast_shapes(*shapes)
+    except RuntimeError as err:
+        given = ", ".join(f"{n} {tuple(s)}" for n, s in zip(names, shapes))
+        raise ValueError(f"leading dimensions of {', '.join(names)} must broadcast, got {given}") from err
+
+
+def check_weights(name: str, weights: Tensor, batch_shape: torch.Size) -> Tensor:
+    """Validate sample weights of shape ``(..., N)`` against points' ``batch_shape = (..., N)``.
+
+    Weights must be finite, non-negative and not all zero along the last axis.
+    Returns them broadcast to ``batch_shape``.
+    """
+    weights = as_float_tensor(name, weights)
+    check_finite(name, weights)
+    try:
+        weights = torch.broadcast_to(weights, batch_shape)
+    except RuntimeError as err:
+        raise ValueError(f"{name} must broadcast to (..., N) = {tuple(batch_shape)}, got {tuple(weights.shape)}") from err
+    if bool((weights < 0).any()):
+        raise ValueError(f"{name} must be non-negative, got minimum {weights.min().item():.3g}")
+    if bool((weights.sum(-1) <= 0).any()):
+        raise ValueError(f"{name} must not be all zero along the sample axis (-1), got a zero sum")
+    return weights
+
+
+def check_positive(name: str, value: float) -> float:
+    """Raise ``ValueError`` unless ``value`` is a finite number > 0."""
+    value = float(value)
+    if not value > 0 or value == float("inf"):
+        raise ValueError(f"{name} must be a finite positive number, got {value}")
+    return value
