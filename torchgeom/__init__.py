@@ -1,6 +1,36 @@
 """torchgeom: imitation of manipulation skills using multiple geometries, in PyTorch."""
 
+from torchgeom import coordinates, manifolds, rotations
+from torchgeom.coordinates import (
+    Cartesian2D,
+    Cartesian3D,
+    CoordinateSystem,
+    Cylindrical,
+    Polar,
+    Spherical,
+    systems_2d,
+    systems_3d,
+)
+from torchgeom.gaussian import ManifoldGaussian
 from torchgeom.manifolds import Euclidean, Manifold, Product, Sphere, UnitQuaternion
 
-__all__ = ["Manifold", "Euclidean", "Sphere", "UnitQuaternion", "Product"]
+__all__ = [
+    "Manifold",
+    "Euclidean",
+    "Sphere",
+    "UnitQuaternion",
+    "Product",
+    "ManifoldGaussian",
+    "CoordinateSystem",
+    "Cartesian3D",
+    "Cylindrical",
+    "Spherical",
+    "Cartesian2D",
+    "Polar",
+    "systems_3d",
+    "systems_2d",
+    "coordinates",
+    "manifolds",
+    "rotations",
+]
 __version__ = "0.1.0"

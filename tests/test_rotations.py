@@ -1,0 +1,97 @@
+"""Rotation conversions against scipy (an independent implementation) and closed forms."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from torchgeom.rotations import (
+    approach_frame,
+    check_rotation,
+    matrix_to_quaternion,
+    minimal_rotation,
+    quaternion_to_matrix,
+    rot_z,
+    rotation_error,
+)
+
+
+def _random_rotations(n: int, seed: int = 0) -> np.ndarray:
+    return Rotation.random(n, random_state=seed).as_matrix()
+
+
+def _near_half_turns() -> np.ndarray:
+    """Rotations by pi - 1e-7, pi and tiny angles about assorted axes: every Shepperd branch."""
+    axes = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, -2, 3]], float)
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = [math.pi, math.pi - 1e-7, 1e-9, 0.0]
+    return np.stack([Rotation.from_rotvec(a * ax).as_matrix() for a in angles for ax in axes])
+
+
+@pytest.mark.parametrize("matrices", [_random_rotations(200), _near_half_turns()], ids=["random", "singular"])
+def test_matrix_to_quaternion_matches_scipy(matrices):
+    q = matrix_to_quaternion(torch.from_numpy(matrices))
+    xyzw = Rotation.from_matrix(matrices).as_quat()
+    ref = torch.from_numpy(np.concatenate((xyzw[:, 3:], xyzw[:, :3]), 1))
+    err = torch.minimum((q - ref).abs().amax(-1), (q + ref).abs().amax(-1))
+    assert err.max() < 1e-12
+    assert torch.allclose(q.norm(dim=-1), torch.ones(len(q), dtype=q.dtype))
+
+
+def test_quaternion_to_matrix_inverts_matrix_to_quaternion():
+    R = torch.from_numpy(np.concatenate((_random_rotations(100, 1), _near_half_turns())))
+    assert rotation_error(quaternion_to_matrix(matrix_to_quaternion(R)), R).max() < 1e-12
+
+
+def test_quaternion_to_matrix_matches_scipy():
+    q = torch.randn(50, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    q = q / q.norm(dim=-1, keepdim=True)
+    ref = Rotation.from_quat(torch.cat((q[:, 1:], q[:, :1]), 1).numpy()).as_matrix()
+    assert np.abs(quaternion_to_matrix(q).numpy() - ref).max() < 1e-12
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1.0, math.pi - 1e-7, math.pi])
+def test_matrix_to_quaternion_gradient_is_finite_and_correct(angle):
+    axis = torch.tensor([1.0, -2.0, 3.0], dtype=torch.float64)
+    R = torch.from_numpy(Rotation.from_rotvec((angle * axis / axis.norm()).numpy()).as_matrix()).requires_grad_(True)
+    assert torch.autograd.gradcheck(matrix_to_quaternion, (R,))
+
+
+def test_rot_z_and_minimal_rotation():
+    a = torch.tensor([0.3, -2.0, math.pi], dtype=torch.float64)
+    Rz = rot_z(torch.cos(a), torch.sin(a))
+    ref = Rotation.from_euler("z", a.numpy()[:, None]).as_matrix()
+    assert np.abs(Rz.numpy() - ref).max() < 1e-14
+    g = torch.Generator().manual_seed(5)
+    u = torch.nn.functional.normalize(torch.randn(100, 3, dtype=torch.float64, generator=g), dim=-1)
+    v = torch.nn.functional.normalize(torch.randn(100, 3, dtype=torch.float64, generator=g), dim=-1)
+    M = minimal_rotation(u, v)
+    assert torch.allclose(M @ u[..., None], v[..., None], atol=1e-12)
+    axis = torch.cross(u, v, dim=-1)
+    assert torch.allclose(M @ axis[..., None], axis[..., None], atol=1e-12)  # the axis is fixed
+    check_rotation("M", M)
+
+
+def test_check_rotation_rejects_non_rotations():
+    with pytest.raises(ValueError, match="R must hold rotation matrices"):
+        check_rotation("R", torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)))
+    with pytest.raises(ValueError, match=r"R must have shape \(\.\.\., 3, 3\)"):
+        check_rotation("R", torch.eye(2))
+    with pytest.raises(ValueError, match="R must be finite"):
+        check_rotation("R", torch.full((3, 3), float("nan")))
+    with pytest.raises(TypeError, match="R must be a floating-point tensor"):
+        check_rotation("R", torch.eye(3, dtype=torch.int64))
+
+
+def test_approach_frame_points_along_the_approach():
+    g = torch.Generator().manual_seed(6)
+    a = torch.nn.functional.normalize(torch.randn(100, 3, dtype=torch.float64, generator=g), dim=-1)
+    a[0] = torch.tensor([0.0, 0.0, -1.0])  # vertical: x falls back to world x
+    R = approach_frame(a, torch.rand(100, dtype=torch.float64, generator=g))
+    check_rotation("R", R)
+    assert torch.allclose(R[..., :, 2], a, atol=1e-12)
+    level = approach_frame(a[a[:, 2].abs() < 0.99])
+    assert level[..., 2, 0].abs().max() < 1e-12  # untwisted x axis is horizontal
+    assert torch.allclose(approach_frame(a[:1])[0, :, 0], torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))

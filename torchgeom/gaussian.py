@@ -1,0 +1,108 @@
+"""Gaussians on Riemannian manifolds (paper, eq. 3-5): a mean on the manifold and a
+covariance in the tangent space of the mean."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from torchgeom import checks
+from torchgeom.manifolds import Manifold
+
+#: Default ridge added to fitted covariances, ``reg * I`` (units of the tangent coordinates squared).
+DEFAULT_REG = 1e-6
+
+
+class ManifoldGaussian(nn.Module):
+    """``N_M(x | mu, Sigma)`` with density ``((2 pi)^d |Sigma|)^(-1/2) exp(-1/2 Log_mu(x)^T Sigma^-1 Log_mu(x))``.
+
+    Batched: a batch of Gaussians holds ``mean (..., ambient_dim)`` and ``cov (..., dim, dim)``
+    as buffers (so ``.to()`` and ``state_dict`` carry them).
+
+    Args:
+        manifold: the manifold of the points.
+        mean: means ``(..., ambient_dim)``, on the manifold.
+        cov: symmetric positive-definite covariances ``(..., dim, dim)`` in the tangent
+            basis at ``mean`` (see DESIGN.md).
+    """
+
+    mean: Tensor
+    cov: Tensor
+
+    def __init__(self, manifold: Manifold, mean: Tensor, cov: Tensor):
+        super().__init__()
+        mean = manifold.check_point(mean, "mean")
+        cov = checks.as_float_tensor("cov", cov)
+        d = manifold.dim
+        if cov.dim() < 2 or cov.shape[-2:] != (d, d):
+            raise ValueError(f"cov must have shape (..., {d}, {d}) for {manifold!r}, got {tuple(cov.shape)}")
+        checks.check_finite("cov", cov)
+        checks.check_same_dtype(("mean", "cov"), (mean, cov))
+        checks.check_broadcast(("mean", "cov"), (mean.shape[:-1], cov.shape[:-2]))
+        if not torch.allclose(cov, cov.transpose(-1, -2), rtol=1e-6, atol=1e-12):
+            raise ValueError("cov must be symmetric")
+        if bool((torch.linalg.cholesky_ex(cov).info != 0).any()):
+            raise ValueError("cov must be positive definite (Cholesky failed); add a regularisation term")
+        self.manifold = manifold
+        self.register_buffer("mean", mean)
+        self.register_buffer("cov", cov)
+
+    @classmethod
+    def fit(
+        cls,
+        manifold: Manifold,
+        x: Tensor,
+        weights: Tensor | None = None,
+        reg: float = DEFAULT_REG,
+        tol: float | None = None,
+        max_iter: int = 100,
+    ) -> "ManifoldGaussian":
+        """Maximum-likelihood style fit: weighted Fréchet mean (eq. 5) and tangent covariance.
+
+        ``Sigma = sum_n w_n Log_mu(x_n) Log_mu(x_n)^T / sum_n w_n + reg * I``.
+
+        Args:
+            manifold: the manifold of the samples.
+            x: samples ``(..., N, ambient_dim)``.
+            weights: non-negative sample weights ``(..., N)``, default uniform.
+            reg: ridge ``>= 0`` added to the covariance diagonal.
+            tol, max_iter: passed to :meth:`Manifold.mean`.
+        """
+        x = manifold.check_point(x, "x")
+        checks.check_min_dim("x", x, 2, f"(..., N, {manifold.ambient_dim})")
+        reg = float(reg)
+        if not reg >= 0 or math.isinf(reg):
+            raise ValueError(f"reg must be a finite number >= 0, got {reg}")
+        if weights is not None:
+            weights = checks.check_weights("weights", weights, x.shape[:-1]).to(x)
+        mean = manifold.mean(x, weights, tol=tol, max_iter=max_iter)
+        r = manifold.log(x, mean[..., None, :], check=False)  # (..., N, dim)
+        w = torch.ones(x.shape[:-1], dtype=x.dtype, device=x.device) if weights is None else weights
+        w = w / w.sum(-1, keepdim=True)
+        cov = torch.einsum("...n,...ni,...nj->...ij", w, r, r)
+        cov = cov + reg * torch.eye(manifold.dim, dtype=x.dtype, device=x.device)
+        return cls(manifold, mean, cov)
+
+    @property
+    def precision(self) -> Tensor:
+        """``Sigma^-1`` ``(..., dim, dim)``, via Cholesky."""
+        return torch.cholesky_inverse(torch.linalg.cholesky(self.cov))
+
+    def logdet(self) -> Tensor:
+        """``log |Sigma|`` ``(...)``, via Cholesky (precise where ``det`` under/overflows)."""
+        L = torch.linalg.cholesky(self.cov)
+        return 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+
+    def log_prob(self, x: Tensor) -> Tensor:
+        """Log density of eq. 3 at points ``x (..., ambient_dim)`` broadcast against the batch, ``(...)``."""
+        x = self.manifold.check_point(x, "x")
+        r = self.manifold.log(x, self.mean, check=False)
+        L = torch.linalg.cholesky(self.cov)
+        z = torch.linalg.solve_triangular(L.expand(*r.shape[:-1], *L.shape[-2:]), r[..., None], upper=False)
+        maha = (z.squeeze(-1) ** 2).sum(-1)
+        return -0.5 * (self.manifold.dim * math.log(2 * math.pi) + self.logdet() + maha)
+
+    def extra_repr(self) -> str:
+        return f"{self.manifold!r}, batch_shape={tuple(self.mean.shape[:-1])}"

@@ -1,0 +1,119 @@
+"""Rotation matrices and unit quaternions ``(w, x, y, z)``: conversions and constructors.
+
+All functions are batched over leading dimensions and differentiable.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchgeom import checks
+
+#: Matrices with ``||R^T R - I||_max`` and ``|det R - 1|`` within this are accepted as rotations.
+ROTATION_TOLERANCE = 1e-4
+
+
+def check_rotation(name: str, R: object) -> Tensor:
+    """Validate rotation matrices ``(..., 3, 3)``: finite, orthonormal, ``det = +1``."""
+    R = checks.as_float_tensor(name, R)
+    if R.dim() < 2 or R.shape[-2:] != (3, 3):
+        raise ValueError(f"{name} must have shape (..., 3, 3), got {tuple(R.shape)}")
+    checks.check_finite(name, R)
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    ortho = (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-1, -2))
+    det = torch.linalg.det(R)
+    if bool((ortho > ROTATION_TOLERANCE).any()) or bool(((det - 1).abs() > ROTATION_TOLERANCE).any()):
+        raise ValueError(
+            f"{name} must hold rotation matrices (orthonormal, det +1, within {ROTATION_TOLERANCE:g}), "
+            f"got max |R^T R - I| = {ortho.max().item():.3g} and det in [{det.min().item():.3g}, {det.max().item():.3g}]"
+        )
+    return R
+
+
+def matrix_to_quaternion(R: Tensor) -> Tensor:
+    """Unit quaternions ``(..., 4)`` in ``(w, x, y, z)`` order from rotations ``(..., 3, 3)``.
+
+    Shepperd's method: of the four algebraically equivalent formulas, each element uses
+    the one with the largest pivot, so precision holds at every angle. The sign of the
+    result is not canonical (``q`` and ``-q`` are the same rotation).
+    """
+    r = R.reshape(*R.shape[:-2], 9)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r.unbind(-1)
+    pivots = torch.stack(
+        (1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22), -1
+    )
+    # Clamp before sqrt so the unused candidates keep finite values and gradients.
+    s = 2 * torch.sqrt(pivots.clamp_min(torch.finfo(R.dtype).eps))  # s_i = 4 |q_i|
+    a, b, c = r21 - r12, r02 - r20, r10 - r01
+    d, e, f = r01 + r10, r02 + r20, r12 + r21
+    candidates = torch.stack(
+        (
+            torch.stack((s[..., 0] / 4, a / s[..., 0], b / s[..., 0], c / s[..., 0]), -1),
+            torch.stack((a / s[..., 1], s[..., 1] / 4, d / s[..., 1], e / s[..., 1]), -1),
+            torch.stack((b / s[..., 2], d / s[..., 2], s[..., 2] / 4, f / s[..., 2]), -1),
+            torch.stack((c / s[..., 3], e / s[..., 3], f / s[..., 3], s[..., 3] / 4), -1),
+        ),
+        -2,
+    )
+    best = pivots.argmax(-1)[..., None, None].expand(*pivots.shape[:-1], 1, 4)
+    q = torch.gather(candidates, -2, best).squeeze(-2)
+    return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
+
+
+def quaternion_to_matrix(q: Tensor) -> Tensor:
+    """Rotation matrices ``(..., 3, 3)`` from quaternions ``(..., 4)`` ``(w, x, y, z)`` (normalised first)."""
+    q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    rows = (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+    return torch.stack([torch.stack(row, -1) for row in rows], -2)
+
+
+def rot_z(cos: Tensor, sin: Tensor) -> Tensor:
+    """Rotations about z ``(..., 3, 3)`` from ``cos``, ``sin`` of the angle ``(...)``."""
+    zero, one = torch.zeros_like(cos), torch.ones_like(cos)
+    rows = ((cos, -sin, zero), (sin, cos, zero), (zero, zero, one))
+    return torch.stack([torch.stack(row, -1) for row in rows], -2)
+
+
+def minimal_rotation(a: Tensor, b: Tensor) -> Tensor:
+    """The rotation ``(..., 3, 3)`` taking unit ``a`` to unit ``b`` about the axis ``a x b``.
+
+    It is parallel transport along the great circle from ``a`` to ``b``:
+    ``R = I + K + K^2 / (1 + a . b)`` with ``K = b a^T - a b^T``; undefined at ``b = -a``.
+    """
+    a, b = torch.broadcast_tensors(a, b)
+    K = b[..., :, None] * a[..., None, :] - a[..., :, None] * b[..., None, :]
+    c = (a * b).sum(-1)[..., None, None]
+    eye = torch.eye(3, dtype=a.dtype, device=a.device)
+    return eye + K + K @ K / (1 + c)
+
+
+def rotation_error(R1: Tensor, R2: Tensor) -> Tensor:
+    """``||R1 - R2||_F / sqrt(2)`` ``(...)``: the sine-like angle error, precise near zero."""
+    return torch.linalg.matrix_norm(R1 - R2) / 2**0.5
+
+
+def approach_frame(approach: Tensor, twist: Tensor | None = None) -> Tensor:
+    """Gripper frames ``(..., 3, 3)`` whose z axis is the unit ``approach (..., 3)``.
+
+    The x axis is horizontal (perpendicular to world z and the approach; world x when the
+    approach is vertical), then turned by ``twist (...)`` radians about the approach.
+    """
+    z = approach
+    world_z = torch.zeros_like(z)
+    world_z[..., 2] = 1
+    world_x = torch.zeros_like(z)
+    world_x[..., 0] = 1
+    vertical = z[..., 2:].abs() > 0.99
+    x = torch.where(vertical, world_x - z[..., :1] * z, torch.cross(world_z, z, dim=-1))
+    x = torch.nn.functional.normalize(x, dim=-1)
+    y = torch.cross(z, x, dim=-1)
+    if twist is not None:
+        c, s = torch.cos(twist)[..., None], torch.sin(twist)[..., None]
+        x, y = c * x + s * y, c * y - s * x
+    return torch.stack((x, y, z), -1)
