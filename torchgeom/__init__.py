@@ -13,6 +13,8 @@ from torchgeom.coordinates import (
 )
 from torchgeom.gaussian import ManifoldGaussian
 from torchgeom.manifolds import Euclidean, Manifold, Product, Sphere, UnitQuaternion
+from torchgeom.phases import PhaseModel, suggest_n_phases
+from torchgeom.robots import Panda, PlanarArm, SerialChain, panda_urdf_path
 
 __all__ = [
     "Manifold",
@@ -29,6 +31,12 @@ __all__ = [
     "Polar",
     "systems_3d",
     "systems_2d",
+    "PhaseModel",
+    "suggest_n_phases",
+    "PlanarArm",
+    "SerialChain",
+    "Panda",
+    "panda_urdf_path",
     "coordinates",
     "manifolds",
     "rotations",
