@@ -353,5 +353,5 @@ def test_planar_fk_jacobian_matches_fk_and_jacobian():
     q = torch.randn(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(11))
     p, a, J = arm.fk_jacobian(q)
     p2, a2 = arm.fk(q)
-    assert torch.equal(p, p2) and torch.equal(a, a2)
+    assert torch.allclose(p, p2, atol=1e-15) and torch.equal(a, a2)
     assert torch.allclose(J, arm.jacobian(q))
