@@ -1,6 +1,7 @@
 """torchgeom: imitation of manipulation skills using multiple geometries, in PyTorch."""
 
-from torchgeom import coordinates, manifolds, rotations
+from torchgeom import control, coordinates, manifolds, rotations
+from torchgeom.control import ILQRResult, PoseResidual, SelectedResidual, StackedResidual, ilqr
 from torchgeom.coordinates import (
     Cartesian2D,
     Cartesian3D,
@@ -37,6 +38,12 @@ __all__ = [
     "SerialChain",
     "Panda",
     "panda_urdf_path",
+    "ilqr",
+    "ILQRResult",
+    "PoseResidual",
+    "SelectedResidual",
+    "StackedResidual",
+    "control",
     "coordinates",
     "manifolds",
     "rotations",

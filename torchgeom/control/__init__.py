@@ -1,0 +1,26 @@
+"""Optimal control: batched Gauss-Newton iLQR for joint-velocity commands (paper eq. 8).
+
+- :mod:`~torchgeom.control.ilqr`: the solver loop, cost, line search and result.
+- :mod:`~torchgeom.control.dense`: the step as a dense ``(DT x DT)`` Cholesky solve.
+- :mod:`~torchgeom.control.riccati`: the same step by an ``O(T D^3)`` Riccati pass.
+- :mod:`~torchgeom.control.residuals`: pose residuals in coordinate systems, per-step
+  selection and fusion of systems.
+"""
+
+from torchgeom.control.dense import dense_step, dense_system
+from torchgeom.control.ilqr import ILQRResult, ilqr, residual_jacobian, rollout
+from torchgeom.control.residuals import PoseResidual, SelectedResidual, StackedResidual
+from torchgeom.control.riccati import riccati_step
+
+__all__ = [
+    "ILQRResult",
+    "ilqr",
+    "rollout",
+    "residual_jacobian",
+    "dense_step",
+    "dense_system",
+    "riccati_step",
+    "PoseResidual",
+    "SelectedResidual",
+    "StackedResidual",
+]

@@ -1,0 +1,206 @@
+"""Residuals of the iLQR cost in a coordinate system (paper, eq. 7):
+``f_t(q_t) = Log_{mu_t}(encode(object pose^-1 * fk(q_t)))``.
+
+The exact Jacobian chains the robot's analytic Jacobian (pytorch-kinematics' for URDF
+chains, closed form for the planar arm) with forward-mode derivatives of the pose-to-residual
+map along end-effector twists; ``torch.func`` transforms are never applied to the kinematics.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+from torch import Tensor
+
+from torchgeom import checks
+from torchgeom.coordinates import CoordinateSystem
+from torchgeom.rotations import check_rotation
+
+
+class Robot(Protocol):
+    """What a residual needs of a robot: ``fk`` and a matching Jacobian.
+
+    3D: ``fk(q) -> (position (..., 3), rotation (..., 3, 3))`` and ``fk_jacobian(q)`` adding
+    the geometric Jacobian ``(..., 6, D)`` (linear then angular velocity, base frame).
+    2D: ``fk(q) -> (position (..., 2), angle (...))``, Jacobian ``(..., 3, D)`` (x, y, angle).
+    ``check=False`` skips input validation: inside a batched solve a diverged problem must
+    not raise for the whole batch.
+    """
+
+    dof: int
+
+    def fk(self, q: Tensor, *, check: bool = True) -> tuple[Tensor, Tensor]: ...
+
+    def fk_jacobian(self, q: Tensor, *, check: bool = True) -> tuple[Tensor, Tensor, Tensor]: ...
+
+
+def _skew(w: Tensor) -> Tensor:
+    zero = torch.zeros_like(w[..., 0])
+    x, y, z = w.unbind(-1)
+    rows = ((zero, -z, y), (z, zero, -x), (-y, x, zero))
+    return torch.stack([torch.stack(r, -1) for r in rows], -2)
+
+
+class PoseResidual:
+    """``Log_{mu_t}`` of the end-effector pose encoded in ``system``, in the object frame.
+
+    Args:
+        robot: the kinematics (see :class:`Robot`); its dimension must match ``system``.
+        system: the coordinate system of the references.
+        means: reference points ``(T, ambient_dim)`` or ``(B, T, ambient_dim)`` on
+            ``system.manifold`` (e.g. per-step means of a skill's Gaussians).
+        object_position: object origin in the robot base frame, ``(3,)``/``(B, 3)``
+            (2D: ``(2,)``/``(B, 2)``); default the base origin.
+        object_rotation: object orientation in the base frame, ``(3, 3)``/``(B, 3, 3)``
+            (2D: angle ``()``/``(B,)``); default identity.
+
+    Calling it on joint states ``q (B, T, D)`` returns residuals ``(B, T, dim)``;
+    :meth:`jacobian` returns them with ``J (B, T, dim, D)``.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        system: CoordinateSystem,
+        means: Tensor,
+        object_position: Tensor | None = None,
+        object_rotation: Tensor | None = None,
+    ):
+        means = system.manifold.check_point(means, "means")
+        checks.check_min_dim("means", means, 2, f"(T, {system.manifold.ambient_dim}) or (B, T, ...)")
+        system.manifold._check_base("means", means)
+        d = system.spatial_dim
+        if object_position is None:
+            object_position = torch.zeros(d, dtype=means.dtype, device=means.device)
+        object_position = checks.as_float_tensor("object_position", object_position).to(means)
+        checks.check_last_dim("object_position", object_position, d, "the object origin in the robot base frame")
+        checks.check_finite("object_position", object_position)
+        if d == 3:
+            eye = torch.eye(3, dtype=means.dtype, device=means.device)
+            object_rotation = eye if object_rotation is None else check_rotation("object_rotation", object_rotation).to(means)
+        else:
+            zero = torch.zeros((), dtype=means.dtype, device=means.device)
+            object_rotation = zero if object_rotation is None else checks.as_float_tensor("object_rotation", object_rotation).to(means)
+            checks.check_finite("object_rotation", object_rotation)
+        self.robot = robot
+        self.system = system
+        self.means = means
+        self.object_position = object_position
+        self.object_rotation = object_rotation
+        self.dim = system.manifold.dim
+
+    # -- the map from a base-frame pose to the residual -----------------------------
+    def _object_frame(self, position: Tensor, orientation: Tensor) -> tuple[Tensor, Tensor]:
+        """Base-frame poses ``(B, T, ...)`` expressed in the object frame."""
+        p0 = self.object_position
+        if self.system.spatial_dim == 3:
+            R0 = self.object_rotation
+            R0 = R0[:, None] if R0.dim() == 3 else R0  # (B, 1, 3, 3) against (B, T, 3, 3)
+            p0 = p0[:, None] if p0.dim() == 2 else p0
+            local = (position - p0)[..., None, :] @ R0  # (R0^T (p - p0))^T
+            return local.squeeze(-2), R0.transpose(-1, -2) @ orientation
+        a0 = self.object_rotation
+        a0 = a0[:, None] if a0.dim() == 1 else a0
+        p0 = p0[:, None] if p0.dim() == 2 else p0
+        c, s = torch.cos(a0)[..., None], torch.sin(a0)[..., None]
+        dx = position - p0
+        local = torch.cat((c * dx[..., :1] + s * dx[..., 1:], c * dx[..., 1:] - s * dx[..., :1]), -1)
+        return local, orientation - a0
+
+    def from_pose(self, position: Tensor, orientation: Tensor) -> Tensor:
+        """Residuals ``(B, T, dim)`` of base-frame end-effector poses ``(B, T, ...)``."""
+        local_p, local_o = self._object_frame(position, orientation)
+        x = self.system.encode(local_p, local_o, check=False)
+        return self.system.manifold.log(x, self.means, check=False)
+
+    # -- the solver's interface ------------------------------------------------------
+    def __call__(self, q: Tensor) -> Tensor:
+        """Residuals ``(B, T, dim)`` at joint states ``q (B, T, D)``."""
+        return self.from_pose(*self.robot.fk(q, check=False))
+
+    def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
+        """Residuals ``(B, T, dim)`` and their exact Jacobians ``(B, T, dim, D)``.
+
+        ``J = (d f / d twist) (d twist / d q)``: the first factor by forward-mode
+        derivatives of :meth:`from_pose` along unit end-effector twists (the rotation
+        perturbed as ``(I + [w]x) R``, exact to first order), the second is the robot's
+        Jacobian.
+        """
+        position, orientation, J_robot = self.robot.fk_jacobian(q, check=False)  # J (B, T, 6 or 3, D)
+        spatial = self.system.spatial_dim
+        n_twist = J_robot.shape[-2]
+
+        def perturbed(delta: Tensor) -> Tensor:
+            if spatial == 3:
+                R = orientation + _skew(delta[..., 3:]) @ orientation
+                return self.from_pose(position + delta[..., :3], R)
+            return self.from_pose(position + delta[..., :2], orientation + delta[..., 2])
+
+        zero = torch.zeros(*position.shape[:-1], n_twist, dtype=q.dtype, device=q.device)
+        columns = []
+        f = None
+        for k in range(n_twist):
+            tangent = torch.zeros_like(zero)
+            tangent[..., k] = 1
+            f, column = torch.func.jvp(perturbed, (zero,), (tangent,))
+            columns.append(column)
+        J_task = torch.stack(columns, -1)  # (B, T, dim, n_twist)
+        return f, J_task @ J_robot
+
+
+class SelectedResidual:
+    """At each step ``t`` the residual of system ``index[t]`` (winner-takes-all, paper eq. 6).
+
+    Args:
+        residuals: one :class:`PoseResidual` per system, all of one tangent dimension.
+        index: the system used at each step, ``(T,)`` long.
+    """
+
+    def __init__(self, residuals: list[PoseResidual], index: Tensor):
+        dims = {r.dim for r in residuals}
+        if len(dims) != 1:
+            raise ValueError(f"residuals must share one tangent dimension to be selected per step, got {sorted(dims)}")
+        index = torch.as_tensor(index, dtype=torch.long)
+        if index.dim() != 1 or bool((index < 0).any()) or bool((index >= len(residuals)).any()):
+            raise ValueError(f"index must be a (T,) tensor of values in [0, {len(residuals)}), got {index.tolist()}")
+        self.residuals = residuals
+        self.index = index
+        self.dim = dims.pop()
+        # Only systems selected at some step are evaluated.
+        used, self._local = torch.unique(index, return_inverse=True)
+        self._used = [residuals[i] for i in used.tolist()]
+
+    def _pick(self, stacked: Tensor) -> Tensor:
+        """``(N_used, B, T, ...)`` -> ``(B, T, ...)``, system ``index[t]`` at step ``t``."""
+        steps = torch.arange(stacked.shape[2], device=stacked.device)
+        return stacked[self._local.to(stacked.device), :, steps].transpose(0, 1)
+
+    def __call__(self, q: Tensor) -> Tensor:
+        return self._pick(torch.stack([r(q) for r in self._used]))
+
+    def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
+        fs, Js = zip(*(r.jacobian(q) for r in self._used))
+        return self._pick(torch.stack(fs)), self._pick(torch.stack(Js))
+
+
+class StackedResidual:
+    """Every system's residual at once, concatenated: the product of Gaussians (fusion).
+
+    With the block-diagonal precision of the systems' precisions, the cost is
+    ``sum_n ||f_n||^2_{Q_n}``: each system weighted by how consistent the demonstrations
+    were in it (paper, sec. V).
+    """
+
+    def __init__(self, residuals: list[PoseResidual]):
+        if not residuals:
+            raise ValueError("residuals must hold at least one residual")
+        self.residuals = residuals
+        self.dim = sum(r.dim for r in residuals)
+
+    def __call__(self, q: Tensor) -> Tensor:
+        return torch.cat([r(q) for r in self.residuals], -1)
+
+    def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
+        fs, Js = zip(*(r.jacobian(q) for r in self.residuals))
+        return torch.cat(fs, -1), torch.cat(Js, -2)
