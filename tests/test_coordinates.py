@@ -155,3 +155,11 @@ def test_unchecked_singular_pose_stays_local():
     assert not torch.isfinite(x[0]).all()
     assert torch.isfinite(x[1]).all()
     assert torch.allclose(rot_z(x[1, 0], x[1, 1]).T @ p[1], torch.tensor([x[1, 2].item(), 0.0, 0.2], dtype=F64))
+
+
+def test_log_volume_values():
+    p = torch.tensor([0.3, 0.4, 1.2], dtype=F64)
+    assert Cartesian3D().log_volume(p).item() == 0.0
+    assert Cylindrical().log_volume(p).item() == pytest.approx(math.log(0.5))
+    assert Spherical().log_volume(p).item() == pytest.approx(2 * math.log(1.3))
+    assert Polar().log_volume(p[:2]).item() == pytest.approx(math.log(0.5))

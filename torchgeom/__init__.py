@@ -16,6 +16,7 @@ from torchgeom.gaussian import ManifoldGaussian
 from torchgeom.manifolds import Euclidean, Manifold, Product, Sphere, UnitQuaternion
 from torchgeom.phases import PhaseModel, suggest_n_phases
 from torchgeom.robots import Panda, PlanarArm, SerialChain, panda_urdf_path
+from torchgeom.skill import References, Skill
 
 __all__ = [
     "Manifold",
@@ -32,6 +33,8 @@ __all__ = [
     "Polar",
     "systems_3d",
     "systems_2d",
+    "Skill",
+    "References",
     "PhaseModel",
     "suggest_n_phases",
     "PlanarArm",

@@ -59,6 +59,15 @@ class CoordinateSystem(ABC):
     def decode(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Object-frame poses ``(position, orientation)`` of manifold points ``(..., ambient_dim)``."""
 
+    def log_volume(self, position: Tensor) -> Tensor:
+        """``log |det d(Cartesian position) / d(position coordinates)|`` ``(...)`` at ``position (..., p)``.
+
+        The change-of-variables term that turns a Gaussian density over this system's position
+        coordinates into a density over Cartesian positions: 0 for Cartesian systems, ``log rho``
+        for cylindrical and polar, ``2 log r`` for spherical coordinates.
+        """
+        return torch.zeros(position.shape[:-1], dtype=position.dtype, device=position.device)
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
 
@@ -145,6 +154,9 @@ class Cylindrical(CoordinateSystem):
         local = rot_z(direction[..., 0], direction[..., 1]).transpose(-1, -2) @ rotation
         return torch.cat((direction, radius, position[..., 2:], matrix_to_quaternion(local)), -1)
 
+    def log_volume(self, position: Tensor) -> Tensor:
+        return torch.log(torch.linalg.vector_norm(position[..., :2], dim=-1))
+
     def decode(self, x: Tensor) -> tuple[Tensor, Tensor]:
         direction, radius, height = x[..., :2], x[..., 2:3], x[..., 3:4]
         position = torch.cat((radius * direction, height), -1)
@@ -191,6 +203,9 @@ class Spherical(CoordinateSystem):
             self.manifold.factors[0]._check_base("position direction", direction)
         local = self.base_frame(direction).transpose(-1, -2) @ rotation
         return torch.cat((direction, radius, matrix_to_quaternion(local)), -1)
+
+    def log_volume(self, position: Tensor) -> Tensor:
+        return 2 * torch.log(torch.linalg.vector_norm(position, dim=-1))
 
     def decode(self, x: Tensor) -> tuple[Tensor, Tensor]:
         direction, radius = x[..., :3], x[..., 3:4]
@@ -247,6 +262,9 @@ class Polar(CoordinateSystem):
         ca, sa = torch.cos(angle[..., :1]), torch.sin(angle[..., :1])
         # (cos a, sin a) rotated by -phi, as a complex product with conj(d).
         return torch.cat((d, radius, ca * d[..., :1] + sa * d[..., 1:], sa * d[..., :1] - ca * d[..., 1:]), -1)
+
+    def log_volume(self, position: Tensor) -> Tensor:
+        return torch.log(torch.linalg.vector_norm(position, dim=-1))
 
     def decode(self, x: Tensor) -> tuple[Tensor, Tensor]:
         d, radius, rel = x[..., :2], x[..., 2:3], x[..., 3:5]

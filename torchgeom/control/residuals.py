@@ -2,8 +2,8 @@
 ``f_t(q_t) = Log_{mu_t}(encode(object pose^-1 * fk(q_t)))``.
 
 The exact Jacobian chains the robot's analytic Jacobian (pytorch-kinematics' for URDF
-chains, closed form for the planar arm) with forward-mode derivatives of the pose-to-residual
-map along end-effector twists; ``torch.func`` transforms are never applied to the kinematics.
+chains, closed form for the planar arm) with autograd derivatives of the pose-to-residual
+map with respect to an end-effector twist; autograd never runs through the kinematics.
 """
 
 from __future__ import annotations
@@ -122,10 +122,10 @@ class PoseResidual:
     def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
         """Residuals ``(B, T, dim)`` and their exact Jacobians ``(B, T, dim, D)``.
 
-        ``J = (d f / d twist) (d twist / d q)``: the first factor by forward-mode
-        derivatives of :meth:`from_pose` along unit end-effector twists (the rotation
+        ``J = (d f / d twist) (d twist / d q)``: the first factor by autograd of
+        :meth:`from_pose` with respect to an end-effector twist at zero (the rotation
         perturbed as ``(I + [w]x) R``, exact to first order), the second is the robot's
-        Jacobian.
+        analytic Jacobian.
         """
         position, orientation, J_robot = self.robot.fk_jacobian(q, check=False)  # J (B, T, 6 or 3, D)
         spatial = self.system.spatial_dim
@@ -137,15 +137,18 @@ class PoseResidual:
                 return self.from_pose(position + delta[..., :3], R)
             return self.from_pose(position + delta[..., :2], orientation + delta[..., 2])
 
-        zero = torch.zeros(*position.shape[:-1], n_twist, dtype=q.dtype, device=q.device)
-        columns = []
-        f = None
-        for k in range(n_twist):
-            tangent = torch.zeros_like(zero)
-            tangent[..., k] = 1
-            f, column = torch.func.jvp(perturbed, (zero,), (tangent,))
-            columns.append(column)
-        J_task = torch.stack(columns, -1)  # (B, T, dim, n_twist)
+        # One reverse pass per residual component: steps are independent, so each pass gives
+        # that row of every J_t at once (reverse mode is ~10x cheaper here than torch.func.jvp).
+        with torch.enable_grad():
+            delta = torch.zeros(*position.shape[:-1], n_twist, dtype=q.dtype, device=q.device, requires_grad=True)
+            f = perturbed(delta)
+            rows = []
+            for i in range(self.dim):
+                onehot = torch.zeros_like(f)
+                onehot[..., i] = 1
+                rows.append(torch.autograd.grad(f, delta, onehot, retain_graph=i < self.dim - 1)[0])
+        J_task = torch.stack(rows, -2)  # (B, T, dim, n_twist)
+        f = f.detach()
         return f, J_task @ J_robot
 
 

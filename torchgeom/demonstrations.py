@@ -1,0 +1,118 @@
+"""Demonstrations as they enter a skill: validation and resampling to a common length.
+
+A demonstration is an end-effector trajectory in the object frame: positions ``(T, 3)`` with
+rotation matrices ``(T, 3, 3)``, or planar positions ``(T, 2)`` with heading angles ``(T,)``.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from torchgeom import checks
+from torchgeom.rotations import check_rotation, matrix_to_quaternion, quaternion_to_matrix
+
+
+def prepare(
+    positions: Tensor | Sequence[Tensor],
+    orientations: Tensor | Sequence[Tensor],
+    n_steps: int | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Validate demonstrations and resample them to ``n_steps`` equally spaced steps.
+
+    Args:
+        positions: ``(M, T, p)`` with ``p`` in {2, 3}, or a list of ``M`` tensors ``(T_m, p)``.
+        orientations: rotations ``(M, T, 3, 3)`` (``p = 3``) or angles ``(M, T)`` (``p = 2``),
+            or a list of per-demonstration tensors.
+        n_steps: common length; default the longest demonstration.
+
+    Returns:
+        positions ``(M, n_steps, p)`` and orientations ``(M, n_steps, 3, 3)`` or ``(M, n_steps)``.
+    """
+    pos_list = _as_list("positions", positions)
+    ori_list = _as_list("orientations", orientations)
+    if len(pos_list) != len(ori_list):
+        raise ValueError(f"positions and orientations must hold as many demonstrations, got {len(pos_list)} and {len(ori_list)}")
+    if not pos_list:
+        raise ValueError("positions must hold at least one demonstration, got none")
+    p = pos_list[0].shape[-1] if pos_list[0].dim() == 2 else None
+    if p not in (2, 3):
+        raise ValueError(f"positions[0] must have shape (T, 2) or (T, 3), got {tuple(pos_list[0].shape)}")
+    for m, (x, o) in enumerate(zip(pos_list, ori_list)):
+        if x.dim() != 2 or x.shape[-1] != p:
+            raise ValueError(f"positions[{m}] must have shape (T, {p}) like positions[0], got {tuple(x.shape)}")
+        checks.check_finite(f"positions[{m}]", x)
+        expected = (x.shape[0], 3, 3) if p == 3 else (x.shape[0],)
+        if tuple(o.shape) != expected:
+            raise ValueError(f"orientations[{m}] must have shape {expected} to match positions[{m}], got {tuple(o.shape)}")
+        if p == 3:
+            check_rotation(f"orientations[{m}]", o)
+        else:
+            checks.check_finite(f"orientations[{m}]", o)
+        if x.shape[0] < 2:
+            raise ValueError(f"positions[{m}] must have at least 2 time steps, got {x.shape[0]}")
+    n_steps = max(x.shape[0] for x in pos_list) if n_steps is None else n_steps
+    if not isinstance(n_steps, int) or n_steps < 2:
+        raise ValueError(f"n_steps must be an int >= 2, got {n_steps!r}")
+    positions = torch.stack([_resample(x, n_steps) for x in pos_list])
+    if p == 3:
+        orientations = torch.stack([_resample_rotations(o, n_steps) for o in ori_list])
+    else:
+        orientations = torch.stack([_resample(_unwrap(o)[:, None], n_steps)[:, 0] for o in ori_list])
+    if len(pos_list) == 1:
+        warnings.warn(
+            "only 1 demonstration: covariances then come from the variation over time within each "
+            "phase alone, so they say little about which variations the task allows",
+            UserWarning,
+            stacklevel=3,
+        )
+    elif bool(((positions - positions[:1]).abs().amax() < 1e-12)):
+        warnings.warn(
+            "all demonstrations are identical: their covariances are degenerate and only the "
+            "regularisation keeps them invertible",
+            UserWarning,
+            stacklevel=3,
+        )
+    return positions, orientations
+
+
+def _as_list(name: str, x: Tensor | Sequence[Tensor]) -> list[Tensor]:
+    if isinstance(x, Tensor):
+        if not torch.is_floating_point(x):
+            raise TypeError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
+        return list(x.unbind(0)) if x.dim() >= 1 else [x]
+    if not isinstance(x, Sequence):
+        raise TypeError(f"{name} must be a tensor or a list of tensors, got {type(x).__name__}")
+    return [checks.as_float_tensor(f"{name}[{m}]", item) for m, item in enumerate(x)]
+
+
+def _resample(x: Tensor, n: int) -> Tensor:
+    """Linear interpolation of ``(T, d)`` to ``(n, d)`` over equally spaced times."""
+    T = x.shape[0]
+    if T == n:
+        return x
+    s = torch.linspace(0, T - 1, n, dtype=x.dtype, device=x.device)
+    i = s.floor().long().clamp(max=T - 2)
+    a = (s - i)[:, None]
+    return (1 - a) * x[i] + a * x[i + 1]
+
+
+def _unwrap(angle: Tensor) -> Tensor:
+    """Angles ``(T,)`` made continuous by removing jumps of ``2 pi``."""
+    step = torch.remainder(angle.diff() + math.pi, 2 * math.pi) - math.pi
+    return torch.cat((angle[:1], angle[0] + step.cumsum(0)))
+
+
+def _resample_rotations(R: Tensor, n: int) -> Tensor:
+    """Rotations ``(T, 3, 3)`` to ``(n, 3, 3)`` by normalised linear interpolation of quaternions."""
+    if R.shape[0] == n:
+        return R
+    q = matrix_to_quaternion(R)
+    # Sign continuity along time, so that neighbours interpolate along the short arc.
+    flips = torch.where((q[1:] * q[:-1]).sum(-1) < 0, -1.0, 1.0).to(q)
+    q = q * torch.cat((torch.ones(1, dtype=q.dtype), flips.cumprod(0)))[:, None]
+    return quaternion_to_matrix(_resample(q, n))
