@@ -162,13 +162,19 @@ class Manifold(ABC):
             u = (w[..., None] * self._log(x, mu[..., None, :])).sum(-2)
             mu = self._exp(u, mu)
             if bool((torch.linalg.vector_norm(u, dim=-1) < tol).all()):
-                return mu
-        warnings.warn(
-            f"{self!r}.mean did not reach tol={tol:.2e} in max_iter={max_iter} iterations "
-            "(samples spread beyond the injectivity radius?)",
-            RuntimeWarning,
-            stacklevel=2,
-        )
+                break
+        else:
+            if check and not bool(torch.isfinite(mu).all()):
+                raise ValueError(
+                    f"the mean of x on {self!r} is undefined in tangent coordinates (NaN): it lies "
+                    "where the tangent basis is undefined (the antipode of the origin); choose another origin"
+                )
+            warnings.warn(
+                f"{self!r}.mean did not reach tol={tol:.2e} in max_iter={max_iter} iterations "
+                "(samples spread beyond the injectivity radius?)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         return mu
 
     def __repr__(self) -> str:

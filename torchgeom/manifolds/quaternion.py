@@ -34,8 +34,10 @@ class UnitQuaternion(Sphere):
     def _exp(self, v: Tensor, base: Tensor) -> Tensor:
         return super()._exp(v, _hemisphere(base, self._origin.to(base)))
 
-    def basis(self, base: Tensor) -> Tensor:
-        return super().basis(_hemisphere(base, self._origin.to(base)))
+    def basis(self, base: Tensor, check: bool = True) -> Tensor:
+        if check:
+            base = self.check_point(base, "base")
+        return super().basis(_hemisphere(base, self._origin.to(base)), check=False)
 
     def _check_base(self, name: str, base: Tensor) -> Tensor:
         return base

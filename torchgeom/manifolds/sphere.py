@@ -55,6 +55,7 @@ class Sphere(Manifold):
             self._basis = e[1:]  # (d, d + 1): rows are the basis vectors at the origin
         else:
             origin = checks.as_float_tensor("origin", origin).to(torch.float64)
+            checks.check_finite("origin", origin)
             if origin.shape != (d + 1,):
                 raise ValueError(f"origin must have shape ({d + 1},), got {tuple(origin.shape)}")
             origin = self._project("origin", origin)
@@ -66,8 +67,13 @@ class Sphere(Manifold):
     def origin(self, dtype: torch.dtype = torch.float64, device: torch.device | None = None) -> Tensor:
         return self._origin.to(dtype=dtype, device=device)
 
-    def basis(self, base: Tensor) -> Tensor:
-        """Orthonormal tangent basis at ``base`` ``(..., d + 1)``, as rows ``(..., d, d + 1)``."""
+    def basis(self, base: Tensor, check: bool = True) -> Tensor:
+        """Orthonormal tangent basis at ``base`` ``(..., d + 1)``, as rows ``(..., d, d + 1)``.
+
+        Raises ``ValueError`` (unless ``check=False``) for a base at the antipode of the origin.
+        """
+        if check:
+            base = self._check_base("base", self.check_point(base, "base"))
         if self.dim == 1:
             return torch.stack((-base[..., 1], base[..., 0]), -1)[..., None, :]
         o = self._origin.to(base)
@@ -80,8 +86,9 @@ class Sphere(Manifold):
             return base[..., :1] * w[..., 1:] - base[..., 1:] * w[..., :1]
         o = self._origin.to(base)
         E = self._basis.to(base)
-        # B^T w = E^T (w - base (o . w) / (1 + o . base)) for w orthogonal to base.
-        return (w - base * (_dot(o, w) / (1 + _dot(o, base)))) @ E.T
+        # B^T w = E^T (w - base (o . w + base . w) / (1 + o . base)); the base . w term
+        # (0 for exact tangent vectors) keeps rounding along base from growing as 1 / (1 + o . base).
+        return (w - base * ((_dot(o, w) + _dot(base, w)) / (1 + _dot(o, base)))) @ E.T
 
     def _vectors(self, v: Tensor, base: Tensor) -> Tensor:
         """Ambient tangent vectors at ``base`` from intrinsic coordinates ``v``."""
@@ -93,6 +100,8 @@ class Sphere(Manifold):
     # -- maps ---------------------------------------------------------------------
     def _log(self, x: Tensor, base: Tensor) -> Tensor:
         c = _dot(base, x)
+        if self.dim == 1:  # the signed angle, in (-pi, pi], also at the antipode
+            return torch.atan2(base[..., :1] * x[..., 1:] - base[..., 1:] * x[..., :1], c)
         w = x - c * base
         s2 = _dot(w, w)
         tiny = torch.finfo(x.dtype).tiny
@@ -100,8 +109,13 @@ class Sphere(Manifold):
         s = torch.sqrt(torch.where(nonzero, s2, torch.ones_like(s2)))
         # theta / s with theta = atan2(s, c); its limit at s = 0 is 1 / c (c = 1 on the sphere).
         # Both branches are evaluated: keep the unused one finite so that gradients stay finite.
-        ratio = torch.where(nonzero, torch.atan2(s, c) / s, 1 / torch.where(nonzero, torch.ones_like(c), c))
-        return self._coords(ratio * w, base)
+        theta = torch.atan2(torch.where(nonzero, s, torch.zeros_like(s)), c)
+        ratio = torch.where(nonzero, theta / s, 1 / torch.where(nonzero, torch.ones_like(c), c))
+        v = self._coords(ratio * w, base)
+        # At the antipode (x = -base up to rounding) every direction is a shortest geodesic and w is
+        # rounding noise: return length theta (about pi) along the first basis vector, not noise.
+        antipodal = (c < 0) & (s2 <= (4 * torch.finfo(x.dtype).eps) ** 2)
+        return torch.where(antipodal, torch.nn.functional.pad(theta, (0, self.dim - 1)), v)
 
     def _exp(self, v: Tensor, base: Tensor) -> Tensor:
         u = self._vectors(v, base)
@@ -110,7 +124,8 @@ class Sphere(Manifold):
         n = torch.sqrt(torch.where(small, torch.ones_like(n2), n2))
         cos_n = torch.where(small, 1 - n2 / 2, torch.cos(n))
         sinc_n = torch.where(small, 1 - n2 / 6, torch.sin(n) / n)
-        return cos_n * base + sinc_n * u
+        x = cos_n * base + sinc_n * u
+        return x / torch.linalg.vector_norm(x, dim=-1, keepdim=True)  # no drift off the sphere
 
     # -- validation -----------------------------------------------------------------
     def _project(self, name: str, x: Tensor) -> Tensor:
