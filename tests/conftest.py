@@ -13,6 +13,10 @@ from torchgeom.manifolds import Euclidean, Manifold, Product, Sphere, UnitQuater
 
 PLUS_Z = (0.0, 0.0, 1.0)
 
+# The suite's tensors are small: intra-op threads only add synchronisation, which costs
+# milliseconds per batched LAPACK call when another process holds the second core.
+torch.set_num_threads(1)
+
 
 def _manifolds() -> list[Manifold]:
     """One instance of every manifold kind the library offers, and the products it uses."""

@@ -1,6 +1,6 @@
 """torchgeom: imitation of manipulation skills using multiple geometries, in PyTorch."""
 
-from torchgeom import control, coordinates, manifolds, rotations
+from torchgeom import control, coordinates, manifolds, plotting, rotations
 from torchgeom.control import ILQRResult, PoseResidual, SelectedResidual, StackedResidual, ilqr
 from torchgeom.coordinates import (
     Cartesian2D,
@@ -48,6 +48,7 @@ __all__ = [
     "StackedResidual",
     "control",
     "coordinates",
+    "plotting",
     "manifolds",
     "rotations",
 ]

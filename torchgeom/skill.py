@@ -46,6 +46,7 @@ class Skill:
         references: per system the per-step :class:`References`.
         phase_scores: ``(n_systems, K)`` selection criterion per phase (see :meth:`fit`).
         scores: ``(n_systems, T)`` the criterion per step; :attr:`selected` its argmin.
+        demonstrations: the resampled ``(positions (M, T, p), orientations)`` it was fitted to.
     """
 
     def __init__(
@@ -59,8 +60,10 @@ class Skill:
         scores: Tensor,
         criterion: str,
         tie_margin: float,
+        demonstrations: tuple[Tensor, Tensor],
     ):
         self.systems = systems
+        self.demonstrations = demonstrations
         self.phases = phases
         self.h = h
         self.gaussians = gaussians
@@ -158,7 +161,9 @@ class Skill:
             scores = phase_scores[:, h.argmax(0)]
         else:
             scores = phase_scores @ h  # weights sum to 1 over phases at every step
-        return cls(systems, phases, h, gaussians, refs, phase_scores, scores, criterion, float(tie_margin))
+        return cls(
+            systems, phases, h, gaussians, refs, phase_scores, scores, criterion, float(tie_margin), (positions, orientations)
+        )
 
     # -- selection --------------------------------------------------------------------
     @property
