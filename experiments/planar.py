@@ -61,6 +61,11 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     parser.add_argument("--control-weight", type=float, default=0.1, help="R = w I (default 0.1)")
     parser.add_argument("--max-iter", type=int, default=100, help="Gauss-Newton iterations (default 100)")
     parser.add_argument("--batch", type=int, default=25, help="trials solved at once (default 25)")
+    parser.add_argument(
+        "--criterion", choices=("logdet", "likelihood"), default="logdet",
+        help="selection criterion of the skill (default logdet, the paper's)",
+    )  # fmt: skip
+    parser.add_argument("--references", choices=("stepwise", "blended"), default="stepwise", help="default stepwise (the paper's)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument(
         "--threads", type=int, default=1,
@@ -83,7 +88,9 @@ def run(task: Task, args: argparse.Namespace) -> dict:
         raise SystemExit(f"--trials must be >= 1, got {args.trials}")
     torch.set_num_threads(args.threads)
     out = args.out
-    skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases)
+    skill = Skill.fit(
+        task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references
+    )
     print(skill.report())
     (out / "determinants.txt").parent.mkdir(parents=True, exist_ok=True)
     (out / "determinants.txt").write_text(skill.report() + "\n")
