@@ -52,7 +52,7 @@ def object_poses(g: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor
 def score(skill, q, obj_pos, obj_angle) -> dict:
     """Radius and pointing errors of the final pose."""
     p, a = planar.object_frame(q, obj_pos, obj_angle)
-    target = skill.references[1].means[-1, 2].item()  # polar radius of the final reference
+    target = skill.demonstrations[0][:, -1].norm(dim=-1).mean().item()  # demonstrated final radius
     radius_error = (p[-1].norm() - target).abs().item()
     pointing_error = planar.wrap(a[-1] - torch.atan2(p[-1, 1], p[-1, 0]) - math.pi).abs().item()
     return {
