@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import operator
+import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -97,6 +98,34 @@ def residual_jacobian(residual: Residual, q: Tensor) -> tuple[Tensor, Tensor]:
             (row,) = torch.autograd.grad(f, qv, onehot, retain_graph=i < r - 1, allow_unused=True)
             rows.append(zero[..., 0, :] if row is None else row)
     return f.detach(), torch.stack(rows, dim=-2)
+
+
+class _Clock:
+    """Seconds spent in each phase of :func:`ilqr`, added into a user's dict (off when None).
+
+    ``lap(key)`` charges the time since the previous lap to ``key``, so the keys partition
+    the whole call. On CUDA it synchronises first, so that the seconds are those of the
+    kernels, not of their launches.
+    """
+
+    KEYS = ("jacobian", "solve", "line_search", "gains", "other")
+
+    def __init__(self, timings: dict[str, float] | None):
+        self.timings = timings
+        self.cuda: torch.device | None = None
+        if timings is not None:
+            for key in self.KEYS:
+                timings.setdefault(key, 0.0)
+            self.last = time.perf_counter()
+
+    def lap(self, key: str) -> None:
+        if self.timings is None:
+            return
+        if self.cuda is not None:
+            torch.cuda.synchronize(self.cuda)
+        now = time.perf_counter()
+        self.timings[key] += now - self.last
+        self.last = now
 
 
 def _per_problem(x: Tensor, mask: Tensor) -> Tensor:
@@ -287,6 +316,8 @@ def ilqr(
     ls_max_steps: int = 30,
     armijo: float = 1e-4,
     compute_gains: bool = True,
+    early_stop: bool = True,
+    timings: dict[str, float] | None = None,
 ) -> ILQRResult:
     """Minimise the cost of B joint-velocity problems by Gauss-Newton iLQR (eq. 8).
 
@@ -312,6 +343,17 @@ def ilqr(
         ls_factor, ls_max_steps, armijo: backtracking line search: step sizes
             ``ls_factor^j``, accepted when ``c(u + a du) <= c(u) - armijo a pred``.
         compute_gains: also return the Riccati gains linearised at the final plan.
+        early_stop: False runs exactly ``max_iter`` iterations (for benchmarks): the
+            stopping tests are skipped, and a problem whose predicted decrease is below
+            working precision (``100 eps |cost|``) keeps its commands for that iteration
+            instead of being line-searched and marked converged. Failures still freeze
+            a problem. Its reason is then ``"max_iter"`` (or a failure's).
+        timings: if a dict, seconds are added into it under ``"jacobian"`` (residuals,
+            kinematics and their Jacobians, and the model ``H, g``), ``"solve"`` (the
+            dense or Riccati step), ``"line_search"``, ``"gains"`` (the final
+            linearisation and Riccati pass of ``compute_gains``) and ``"other"`` (the
+            rest: validation, stopping tests, bookkeeping); their sum is the call's
+            wall time. None (default) costs nothing.
 
     Returns:
         :class:`ILQRResult`.
@@ -319,9 +361,11 @@ def ilqr(
     Raises:
         ValueError / TypeError: on invalid inputs, naming the argument.
     """
+    clock = _Clock(timings)
     problem, u = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
                            joint_limits, limit_weight, u_init, max_iter, solver)
     q0, dt = problem.q0, problem.dt
+    clock.cuda = q0.device if q0.is_cuda else None
     B = q0.shape[0]
     eps = torch.finfo(q0.dtype).eps
     tol = max(1e-9, 100 * eps) if tol is None else checks.check_positive("tol", tol)
@@ -349,29 +393,36 @@ def ilqr(
     for _ in range(max_iter):
         if not bool(running.any()):
             break
+        clock.lap("other")
         H, g = problem.linearise(q)
+        clock.lap("jacobian")
         finite = torch.isfinite(H).flatten(1).all(1) & torch.isfinite(g).flatten(1).all(1)
         freeze(running & ~finite, "non-finite jacobian")
         H = torch.where(_per_problem(H, running), H, torch.eye(H.shape[-1], dtype=H.dtype, device=H.device))
         g = torch.where(_per_problem(g, running), g, zero)
         u_lin = torch.where(_per_problem(u, running), u, zero)
+        clock.lap("other")
         if solver == "dense":
             du, ok = dense_step(H, g, problem.R, u_lin, dt)
         else:
             du, _, ok = riccati_step(H, g, problem.R, u_lin, dt)
+        clock.lap("solve")
         freeze(running & ~ok, "singular step")
         du = torch.where(_per_problem(du, running), du, zero)
 
         # Stopping test before the line search: nothing left to gain.
         pred = problem.predicted_decrease(H, g, u_lin, du)
-        u_norm = u.flatten(1).norm(dim=1)
-        small = (pred <= tol * cost.abs()) | (du.flatten(1).norm(dim=1) <= step_tol * (1 + u_norm))
-        done = running & small
-        converged |= done
-        freeze(done, "converged")
+        at_precision = pred <= 100 * eps * cost.abs()  # no decrease left at working precision
+        if early_stop:
+            u_norm = u.flatten(1).norm(dim=1)
+            small = (pred <= tol * cost.abs()) | (du.flatten(1).norm(dim=1) <= step_tol * (1 + u_norm))
+            done = running & small
+            converged |= done
+            freeze(done, "converged")
+        clock.lap("other")
 
         # Backtracking line search on the true cost, one step size per problem.
-        pending = running.clone()
+        pending = running.clone() if early_stop else running & ~at_precision
         alpha = torch.ones(B, dtype=q0.dtype, device=q0.device)
         new_u, new_q, new_cost = u, q, cost
         for _ in range(ls_max_steps):
@@ -385,22 +436,27 @@ def ilqr(
             new_cost = torch.where(good, trial_cost, new_cost)
             pending = pending & ~good
             alpha = torch.where(pending, alpha * ls_factor, alpha)
-        stalled = pending & (pred <= 100 * eps * cost.abs())  # no decrease left at working precision
+        clock.lap("line_search")
+        stalled = pending & at_precision
         converged |= stalled
         freeze(stalled, "converged")
         freeze(pending & ~stalled, "line search failed")
 
         accepted = running & ~pending
-        step_norm = (new_u - u).flatten(1).norm(dim=1)
-        done = accepted & (((cost - new_cost) <= tol * cost.abs())
-                           | (step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
+        if not early_stop:
+            accepted = accepted & ~at_precision  # kept its commands: not a step
         iterations += accepted.to(torch.int64)
+        if early_stop:
+            step_norm = (new_u - u).flatten(1).norm(dim=1)
+            done = accepted & (((cost - new_cost) <= tol * cost.abs())
+                               | (step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
+            converged |= done
+            freeze(done, "converged")
         u, q, cost = new_u, new_q, new_cost
-        converged |= done
-        freeze(done, "converged")
         history.append(cost.clone())
 
     gains = None
+    clock.lap("other")
     if compute_gains:
         H, g = problem.linearise(q)
         finite = torch.isfinite(H).flatten(1).all(1) & torch.isfinite(g).flatten(1).all(1)
@@ -408,5 +464,7 @@ def ilqr(
         g = torch.where(_per_problem(g, finite), g, zero)
         _, gains, ok = riccati_step(H, g, problem.R, u, dt)
         gains = torch.where(_per_problem(gains, finite & ok), gains, zero)
+        clock.lap("gains")
+    clock.lap("other")
     return ILQRResult(u=u, q=q, cost=cost, cost_history=torch.stack(history), iterations=iterations,
                       converged=converged, reason=reason, gains=gains)

@@ -1,0 +1,41 @@
+"""Smoke run of the iLQR benchmark script (no timing thresholds: times only have to be sane)."""
+
+import json
+
+import pytest
+
+from scripts import benchmark_ilqr
+
+SPLIT = ("jacobian", "solve", "line_search", "other")
+
+
+def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    report = benchmark_ilqr.main(["--quick", "--out", str(out)])
+    saved = json.loads(out.read_text())
+    assert saved == json.loads(json.dumps(report))
+    assert set(saved) == {"config", "machine", "runs", "targets"}
+    assert {"torch", "threads", "cpu_count"} <= set(saved["machine"])
+    assert saved["machine"]["threads"] >= 1
+
+    runs = saved["runs"]
+    sizes = saved["config"]["batch_sizes"]
+    assert {(r["solver"], r["mode"], r["batch_size"]) for r in runs} == {
+        (s, m, b) for s in ("dense", "riccati") for m in ("batched", "loop") for b in sizes
+    }
+    for run in runs:
+        assert run["wall_s"] > 0 and run["per_problem_s"] > 0
+        assert set(run["timings"]) == set(SPLIT)
+        assert all(run["timings"][k] >= 0 for k in SPLIT) and run["timings"]["jacobian"] > 0
+        assert sum(run["timings"].values()) == pytest.approx(run["wall_s"], rel=0.1, abs=0.02)
+        # early_stop=False: every problem runs exactly the requested iterations, none fails.
+        assert run["exact_iterations"] and run["iterations"] == saved["config"]["iterations"]
+        assert set(run["reasons"]) == {"max_iter"}
+        if run["mode"] == "loop":
+            assert run["max_abs_u_difference_to_batched"] < 1e-8
+
+    assert len(saved["targets"]) == 4
+    for target in saved["targets"]:
+        assert target["value"] > 0 and target["status"] == "n/a"  # the quick setting is not the target's
+    printed = capsys.readouterr().out
+    assert "per prob." in printed and "riccati vs dense" in printed
