@@ -116,3 +116,39 @@ def test_selected_and_stacked_residuals():
     assert torch.equal(only_polar(q), parts[1](q))
     with pytest.raises(ValueError, match="index must be a"):
         SelectedResidual(parts, torch.tensor([0, 2]))
+
+
+@pytest.mark.parametrize("strategy", ["pose", "selected", "stacked"])
+def test_take_gives_the_residual_of_a_subset_of_problems(strategy):
+    from torchgeom.control.residuals import SelectedResidual, StackedResidual
+
+    g = torch.Generator().manual_seed(4)
+    q = torch.randn(4, 5, 3, dtype=F64, generator=g)
+    positions = torch.randn(4, 2, dtype=F64, generator=g)
+    angles = torch.randn(4, dtype=F64, generator=g)
+    parts = [PoseResidual(ARM, s, s.encode(*ARM.fk(q + 0.3)), positions, angles) for s in systems_2d()]  # means (B, T, .)
+    residual = {
+        "pose": parts[1],
+        "selected": SelectedResidual(parts, torch.tensor([0, 1, 1, 0, 1])),
+        "stacked": StackedResidual(parts),
+    }[strategy]
+    index = torch.tensor([3, 1])
+    assert torch.allclose(residual.take(index)(q[index]), residual(q)[index], atol=1e-13, rtol=0)
+
+
+def test_batched_solve_with_subset_line_search_equals_single_solves():
+    from torchgeom import ilqr
+
+    g = torch.Generator().manual_seed(5)
+    q0 = torch.randn(3, 3, dtype=F64, generator=g)
+    polar = systems_2d()[1]
+    targets = torch.randn(3, 2, dtype=F64, generator=g)
+    means = polar.encode(*ARM.fk(torch.zeros(6, 3, dtype=F64) + torch.tensor([0.4, 0.6, 0.5], dtype=F64)))
+    residual = PoseResidual(ARM, polar, means, targets, torch.zeros(3, dtype=F64))
+    precision = torch.eye(3, dtype=F64).expand(6, 3, 3) * 100
+    kw = dict(horizon=6, dt=0.2, control_weight=0.1, precision=precision, max_iter=30)
+    batch = ilqr(residual, q0, **kw)
+    for b in range(3):
+        alone = ilqr(residual.take(torch.tensor([b])), q0[b : b + 1], **kw)
+        assert torch.allclose(batch.u[b], alone.u[0], atol=1e-9)
+        assert batch.reason[b] == alone.reason[0]

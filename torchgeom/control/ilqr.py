@@ -151,21 +151,28 @@ class _Problem:
         value = torch.where(over, q - upper, torch.zeros_like(q)) + torch.where(under, lower - q, torch.zeros_like(q))
         return value, over.to(q.dtype) - under.to(q.dtype)
 
-    def cost(self, q: Tensor, u: Tensor, f: Tensor) -> Tensor:
-        """True cost ``(B,)`` from states, commands and residuals ``f (B, T, r)``."""
+    def cost(self, q: Tensor, u: Tensor, f: Tensor, Q: Tensor | None = None) -> Tensor:
+        """True cost ``(B,)`` from states, commands and residuals ``f (B, T, r)``
+        (``Q``: the precisions of these B problems, default all)."""
         f = self._masked(f)
-        c = torch.einsum("btr,btrs,bts->b", f, self.Q, f) + torch.einsum("btd,de,bte->b", u, self.R, u)
+        Q = self.Q if Q is None else Q
+        c = torch.einsum("btr,btrs,bts->b", f, Q, f) + torch.einsum("btd,de,bte->b", u, self.R, u)
         if self.limits is not None:
             value, _ = self._limit_residual(q)
             c = c + self.limit_weight * value.square().sum(dim=(1, 2))
         return c
 
-    def evaluate(self, u: Tensor) -> tuple[Tensor, Tensor]:
-        """States and true cost of commands ``u (B, T, D)``."""
-        q = rollout(self.q0, u, self.dt)
+    def evaluate(self, u: Tensor, index: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """States and true cost of commands ``u (B, T, D)``, or of the problems ``index``
+        only (``u (len(index), T, D)``; the residual must then have ``take``)."""
+        if index is None:
+            q0, Q, residual = self.q0, None, self.residual
+        else:
+            q0, Q, residual = self.q0[index], self.Q[index], self.residual.take(index)
+        q = rollout(q0, u, self.dt)
         with torch.no_grad():
-            f = self.residual(q)
-        return q, self.cost(q, u, f)
+            f = residual(q)
+        return q, self.cost(q, u, f, Q)
 
     def linearise(self, q: Tensor) -> tuple[Tensor, Tensor]:
         """Gauss-Newton model at ``q``: ``H = J^T Q J (B, T, D, D)``, ``g = J^T Q f (B, T, D)``."""
@@ -324,7 +331,9 @@ def ilqr(
     Args:
         residual: maps states ``q (B, T, D)`` (``q_1 .. q_T``) to residuals
             ``f (B, T, r)``; ``f[:, t]`` must depend on ``q[:, t]`` only. An optional
-            method ``jacobian(q) -> (f, J (B, T, r, D))`` replaces autograd.
+            method ``jacobian(q) -> (f, J (B, T, r, D))`` replaces autograd; an optional
+            ``take(index) -> residual`` of the problems ``index`` lets the line search
+            evaluate only the problems still searching.
         q0: initial states ``(B, D)``; its dtype and device are used throughout.
         horizon: number of commands T.
         dt: integrator time step (> 0).
@@ -429,7 +438,14 @@ def ilqr(
             if not bool(pending.any()):
                 break
             trial_u = u + alpha[:, None, None] * du
-            trial_q, trial_cost = problem.evaluate(trial_u)
+            if hasattr(residual, "take") and int(pending.sum()) < B:
+                # Only the problems still searching: later halvings cost a fraction of a batch.
+                index = torch.nonzero(pending).flatten()
+                sub_q, sub_cost = problem.evaluate(trial_u[index], index)
+                trial_q = q.index_copy(0, index, sub_q)
+                trial_cost = torch.full_like(cost, math.inf).index_copy(0, index, sub_cost)
+            else:
+                trial_q, trial_cost = problem.evaluate(trial_u)
             good = pending & torch.isfinite(trial_cost) & (trial_cost <= cost - armijo * alpha * pred)
             new_u = torch.where(_per_problem(u, good), trial_u, new_u)
             new_q = torch.where(_per_problem(q, good), trial_q, new_q)

@@ -8,6 +8,7 @@ map with respect to an end-effector twist; autograd never runs through the kinem
 
 from __future__ import annotations
 
+import copy
 from typing import Protocol
 
 import torch
@@ -89,6 +90,18 @@ class PoseResidual:
         self.object_position = object_position
         self.object_rotation = object_rotation
         self.dim = system.manifold.dim
+
+    def take(self, index: Tensor) -> "PoseResidual":
+        """The residual of problems ``index`` (per-problem references and poses indexed)."""
+        out = copy.copy(self)
+        batched_rotation = 3 if self.system.spatial_dim == 3 else 1
+        if self.means.dim() == 3:
+            out.means = self.means[index]
+        if self.object_position.dim() == 2:
+            out.object_position = self.object_position[index]
+        if self.object_rotation.dim() == batched_rotation:
+            out.object_rotation = self.object_rotation[index]
+        return out
 
     # -- the map from a base-frame pose to the residual -----------------------------
     def _object_frame(self, position: Tensor, orientation: Tensor) -> tuple[Tensor, Tensor]:
@@ -179,6 +192,10 @@ class SelectedResidual:
         steps = torch.arange(stacked.shape[2], device=stacked.device)
         return stacked[self._local.to(stacked.device), :, steps].transpose(0, 1)
 
+    def take(self, index: Tensor) -> "SelectedResidual":
+        """The residual of problems ``index``."""
+        return SelectedResidual([r.take(index) for r in self.residuals], self.index)
+
     def __call__(self, q: Tensor) -> Tensor:
         return self._pick(torch.stack([r(q) for r in self._used]))
 
@@ -200,6 +217,10 @@ class StackedResidual:
             raise ValueError("residuals must hold at least one residual")
         self.residuals = residuals
         self.dim = sum(r.dim for r in residuals)
+
+    def take(self, index: Tensor) -> "StackedResidual":
+        """The residual of problems ``index``."""
+        return StackedResidual([r.take(index) for r in self.residuals])
 
     def __call__(self, q: Tensor) -> Tensor:
         return torch.cat([r(q) for r in self.residuals], -1)
