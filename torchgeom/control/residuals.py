@@ -150,17 +150,16 @@ class PoseResidual:
                 return self.from_pose(position + delta[..., :3], R)
             return self.from_pose(position + delta[..., :2], orientation + delta[..., 2])
 
-        # One reverse pass per residual component: steps are independent, so each pass gives
-        # that row of every J_t at once (reverse mode is ~10x cheaper here than torch.func.jvp).
+        # Steps are independent, so one reverse pass per residual component gives that row of
+        # every J_t at once; the passes are batched (vmap over the backward of plain torch ops,
+        # never through the kinematics).
         with torch.enable_grad():
             delta = torch.zeros(*position.shape[:-1], n_twist, dtype=q.dtype, device=q.device, requires_grad=True)
             f = perturbed(delta)
-            rows = []
-            for i in range(self.dim):
-                onehot = torch.zeros_like(f)
-                onehot[..., i] = 1
-                rows.append(torch.autograd.grad(f, delta, onehot, retain_graph=i < self.dim - 1)[0])
-        J_task = torch.stack(rows, -2)  # (B, T, dim, n_twist)
+            eye = torch.eye(self.dim, dtype=q.dtype, device=q.device)
+            onehots = eye.reshape(self.dim, *([1] * (f.dim() - 1)), self.dim).expand(self.dim, *f.shape)
+            rows = torch.autograd.grad(f, delta, onehots, is_grads_batched=True)[0]  # (dim, B, T, n_twist)
+        J_task = torch.movedim(rows, 0, -2)  # (B, T, dim, n_twist)
         f = f.detach()
         return f, J_task @ J_robot
 
