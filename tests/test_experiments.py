@@ -44,6 +44,8 @@ def test_planar_grasp_smoke_run_writes_results_and_resumes(tmp_path):
 def test_planar_box_opening_smoke_run(tmp_path):
     from experiments import planar_box_opening
 
-    summary = planar_box_opening.main(["--trials", "2", "--max-iter", "5", "--out", str(tmp_path), "--no-plots", "--methods", "M2", "fusion"])
+    argv = ["--trials", "2", "--max-iter", "5", "--out", str(tmp_path), "--no-plots", "--methods", "M2", "fusion"]
+    with pytest.warns(UserWarning, match="only 1 demonstration"):
+        summary = planar_box_opening.main(argv)
     assert summary["planar_box_opening"]["M2"]["trials"] == 2
     assert "M2 polar" in (tmp_path / "determinants.txt").read_text()
