@@ -229,7 +229,7 @@ def test_a_failing_problem_does_not_affect_the_others(mode, solver):
     good = [0, 2, 3]
     targets, Q = TARGETS.clone(), reach_precision().expand(4, T, 2, 2).clone()
     expected = {"nan residual": "non-finite cost", "nan jacobian": "non-finite jacobian",
-                "indefinite precision": "singular step", "wrong jacobian": "line search failed"}[mode]
+                "indefinite precision": "indefinite precision", "wrong jacobian": "line search failed"}[mode]
 
     def make(index):
         if mode == "nan residual":
@@ -379,3 +379,12 @@ def _call(**change):
 def test_bad_input_raises(change, match):
     with pytest.raises(ValueError, match=match):
         _call(**change)
+
+
+def test_indefinite_precision_fails_only_its_problem_even_when_the_step_is_regular():
+    Q = reach_precision().expand(2, T, 2, 2).clone()
+    Q[1, -1] = torch.tensor([[1.0, 3.0], [3.0, 1.0]], dtype=torch.float64)  # eigenvalues 4, -2
+    result = ilqr(Reach(TARGETS[:2]), q0_batch(2), T, DT, 1e-2, Q)
+    assert result.reason == ["converged", "indefinite precision"]
+    alone = ilqr(Reach(TARGETS[:1]), q0_batch(2)[:1], T, DT, 1e-2, Q[:1])
+    torch.testing.assert_close(result.u[:1], alone.u, atol=1e-10, rtol=0)

@@ -47,8 +47,8 @@ class ILQRResult:
         iterations: accepted Gauss-Newton steps per problem, ``(B,)`` int64.
         converged: per-problem flag, ``(B,)`` bool.
         reason: one string per problem: ``"converged"``, ``"max_iter"``,
-            ``"non-finite cost"``, ``"non-finite jacobian"``, ``"singular step"`` or
-            ``"line search failed"``.
+            ``"non-finite cost"``, ``"non-finite jacobian"``, ``"indefinite precision"``,
+            ``"singular step"`` or ``"line search failed"``.
         gains: feedback gains ``K_t`` of the Riccati pass linearised at the returned
             plan, ``(B, T, D, D)``, so that ``du_t = k_t + K_t dq_t`` around it
             (zeros where that linearisation fails); None if not requested.
@@ -126,6 +126,24 @@ class _Clock:
         now = time.perf_counter()
         self.timings[key] += now - self.last
         self.last = now
+
+
+def _finite_model(H: Tensor, g: Tensor) -> Tensor:
+    """``(B,)``: True where the Gauss-Newton model of a problem is finite."""
+    return torch.isfinite(H).flatten(1).all(1) & torch.isfinite(g).flatten(1).all(1)
+
+
+def _neutral_elsewhere(H: Tensor, g: Tensor, keep: Tensor) -> tuple[Tensor, Tensor]:
+    """The model where ``keep (B,)``, elsewhere ``H = I``, ``g = 0`` (a harmless, finite problem)."""
+    eye = torch.eye(H.shape[-1], dtype=H.dtype, device=H.device)
+    return torch.where(_per_problem(H, keep), H, eye), torch.where(_per_problem(g, keep), g, torch.zeros_like(g))
+
+
+def _positive_semidefinite(Q: Tensor) -> Tensor:
+    """``(B,)``: True where every ``Q_t`` of a problem ``(B, T, r, r)`` is PSD up to rounding."""
+    eigenvalues = torch.linalg.eigvalsh(Q)
+    scale = eigenvalues.abs().amax(dim=(-1, -2)).clamp_min(torch.finfo(Q.dtype).tiny)
+    return eigenvalues.amin(dim=(-1, -2)) >= -1e3 * torch.finfo(Q.dtype).eps * scale
 
 
 def _per_problem(x: Tensor, mask: Tensor) -> Tensor:
@@ -231,7 +249,7 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
     dt = checks.check_positive("dt", dt)
     if solver not in ("riccati", "dense"):
         raise ValueError(f"solver must be 'riccati' or 'dense', got {solver!r}")
-    _integer("max_iter", max_iter, 0)
+    max_iter = _integer("max_iter", max_iter, 0)
 
     R = checks.as_float_tensor("control_weight", control_weight).detach().to(**like)
     if R.dim() == 0:
@@ -299,7 +317,7 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
                          f"(r from precision), got {given}")
     if f.dtype != q0.dtype:
         raise TypeError(f"residual must return dtype {q0.dtype} (that of q0), got {f.dtype}")
-    return _Problem(residual, q0, dt, R, Q, mask, limits, limit_weight), u
+    return _Problem(residual, q0, dt, R, Q, mask, limits, limit_weight), u, max_iter
 
 
 def ilqr(
@@ -371,8 +389,8 @@ def ilqr(
         ValueError / TypeError: on invalid inputs, naming the argument.
     """
     clock = _Clock(timings)
-    problem, u = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
-                           joint_limits, limit_weight, u_init, max_iter, solver)
+    problem, u, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
+                                     joint_limits, limit_weight, u_init, max_iter, solver)
     q0, dt = problem.q0, problem.dt
     clock.cuda = q0.device if q0.is_cuda else None
     B = q0.shape[0]
@@ -399,16 +417,17 @@ def ilqr(
             reason[b] = why
         running = running & ~mask
 
+    # A precision with a negative eigenvalue makes the cost unbounded below: fail that problem.
+    freeze(running & ~_positive_semidefinite(problem.Q), "indefinite precision")
+
     for _ in range(max_iter):
         if not bool(running.any()):
             break
         clock.lap("other")
         H, g = problem.linearise(q)
         clock.lap("jacobian")
-        finite = torch.isfinite(H).flatten(1).all(1) & torch.isfinite(g).flatten(1).all(1)
-        freeze(running & ~finite, "non-finite jacobian")
-        H = torch.where(_per_problem(H, running), H, torch.eye(H.shape[-1], dtype=H.dtype, device=H.device))
-        g = torch.where(_per_problem(g, running), g, zero)
+        freeze(running & ~_finite_model(H, g), "non-finite jacobian")
+        H, g = _neutral_elsewhere(H, g, running)
         u_lin = torch.where(_per_problem(u, running), u, zero)
         clock.lap("other")
         if solver == "dense":
@@ -475,9 +494,8 @@ def ilqr(
     clock.lap("other")
     if compute_gains:
         H, g = problem.linearise(q)
-        finite = torch.isfinite(H).flatten(1).all(1) & torch.isfinite(g).flatten(1).all(1)
-        H = torch.where(_per_problem(H, finite), H, torch.eye(H.shape[-1], dtype=H.dtype, device=H.device))
-        g = torch.where(_per_problem(g, finite), g, zero)
+        finite = _finite_model(H, g)
+        H, g = _neutral_elsewhere(H, g, finite)
         _, gains, ok = riccati_step(H, g, problem.R, u, dt)
         gains = torch.where(_per_problem(gains, finite & ok), gains, zero)
         clock.lap("gains")
