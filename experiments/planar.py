@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from experiments.common import TrialLog, print_summary
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
+from torchgeom.control import residuals
 
 F64 = torch.float64
 ARM = PlanarArm([0.5, 0.4, 0.3], joint_limits=([-math.pi] * 3, [math.pi] * 3))
@@ -56,7 +57,10 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of demonstrations and trials")
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
-    parser.add_argument("--start", type=int, default=10, help="first step whose references count (default 10)")
+    parser.add_argument(
+        "--start", type=int, default=10,
+        help="first step whose references count (default 10 of the planar tasks' 60 steps; the paper's 20 is for the Panda)",
+    )  # fmt: skip
     parser.add_argument("--dt", type=float, default=0.1, help="integration step (default 0.1)")
     parser.add_argument("--control-weight", type=float, default=0.1, help="R = w I (default 0.1)")
     parser.add_argument("--max-iter", type=int, default=100, help="Gauss-Newton iterations (default 100)")
@@ -92,10 +96,9 @@ def run(task: Task, args: argparse.Namespace) -> dict:
         task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references
     )
     print(skill.report())
-    (out / "determinants.txt").parent.mkdir(parents=True, exist_ok=True)
-    (out / "determinants.txt").write_text(skill.report() + "\n")
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("out", "no_plots", "methods", "threads")}
     log = TrialLog(out, config)
+    (out / "determinants.txt").write_text(skill.report() + "\n")
     g = torch.Generator().manual_seed(args.seed + 1)  # trials: a stream apart from the demonstrations'
     q0 = initial_states(g, args.trials)
     obj_pos, obj_angle = task.object_poses(g, args.trials)
@@ -128,10 +131,7 @@ def run(task: Task, args: argparse.Namespace) -> dict:
 
 def object_frame(q: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> tuple[Tensor, Tensor]:
     """End-effector poses of states ``q (T, 3)`` in the object frame: position ``(T, 2)``, angle ``(T,)``."""
-    p, a = ARM.fk(q)
-    c, s = torch.cos(obj_angle), torch.sin(obj_angle)
-    d = p - obj_pos
-    return torch.stack((c * d[:, 0] + s * d[:, 1], c * d[:, 1] - s * d[:, 0]), -1), a - obj_angle
+    return residuals.object_frame(*ARM.fk(q), obj_pos, obj_angle)
 
 
 def wrap(angle: Tensor) -> Tensor:

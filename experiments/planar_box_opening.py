@@ -3,8 +3,9 @@ of a lid hinged at the object origin, follows the edge along an arc about the hi
 the lid open (three thirds: reach, open, hold; the hold makes the last phase's reference the
 open lid, since stepwise references are phase means).
 
-Success: over the opening phase the end effector stays within ``RADIUS_TOL`` of the lid's
-radius, and the final opening angle is within ``ANGLE_TOL`` of the demonstrated one.
+Success: from two steps after the reach to the end (opening and hold) the end effector stays
+within ``RADIUS_TOL`` of the lid's radius, and the final opening angle is within ``ANGLE_TOL``
+of the demonstrated one.
 
     python -m experiments.planar_box_opening --trials 50 --seed 0 --out results/planar_box_opening
 """

@@ -90,6 +90,9 @@ def test_bad_references_raise():
     cyl = systems_3d()[1]
     with pytest.raises(ValueError, match=r"means must have shape \(\.\.\., 8\)"):
         PoseResidual(PANDA, cyl, torch.zeros(4, 7, dtype=F64))
+    polar = systems_2d()[1]
+    with pytest.raises(ValueError, match=r"object_rotation must be an angle \(\) or per-problem angles"):
+        PoseResidual(ARM, polar, polar.encode(*ARM.fk(torch.zeros(2, 3, dtype=F64))), torch.zeros(2, dtype=F64), torch.zeros(5, 7, dtype=F64))
     with pytest.raises(ValueError, match="object_position must have shape"):
         PoseResidual(PANDA, cyl, cyl.encode(*PANDA.fk(torch.zeros(2, 7, dtype=F64))), torch.zeros(2, dtype=F64))
 

@@ -103,6 +103,8 @@ def test_references_stepwise_and_blended():
     within = torch.einsum("k,kij->ij", blend.h[:, t], gaussian.cov)
     assert torch.linalg.eigvalsh(ref.covs[t] - within).min() > -1e-12
     assert torch.linalg.eigvalsh(ref.covs).min() > 0
+    # Selection is made on the covariances the cost uses.
+    assert torch.equal(blend.selected, blend.logdet.argmin(0))
 
 
 def test_demonstrations_of_different_lengths_are_resampled():
@@ -177,3 +179,5 @@ def test_bad_input():
         Skill.fit(pos, R, systems_2d(), 2)
     with pytest.raises(ValueError, match="criterion"):
         Skill.fit(pos, R, systems_3d(), 2, criterion="volume")
+    with pytest.raises(ValueError, match="tie_margin must be a finite number"):
+        Skill.fit(pos, R, systems_3d(), 2, tie_margin=float("inf"))

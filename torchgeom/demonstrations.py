@@ -114,5 +114,5 @@ def _resample_rotations(R: Tensor, n: int) -> Tensor:
     q = matrix_to_quaternion(R)
     # Sign continuity along time, so that neighbours interpolate along the short arc.
     flips = torch.where((q[1:] * q[:-1]).sum(-1) < 0, -1.0, 1.0).to(q)
-    q = q * torch.cat((torch.ones(1, dtype=q.dtype), flips.cumprod(0)))[:, None]
+    q = q * torch.cat((torch.ones(1, dtype=q.dtype, device=q.device), flips.cumprod(0)))[:, None]
     return quaternion_to_matrix(_resample(q, n))

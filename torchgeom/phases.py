@@ -70,8 +70,8 @@ class PhaseModel:
             raise ValueError(f"positions must have at least 2 time steps, got T = {T}")
         if not isinstance(n_phases, int) or not 1 <= n_phases <= T:
             raise ValueError(f"n_phases must be an int in [1, T = {T}], got {n_phases!r}")
-        if not reg >= 0:
-            raise ValueError(f"reg must be >= 0, got {reg}")
+        if not 0 <= reg < math.inf:
+            raise ValueError(f"reg must be a finite number >= 0, got {reg}")
         x = _with_time(positions).reshape(M * T, -1)  # (N, 1 + p)
         step = torch.arange(T, device=x.device).repeat(M)
         resp = torch.nn.functional.one_hot((step * n_phases) // T, n_phases).to(x)  # equal time splits

@@ -28,13 +28,13 @@ def _angle(unit: Tensor) -> Tensor:
     return torch.atan2(unit[..., 1], unit[..., 0])
 
 
-def planar_gaussians(skill, positions: Tensor, angles: Tensor, path: Path) -> Path:
+def planar_gaussians(skill, positions: Tensor, path: Path) -> Path:
     """Fig. 1: per phase, position Gaussians in Cartesian and polar coordinates (the polar ones
     also drawn back in Cartesian space) and orientation Gaussians on ``S^1``.
 
     Args:
         skill: a planar :class:`~torchgeom.skill.Skill` with systems ``[Cartesian2D, Polar]``.
-        positions, angles: its demonstrations ``(M, T, 2)``, ``(M, T)`` in the object frame.
+        positions: its demonstrated positions ``(M, T, 2)`` in the object frame.
     """
     cart, polar = skill.gaussians[0], skill.gaussians[1]
     fig, axes = plt.subplots(2, 3, figsize=(15, 9.5))
@@ -71,8 +71,8 @@ def planar_gaussians(skill, positions: Tensor, angles: Tensor, path: Path) -> Pa
     steps = torch.arange(skill.n_steps)
     for n, system in enumerate(skill.systems):
         ax_sel.plot(steps, skill.logdet[n], label=f"M{n + 1} {system.name}")
-    ax_sel.step(steps, skill.logdet.min(0).values, c="k", ls=":", where="mid", label="selected")
-    ax_sel.set(title="log|Sigma| per step (smallest selected)", xlabel="step", ylabel="log det")
+    ax_sel.step(steps, skill.logdet[skill.selected, steps], c="k", ls=":", where="mid", label="selected")
+    ax_sel.set(title=f"log|Sigma| per step (selected by {skill.criterion})", xlabel="step", ylabel="log det")
     ax_sel.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -124,6 +124,6 @@ def planar_figures(skill, arm, q0, obj_pos, obj_angle, plans, out: Path, name: s
     """Both planar figures into ``out``: ``{name}_gaussians.png``, ``{name}_reproductions.png``."""
     demos = skill.demonstrations
     return [
-        planar_gaussians(skill, demos[0], demos[1], Path(out) / f"{name}_gaussians.png"),
+        planar_gaussians(skill, demos[0], Path(out) / f"{name}_gaussians.png"),
         planar_reproductions(arm, q0, obj_pos, obj_angle, plans, demos[0], Path(out) / f"{name}_reproductions.png"),
     ]

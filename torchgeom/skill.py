@@ -3,7 +3,7 @@
 Pipeline (DESIGN.md): demonstrations in the object frame -> each coordinate system's manifold
 points -> phases from a GMM over ``[t, position]`` -> per phase and system a manifold Gaussian
 weighted by the phase's temporal weights -> per-step references -> per-step selection of the
-system with the smallest covariance (eq. 6) or fusion of all systems. The skill hands the iLQR
+system with the smallest covariance (eq. 6; or the likelihood criterion) or fusion of all systems. The skill hands the iLQR
 its residual and precisions for an object pose in the robot frame.
 """
 
@@ -45,7 +45,9 @@ class Skill:
         gaussians: per system a :class:`ManifoldGaussian` with batch shape ``(K,)``.
         references: per system the per-step :class:`References`.
         phase_scores: ``(n_systems, K)`` selection criterion per phase (see :meth:`fit`).
-        scores: ``(n_systems, T)`` the criterion per step; :attr:`selected` its argmin.
+        scores: ``(n_systems, T)`` the criterion per step, on the covariances of the per-step
+            references; :attr:`selected` its argmin (within ``tie_margin``).
+        criterion, tie_margin: the selection settings it was fitted with.
         demonstrations: the resampled ``(positions (M, T, p), orientations)`` it was fitted to.
     """
 
@@ -127,8 +129,8 @@ class Skill:
             raise ValueError(f"criterion must be 'logdet' or 'likelihood', got {criterion!r}")
         if tie_margin is None:
             tie_margin = 0.0 if criterion == "logdet" else LIKELIHOOD_TIE_MARGIN
-        if not tie_margin >= 0:
-            raise ValueError(f"tie_margin must be >= 0, got {tie_margin}")
+        if not 0 <= tie_margin < float("inf"):
+            raise ValueError(f"tie_margin must be a finite number >= 0, got {tie_margin}")
         positions, orientations = demonstrations.prepare(positions, orientations, n_steps)
         if positions.shape[-1] != systems[0].spatial_dim:
             raise ValueError(
@@ -145,22 +147,21 @@ class Skill:
         h = phases.temporal_weights(T)  # (K, T)
         _warn_if_not_temporal(h, phase_data)
         weights = h.repeat(1, M)  # (K, M * T): sample (m, t) lies at m * T + t
-        gaussians, refs, phase_scores = [], [], []
+        gaussians, refs, phase_scores, scores = [], [], [], []
         for system in systems:
             x = system.encode(positions, orientations).reshape(M * T, -1)
             gaussian = ManifoldGaussian.fit(system.manifold, x.expand(n_phases, *x.shape), weights, reg=reg)
-            score = gaussian.logdet()
+            ref = _step_references(system, gaussian, h, references)
+            volume = torch.zeros(n_phases, dtype=positions.dtype)  # 2 E_k[log|det J|] per phase
             if criterion == "likelihood":
-                volume = system.log_volume(positions).reshape(M * T)
-                score = score + 2 * (weights * volume).sum(-1) / weights.sum(-1)
+                log_volume = system.log_volume(positions).reshape(M * T)
+                volume = 2 * (weights * log_volume).sum(-1) / weights.sum(-1)
             gaussians.append(gaussian)
-            phase_scores.append(score)
-            refs.append(_step_references(system, gaussian, h, references))
-        phase_scores = torch.stack(phase_scores)  # (N, K)
-        if references == "stepwise":
-            scores = phase_scores[:, h.argmax(0)]
-        else:
-            scores = phase_scores @ h  # weights sum to 1 over phases at every step
+            refs.append(ref)
+            phase_scores.append(gaussian.logdet() + volume)
+            # Per step: the covariance the cost will use, plus the volume term blended alike.
+            scores.append(torch.logdet(ref.covs) + (volume[h.argmax(0)] if references == "stepwise" else volume @ h))
+        phase_scores, scores = torch.stack(phase_scores), torch.stack(scores)  # (N, K), (N, T)
         return cls(
             systems, phases, h, gaussians, refs, phase_scores, scores, criterion, float(tie_margin), (positions, orientations)
         )

@@ -43,6 +43,31 @@ def _skew(w: Tensor) -> Tensor:
     return torch.stack([torch.stack(r, -1) for r in rows], -2)
 
 
+def object_frame(position: Tensor, orientation: Tensor, object_position: Tensor, object_rotation: Tensor) -> tuple[Tensor, Tensor]:
+    """Base-frame end-effector poses expressed in an object's frame.
+
+    Args:
+        position: ``(..., 3)`` or ``(..., 2)``; orientation: rotations ``(..., 3, 3)`` or angles ``(...)``.
+        object_position: ``(3,)``/``(2,)``, or ``(B, 3)``/``(B, 2)`` for poses ``(B, T, ...)``.
+        object_rotation: ``(3, 3)``/``()``, or ``(B, 3, 3)``/``(B,)`` likewise.
+
+    Returns:
+        The object-frame position and orientation, shaped as the inputs.
+    """
+    p0, r0 = object_position, object_rotation
+    batched = p0.dim() == 2  # one object pose per problem, against (B, T, ...) poses
+    p0 = p0[:, None] if batched else p0
+    if position.shape[-1] == 3:
+        R0 = r0[:, None] if r0.dim() == 3 else r0
+        local = ((position - p0)[..., None, :] @ R0).squeeze(-2)  # (R0^T (p - p0))^T
+        return local, R0.transpose(-1, -2) @ orientation
+    a0 = r0[:, None] if r0.dim() == 1 else r0
+    c, s = torch.cos(a0)[..., None], torch.sin(a0)[..., None]
+    dx = position - p0
+    local = torch.cat((c * dx[..., :1] + s * dx[..., 1:], c * dx[..., 1:] - s * dx[..., :1]), -1)
+    return local, orientation - a0
+
+
 class PoseResidual:
     """``Log_{mu_t}`` of the end-effector pose encoded in ``system``, in the object frame.
 
@@ -84,6 +109,8 @@ class PoseResidual:
             zero = torch.zeros((), dtype=means.dtype, device=means.device)
             object_rotation = zero if object_rotation is None else checks.as_float_tensor("object_rotation", object_rotation).to(means)
             checks.check_finite("object_rotation", object_rotation)
+            if object_rotation.dim() > 1:
+                raise ValueError(f"object_rotation must be an angle () or per-problem angles (B,), got {tuple(object_rotation.shape)}")
         self.robot = robot
         self.system = system
         self.means = means
@@ -104,26 +131,9 @@ class PoseResidual:
         return out
 
     # -- the map from a base-frame pose to the residual -----------------------------
-    def _object_frame(self, position: Tensor, orientation: Tensor) -> tuple[Tensor, Tensor]:
-        """Base-frame poses ``(B, T, ...)`` expressed in the object frame."""
-        p0 = self.object_position
-        if self.system.spatial_dim == 3:
-            R0 = self.object_rotation
-            R0 = R0[:, None] if R0.dim() == 3 else R0  # (B, 1, 3, 3) against (B, T, 3, 3)
-            p0 = p0[:, None] if p0.dim() == 2 else p0
-            local = (position - p0)[..., None, :] @ R0  # (R0^T (p - p0))^T
-            return local.squeeze(-2), R0.transpose(-1, -2) @ orientation
-        a0 = self.object_rotation
-        a0 = a0[:, None] if a0.dim() == 1 else a0
-        p0 = p0[:, None] if p0.dim() == 2 else p0
-        c, s = torch.cos(a0)[..., None], torch.sin(a0)[..., None]
-        dx = position - p0
-        local = torch.cat((c * dx[..., :1] + s * dx[..., 1:], c * dx[..., 1:] - s * dx[..., :1]), -1)
-        return local, orientation - a0
-
     def from_pose(self, position: Tensor, orientation: Tensor) -> Tensor:
         """Residuals ``(B, T, dim)`` of base-frame end-effector poses ``(B, T, ...)``."""
-        local_p, local_o = self._object_frame(position, orientation)
+        local_p, local_o = object_frame(position, orientation, self.object_position, self.object_rotation)
         x = self.system.encode(local_p, local_o, check=False)
         return self.system.manifold.log(x, self.means, check=False)
 
