@@ -107,6 +107,15 @@ def test_references_stepwise_and_blended():
     assert torch.equal(blend.selected, blend.logdet.argmin(0))
 
 
+def test_number_of_phases_by_bic():
+    """Three dwell positions in turn, one third of the time each: BIC finds three phases."""
+    g = _gen(8)
+    centres = torch.tensor([[0.3, 0.0, 0.1], [0.2, 0.1, 0.1], [0.1, 0.1, 0.2]], dtype=F64)
+    pos = centres[torch.arange(T) * 3 // T].expand(M, T, 3) + 0.003 * torch.randn(M, T, 3, dtype=F64, generator=g)
+    R = approach_frame(torch.tensor([-1.0, 0.0, 0.0], dtype=F64).expand(M, T, 3))
+    assert Skill.fit(pos, R, systems_3d(), "bic").phases.n_phases == 3
+
+
 def test_demonstrations_of_different_lengths_are_resampled():
     pos, R = _face(_gen(5))
     lists = ([pos[0], pos[1, ::2], pos[2]], [R[0], R[1, ::2], R[2]])
@@ -165,7 +174,7 @@ def test_bad_input():
         Skill.fit(pos[:1], R[:1], systems_3d(), 2)
     with pytest.warns(UserWarning, match="identical"):
         Skill.fit(pos[:1].expand(3, T, 3), R[:1].expand(3, T, 3, 3), systems_3d(), 2)
-    with pytest.raises(ValueError, match="n_phases must be <= the number of time steps"):
+    with pytest.raises(ValueError, match="n_phases must be 'bic' or an int in"):
         Skill.fit(pos, R, systems_3d(), T + 1)
     with pytest.raises(ValueError, match=r"orientations\[0\] must hold rotation matrices"):
         Skill.fit(pos, 2 * R, systems_3d(), 2)

@@ -20,7 +20,7 @@ from torchgeom import demonstrations
 from torchgeom.control.residuals import PoseResidual, Robot, SelectedResidual, StackedResidual
 from torchgeom.coordinates import CoordinateSystem
 from torchgeom.gaussian import DEFAULT_REG, ManifoldGaussian
-from torchgeom.phases import DEFAULT_PHASE_REG, PhaseModel
+from torchgeom.phases import DEFAULT_PHASE_REG, PhaseModel, suggest_n_phases
 
 #: Default tie margin of ``criterion="likelihood"`` (log-determinant units: a determinant
 #: ratio of ``e``): a simpler system (earlier in the list) within it of the best wins.
@@ -81,7 +81,7 @@ class Skill:
         positions: Tensor | Sequence[Tensor],
         orientations: Tensor | Sequence[Tensor],
         systems: Sequence[CoordinateSystem],
-        n_phases: int,
+        n_phases: int | str,
         *,
         n_steps: int | None = None,
         reg: float = DEFAULT_REG,
@@ -98,7 +98,8 @@ class Skill:
                 a common ``n_steps``, default the longest).
             orientations: rotations ``(M, T, 3, 3)`` or angles ``(M, T)``, or lists.
             systems: coordinate systems of one spatial dimension, simplest first.
-            n_phases: number of phases ``K`` of the GMM over ``[t, Cartesian position]``.
+            n_phases: number of phases ``K`` of the GMM over ``[t, Cartesian position]``, or
+                ``"bic"`` for the number in 1..6 with the lowest BIC.
             reg: ridge of the manifold Gaussians' covariances; phase_reg: of the GMM.
             references: ``"stepwise"`` (each step takes the phase of largest weight, as in the
                 paper) or ``"blended"`` (means and covariances mixed by the weights ``h[:, t]``,
@@ -138,11 +139,13 @@ class Skill:
                 f"got {tuple(positions.shape)}"
             )
         M, T, _ = positions.shape
-        if n_phases > T:
-            raise ValueError(f"n_phases must be <= the number of time steps T = {T}, got {n_phases}")
+        if n_phases != "bic" and (not isinstance(n_phases, int) or not 1 <= n_phases <= T):
+            raise ValueError(f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}")
         if phase_data not in ("demonstrations", "mean"):
             raise ValueError(f"phase_data must be 'demonstrations' or 'mean', got {phase_data!r}")
         phase_positions = positions if phase_data == "demonstrations" else positions.mean(0, keepdim=True)
+        if n_phases == "bic":
+            n_phases = suggest_n_phases(phase_positions, range(1, 7), reg=phase_reg)[0]
         phases = PhaseModel.fit(phase_positions, n_phases, reg=phase_reg)
         h = phases.temporal_weights(T)  # (K, T)
         _warn_if_not_temporal(h, phase_data)
