@@ -15,15 +15,17 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import io
 import os
 from typing import Callable, Iterator
 
+import numpy as np
 import torch
+import yourdfpy
 from torch import Tensor
 
 import pytorch_kinematics as pk
 import pytorch_kinematics.transforms as tf
-from pytorch_kinematics.urdf_parser_py.urdf import URDF
 from torchgeom.checks import as_float_tensor, check_finite, check_last_dim
 
 __all__ = [
@@ -59,53 +61,36 @@ def _quiet_urdf_parser() -> Iterator[None]:
         core.on_error = original
 
 
-def _origin_matrix(origin: object) -> Tensor | None:
-    """The float64 ``(1, 4, 4)`` transform of a URDF ``<origin xyz rpy>`` (``None`` if absent).
-
-    The rotation is the URDF's fixed-axis roll-pitch-yaw, ``Rz(yaw) Ry(pitch) Rx(roll)``.
-    """
-    if origin is None:
-        return None
-    xyz = torch.tensor(origin.xyz if origin.xyz is not None else (0.0, 0.0, 0.0), dtype=torch.float64)
-    rpy = torch.tensor(origin.rpy if origin.rpy is not None else (0.0, 0.0, 0.0), dtype=torch.float64)
-    (cr, cp, cy), (sr, sp, sy) = torch.cos(rpy).tolist(), torch.sin(rpy).tolist()
-    matrix = torch.eye(4, dtype=torch.float64)
-    matrix[:3, :3] = torch.tensor(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ],
-        dtype=torch.float64,
-    )
-    matrix[:3, 3] = xyz
-    return matrix.unsqueeze(0)
-
-
-def _exact_offsets(chain: pk.Chain, robot: URDF) -> None:
+def _exact_offsets(chain: pk.Chain, robot: yourdfpy.URDF) -> None:
     """Replace the frame offsets and joint axes of a parsed tree by float64 ones, in place.
 
     pytorch-kinematics converts URDF origins through float32 (errors of 1e-8 to
     1e-7 m and rad that survive ``.to(torch.float64)``), and gives a revolute joint
     without an ``<axis>`` the z axis where the URDF specification (and PyBullet)
-    says x. This rebuilds offsets and axes from the URDF's numbers, so that a
-    float64 chain is exact to float64 rounding and an absent axis is ``(1, 0, 0)``.
+    says x. yourdfpy reads the URDF's numbers in float64 with the specification's
+    defaults, so that a float64 chain is exact to float64 rounding. URDF links have
+    no origin of their own: their offsets are the identity.
     """
-    joints = {joint.name: joint for joint in robot.joints}
-    links = robot.link_map
+    joints = robot.joint_map
     for name in chain.get_frame_names(exclude_fixed=False):
         frame = chain.find_frame(name)
         joint = joints.get(frame.joint.name)
         if joint is not None:
-            matrix = _origin_matrix(joint.origin)
-            frame.joint.offset = None if matrix is None else tf.Transform3d(matrix=matrix)
+            origin = None if joint.origin is None else torch.from_numpy(np.asarray(joint.origin, dtype=np.float64))
+            frame.joint.offset = None if origin is None else tf.Transform3d(matrix=origin[None])
             if frame.joint.joint_type != "fixed":
-                axis = torch.tensor(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), dtype=torch.float64)
+                axis = torch.from_numpy(np.asarray(joint.axis, dtype=np.float64))
                 frame.joint.axis = axis / torch.linalg.vector_norm(axis)
-        link = links.get(frame.link.name)
-        if link is not None and frame.link.offset is not None:
-            matrix = _origin_matrix(getattr(link, "origin", None))
-            frame.link.offset = None if matrix is None else tf.Transform3d(matrix=matrix)
+        if frame.link.name in robot.link_map:
+            frame.link.offset = None
+
+
+def _read_urdf(urdf_text: str) -> yourdfpy.URDF:
+    """The URDF's kinematic description (no meshes are loaded)."""
+    return yourdfpy.URDF.load(
+        io.StringIO(urdf_text), build_scene_graph=False, build_collision_scene_graph=False,
+        load_meshes=False, load_collision_meshes=False,
+    )  # fmt: skip
 
 
 class SerialChain:
@@ -127,7 +112,7 @@ class SerialChain:
             )
         with _quiet_urdf_parser():
             full = pk.build_chain_from_urdf(urdf_text)
-            _exact_offsets(full, URDF.from_xml_string(urdf_text))
+            _exact_offsets(full, _read_urdf(urdf_text))
         try:
             chain = pk.SerialChain(full, end_link, base_link or "", dtype=torch.float64)
         except (KeyError, ValueError, AttributeError) as err:
