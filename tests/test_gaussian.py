@@ -109,3 +109,16 @@ def test_bad_input():
         ManifoldGaussian.fit(m, x[0])
     with pytest.raises(ValueError, match="x must have unit norm"):
         ManifoldGaussian.fit(m, 2 * x)
+
+
+def test_weights_broadcast_over_shared_samples():
+    """K weightings of one sample set, as the skill's per-phase Gaussians use them."""
+    m = Sphere(2)
+    x = _samples(m, (20,), 0.3, _gen(10))
+    w = torch.rand(3, 20, dtype=F64, generator=_gen(11))
+    shared = m.mean(x, w)
+    copied = m.mean(x.expand(3, 20, 3), w)
+    assert shared.shape == (3, 3)
+    assert torch.allclose(shared, copied, atol=1e-14)
+    with pytest.raises(ValueError, match="must broadcast"):
+        m.mean(x, torch.rand(3, 19, dtype=F64))

@@ -93,3 +93,13 @@ def check_positive(name: str, value: float) -> float:
     if not value > 0 or value == float("inf"):
         raise ValueError(f"{name} must be a finite positive number, got {value}")
     return value
+
+
+def check_sample_weights(weights: object, x: Tensor) -> Tensor:
+    """Validate weights ``(..., N)`` of samples ``x (..., N, d)``; leading dims broadcast.
+
+    Returns the weights broadcast to ``(lead, N)``, ``lead`` the broadcast leading shape.
+    """
+    weights = as_float_tensor("weights", weights).to(x)
+    lead = check_broadcast(("x", "weights"), (x.shape[:-2], weights.shape[:-1]))
+    return check_weights("weights", weights, (*lead, x.shape[-2]))

@@ -66,7 +66,8 @@ class ManifoldGaussian(nn.Module):
         Args:
             manifold: the manifold of the samples.
             x: samples ``(..., N, ambient_dim)``.
-            weights: non-negative sample weights ``(..., N)``, default uniform.
+            weights: non-negative sample weights ``(..., N)``, default uniform; leading
+                dimensions broadcast against ``x``'s (K weightings of shared samples fit K Gaussians).
             reg: ridge ``>= 0`` added to the covariance diagonal.
             tol, max_iter: passed to :meth:`Manifold.mean`.
         """
@@ -76,7 +77,7 @@ class ManifoldGaussian(nn.Module):
         if not reg >= 0 or math.isinf(reg):
             raise ValueError(f"reg must be a finite number >= 0, got {reg}")
         if weights is not None:
-            weights = checks.check_weights("weights", weights, x.shape[:-1]).to(x)
+            weights = checks.check_sample_weights(weights, x)
         mean = manifold.mean(x, weights, tol=tol, max_iter=max_iter)
         r = manifold.log(x, mean[..., None, :], check=False)  # (..., N, dim)
         w = torch.ones(x.shape[:-1], dtype=x.dtype, device=x.device) if weights is None else weights

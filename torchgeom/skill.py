@@ -153,7 +153,7 @@ class Skill:
         gaussians, refs, phase_scores, scores = [], [], [], []
         for system in systems:
             x = system.encode(positions, orientations).reshape(M * T, -1)
-            gaussian = ManifoldGaussian.fit(system.manifold, x.expand(n_phases, *x.shape), weights, reg=reg)
+            gaussian = ManifoldGaussian.fit(system.manifold, x, weights, reg=reg)  # one per phase
             ref = _step_references(system, gaussian, h, references)
             volume = torch.zeros(n_phases, dtype=positions.dtype)  # 2 E_k[log|det J|] per phase
             if criterion == "likelihood":

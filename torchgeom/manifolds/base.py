@@ -127,11 +127,14 @@ class Manifold(ABC):
         """Weighted Fréchet mean by the Gauss-Newton iteration of the paper (eq. 5).
 
         Iterates ``u = sum_n w_n Log_mu(x_n) / sum_n w_n``, ``mu <- Exp_mu(u)`` from the
-        sample with the largest weight until ``|u| < tol`` for every batch element.
+        sample with the largest weight until ``|u| < tol`` for every batch element (an absolute
+        tolerance: raise it for float32 data with large Euclidean coordinates).
 
         Args:
             x: samples ``(..., N, ambient_dim)``.
-            weights: non-negative weights ``(..., N)`` (not all zero), default uniform.
+            weights: non-negative weights ``(..., N)`` (not all zero), default uniform; their
+                leading dimensions broadcast against those of ``x`` (e.g. ``(K, N)`` weights of
+                K means over shared samples ``(N, ambient_dim)``).
             tol: stopping tolerance on the tangent step; default ``eps ** 0.75`` of the dtype
                 (about 2e-12 in float64, 6e-6 in float32).
             max_iter: iteration cap; a ``RuntimeWarning`` is issued if it is reached.
@@ -146,13 +149,15 @@ class Manifold(ABC):
             if x.shape[-2] == 0:
                 raise ValueError("x must hold at least one sample along axis -2, got N = 0")
             if weights is not None:
-                weights = checks.check_weights("weights", weights, x.shape[:-1]).to(x)
+                weights = checks.check_sample_weights(weights, x)
             if max_iter < 1:
                 raise ValueError(f"max_iter must be >= 1, got {max_iter}")
         if weights is None:
             weights = torch.ones(x.shape[:-1], dtype=x.dtype, device=x.device)
         else:
-            weights = torch.broadcast_to(weights, x.shape[:-1])
+            lead = torch.broadcast_shapes(x.shape[:-2], weights.shape[:-1])
+            x = x.expand(*lead, *x.shape[-2:])
+            weights = weights.expand(*lead, x.shape[-2])
         w = weights / weights.sum(-1, keepdim=True)
         if tol is None:
             tol = torch.finfo(x.dtype).eps ** 0.75
