@@ -60,16 +60,28 @@ def synthetic_poses(kind: str, n: int, g: torch.Generator) -> tuple[torch.Tensor
     return position, _jitter(approach_frame(approach), 0.05, g)
 
 
-def logdet_table(n: int, seed: int) -> dict[str, dict[str, float]]:
-    """``{data set: {system name: log|Sigma|}}`` for the three data sets."""
+def logdet_table(n: int, seed: int) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
+    """``{data set: {system name: score}}`` for the three data sets, under both criteria:
+    ``log|Sigma|`` (the paper's) and ``log|Sigma| + 2 E[log|det J|]`` (``likelihood``, see
+    :meth:`torchgeom.Skill.fit`)."""
     g = torch.Generator().manual_seed(seed)
-    table = {}
+    logdet, likelihood = {}, {}
     for kind in ("ring", "face", "cap"):
         position, rotation = synthetic_poses(kind, n, g)
-        table[kind] = {
-            s.name: ManifoldGaussian.fit(s.manifold, s.encode(position, rotation)).logdet().item() for s in systems_3d()
-        }
-    return table
+        logdet[kind], likelihood[kind] = {}, {}
+        for s in systems_3d():
+            value = ManifoldGaussian.fit(s.manifold, s.encode(position, rotation)).logdet().item()
+            logdet[kind][s.name] = value
+            likelihood[kind][s.name] = value + 2 * s.log_volume(position).mean().item()
+    return logdet, likelihood
+
+
+def _print_table(title: str, table: dict[str, dict[str, float]]) -> None:
+    names = [s.name for s in systems_3d()]
+    print(title)
+    print(f"{'data set':<10}" + "".join(f"{n:>14}" for n in names) + f"{'selected':>14}")
+    for kind, row in table.items():
+        print(f"{kind:<10}" + "".join(f"{row[n]:>14.2f}" for n in names) + f"{min(row, key=row.get):>14}")
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
@@ -80,14 +92,12 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     args = parser.parse_args(argv)
     if args.samples < 2:
         parser.error(f"--samples must be >= 2 to estimate a covariance, got {args.samples}")
-    table = logdet_table(args.samples, args.seed)
-    names = [s.name for s in systems_3d()]
-    print("log|Sigma| of the pose Gaussian (6-D tangent space); smallest wins")
-    print(f"{'data set':<10}" + "".join(f"{n:>14}" for n in names) + f"{'selected':>14}")
-    for kind, row in table.items():
-        print(f"{kind:<10}" + "".join(f"{row[n]:>14.2f}" for n in names) + f"{min(row, key=row.get):>14}")
+    table, likelihood = logdet_table(args.samples, args.seed)
+    _print_table("log|Sigma| of the pose Gaussian (6-D tangent space; the paper's criterion, smallest wins)", table)
+    _print_table("log|Sigma| + 2 E[log|det J|] (the likelihood criterion: one scale for radians and metres)", likelihood)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "logdet.json").write_text(json.dumps({"samples": args.samples, "seed": args.seed, "logdet": table}, indent=2))
+    record = {"samples": args.samples, "seed": args.seed, "logdet": table, "likelihood": likelihood}
+    (args.out / "logdet.json").write_text(json.dumps(record, indent=2))
     print(f"wrote {args.out / 'logdet.json'}")
     return table
 

@@ -13,6 +13,9 @@ def test_geometry_table_selects_the_known_geometry(tmp_path, capsys):
     assert min(table["face"], key=table["face"].get) == "cartesian"
     saved = json.loads((tmp_path / "logdet.json").read_text())
     assert saved["logdet"] == table
+    likelihood = saved["likelihood"]
+    assert likelihood["ring"]["cartesian"] == table["ring"]["cartesian"]  # no volume term in Cartesian
+    assert likelihood["ring"]["cylindrical"] < table["ring"]["cylindrical"]  # log rho < 0 at rho < 1 m
     assert "selected" in capsys.readouterr().out
 
 
