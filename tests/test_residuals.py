@@ -155,3 +155,13 @@ def test_batched_solve_with_subset_line_search_equals_single_solves():
         alone = ilqr(residual.take(torch.tensor([b])), q0[b : b + 1], **kw)
         assert torch.allclose(batch.u[b], alone.u[0], atol=1e-9)
         assert batch.reason[b] == alone.reason[0]
+
+
+def test_combined_residuals_need_one_robot():
+    from torchgeom.control.residuals import StackedResidual
+
+    polar = systems_2d()[1]
+    means = polar.encode(*ARM.fk(torch.zeros(3, 3, dtype=F64) + 0.3))
+    other = PlanarArm([0.5, 0.4, 0.3])
+    with pytest.raises(ValueError, match="share one robot"):
+        StackedResidual([PoseResidual(ARM, polar, means), PoseResidual(other, polar, means)])

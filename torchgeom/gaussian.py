@@ -15,6 +15,11 @@ from torchgeom.manifolds import Manifold
 DEFAULT_REG = 1e-6
 
 
+def spd_inverse(cov: Tensor) -> Tensor:
+    """Inverses ``(..., d, d)`` of symmetric positive-definite matrices, via Cholesky."""
+    return torch.cholesky_inverse(torch.linalg.cholesky(cov))
+
+
 class ManifoldGaussian(nn.Module):
     """``N_M(x | mu, Sigma)`` with density ``((2 pi)^d |Sigma|)^(-1/2) exp(-1/2 Log_mu(x)^T Sigma^-1 Log_mu(x))``.
 
@@ -89,7 +94,7 @@ class ManifoldGaussian(nn.Module):
     @property
     def precision(self) -> Tensor:
         """``Sigma^-1`` ``(..., dim, dim)``, via Cholesky."""
-        return torch.cholesky_inverse(torch.linalg.cholesky(self.cov))
+        return spd_inverse(self.cov)
 
     def logdet(self) -> Tensor:
         """``log |Sigma|`` ``(...)``, via Cholesky (precise where ``det`` under/overflows)."""

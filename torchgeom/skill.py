@@ -19,7 +19,7 @@ from torch import Tensor
 from torchgeom import demonstrations
 from torchgeom.control.residuals import PoseResidual, Robot, SelectedResidual, StackedResidual
 from torchgeom.coordinates import CoordinateSystem
-from torchgeom.gaussian import DEFAULT_REG, ManifoldGaussian
+from torchgeom.gaussian import DEFAULT_REG, ManifoldGaussian, spd_inverse
 from torchgeom.phases import DEFAULT_PHASE_REG, PhaseModel, suggest_n_phases
 
 #: Default tie margin of ``criterion="likelihood"`` (log-determinant units: a determinant
@@ -211,7 +211,7 @@ class Skill:
         parts = [
             PoseResidual(robot, s, r.means, object_position, object_rotation) for s, r in zip(self.systems, self.references)
         ]
-        precisions = [torch.cholesky_inverse(torch.linalg.cholesky(r.covs)) for r in self.references]
+        precisions = [spd_inverse(r.covs) for r in self.references]
         if strategy == "selected":
             steps = torch.arange(self.n_steps)
             return SelectedResidual(parts, self.selected), torch.stack(precisions)[self.selected, steps]

@@ -145,14 +145,19 @@ class PoseResidual:
     def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
         """Residuals ``(B, T, dim)`` and their exact Jacobians ``(B, T, dim, D)``.
 
-        ``J = (d f / d twist) (d twist / d q)``: the first factor by autograd of
-        :meth:`from_pose` with respect to an end-effector twist at zero (the rotation
-        perturbed as ``(I + [w]x) R``, exact to first order), the second is the robot's
-        analytic Jacobian.
+        ``J = (d f / d twist) (d twist / d q)``: the first factor from :meth:`twist_jacobian`,
+        the second is the robot's analytic Jacobian.
         """
         position, orientation, J_robot = self.robot.fk_jacobian(q, check=False)  # J (B, T, 6 or 3, D)
+        f, J_task = self.twist_jacobian(position, orientation)
+        return f, J_task @ J_robot
+
+    def twist_jacobian(self, position: Tensor, orientation: Tensor) -> tuple[Tensor, Tensor]:
+        """Residuals ``(B, T, dim)`` of base-frame poses and their derivative with respect to an
+        end-effector twist ``(B, T, dim, 6 or 3)``, by autograd of :meth:`from_pose` at a zero
+        twist (the rotation perturbed as ``(I + [w]x) R``, exact to first order)."""
         spatial = self.system.spatial_dim
-        n_twist = J_robot.shape[-2]
+        n_twist = 6 if spatial == 3 else 3
 
         def perturbed(delta: Tensor) -> Tensor:
             if spatial == 3:
@@ -163,15 +168,37 @@ class PoseResidual:
         # Steps are independent, so one reverse pass per residual component gives that row of
         # every J_t at once; the passes are batched (vmap over the backward of plain torch ops,
         # never through the kinematics).
+        like = dict(dtype=position.dtype, device=position.device)
         with torch.enable_grad():
-            delta = torch.zeros(*position.shape[:-1], n_twist, dtype=q.dtype, device=q.device, requires_grad=True)
+            delta = torch.zeros(*position.shape[:-1], n_twist, **like, requires_grad=True)
             f = perturbed(delta)
-            eye = torch.eye(self.dim, dtype=q.dtype, device=q.device)
+            eye = torch.eye(self.dim, **like)
             onehots = eye.reshape(self.dim, *([1] * (f.dim() - 1)), self.dim).expand(self.dim, *f.shape)
             rows = torch.autograd.grad(f, delta, onehots, is_grads_batched=True)[0]  # (dim, B, T, n_twist)
-        J_task = torch.movedim(rows, 0, -2)  # (B, T, dim, n_twist)
-        f = f.detach()
-        return f, J_task @ J_robot
+        return f.detach(), torch.movedim(rows, 0, -2)
+
+
+def _shared_robot(residuals: list[PoseResidual]) -> Robot:
+    """The one robot of several residuals (their kinematics are then computed once)."""
+    if not residuals:
+        raise ValueError("residuals must hold at least one residual")
+    robot = residuals[0].robot
+    if any(r.robot is not robot for r in residuals):
+        raise ValueError("residuals must share one robot object")
+    return robot
+
+
+def _poses(residuals: list[PoseResidual], q: Tensor) -> list[Tensor]:
+    """Each residual at ``q``, from one forward-kinematics pass."""
+    pose = residuals[0].robot.fk(q, check=False)
+    return [r.from_pose(*pose) for r in residuals]
+
+
+def _jacobians(residuals: list[PoseResidual], q: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+    """Each residual and its Jacobian at ``q``, from one kinematics-and-Jacobian pass."""
+    position, orientation, J_robot = residuals[0].robot.fk_jacobian(q, check=False)
+    fs, Js = zip(*(r.twist_jacobian(position, orientation) for r in residuals))
+    return list(fs), [J @ J_robot for J in Js]
 
 
 class SelectedResidual:
@@ -189,6 +216,7 @@ class SelectedResidual:
         index = torch.as_tensor(index, dtype=torch.long)
         if index.dim() != 1 or bool((index < 0).any()) or bool((index >= len(residuals)).any()):
             raise ValueError(f"index must be a (T,) tensor of values in [0, {len(residuals)}), got {index.tolist()}")
+        _shared_robot(residuals)
         self.residuals = residuals
         self.index = index
         self.dim = dims.pop()
@@ -206,10 +234,10 @@ class SelectedResidual:
         return SelectedResidual([r.take(index) for r in self.residuals], self.index)
 
     def __call__(self, q: Tensor) -> Tensor:
-        return self._pick(torch.stack([r(q) for r in self._used]))
+        return self._pick(torch.stack(_poses(self._used, q)))
 
     def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
-        fs, Js = zip(*(r.jacobian(q) for r in self._used))
+        fs, Js = _jacobians(self._used, q)
         return self._pick(torch.stack(fs)), self._pick(torch.stack(Js))
 
 
@@ -222,8 +250,7 @@ class StackedResidual:
     """
 
     def __init__(self, residuals: list[PoseResidual]):
-        if not residuals:
-            raise ValueError("residuals must hold at least one residual")
+        _shared_robot(residuals)
         self.residuals = residuals
         self.dim = sum(r.dim for r in residuals)
 
@@ -232,8 +259,8 @@ class StackedResidual:
         return StackedResidual([r.take(index) for r in self.residuals])
 
     def __call__(self, q: Tensor) -> Tensor:
-        return torch.cat([r(q) for r in self.residuals], -1)
+        return torch.cat(_poses(self.residuals, q), -1)
 
     def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
-        fs, Js = zip(*(r.jacobian(q) for r in self.residuals))
+        fs, Js = _jacobians(self.residuals, q)
         return torch.cat(fs, -1), torch.cat(Js, -2)
