@@ -5,56 +5,106 @@ scripted teacher), object poses for the trials and a scorer; this module fits th
 reproduces it with the iLQR from random initial configurations (never a demonstration's:
 demonstrations are task-space trajectories with no joint state) for each method, scores every
 trial, logs it, and draws the figures.
+
+Two scales (``--scale``), geometrically similar set-ups:
+
+- ``paper`` (default): links of 2, 2 and 1 units, as in the planar-arm scripts of the paper's
+  group (RCFS); every length of the task is 4 times its metre-scale value. Table II's
+  magnitudes (a Cartesian determinant of 3.2e1) imply positions of the order of units.
+- ``metre``: links of 0.5, 0.4 and 0.3 m, the task lengths as written in the task modules.
+
+Randomness: the demonstrations of seed ``s`` come from a generator seeded with ``s``; trial
+``i`` of seed ``s`` (initial configuration and object pose) from a generator of its own, so a
+trial's set-up does not depend on ``--trials`` and a run can be extended with more trials or seeds.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol
 
 import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from experiments.common import TrialLog, print_summary
+from experiments.common import TrialLog, fingerprint, print_summary, versions
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
 
 F64 = torch.float64
-ARM = PlanarArm([0.5, 0.4, 0.3], joint_limits=([-math.pi] * 3, [math.pi] * 3))
 METHODS = {"M1": "system:0", "M2": "system:1", "selected": "selected", "fusion": "fusion"}
+JOINT_LIMITS = ([-math.pi] * 3, [math.pi] * 3)
+
+#: Options that do not change any trial's result: left out of the fingerprint, so changing
+#: them never blocks a resume. Every other option (including ones added later) counts.
+NEUTRAL_OPTIONS = ("trials", "seeds", "out", "methods", "batch", "no_plots", "threads", "shown")
+
+
+@dataclass(frozen=True)
+class Scale:
+    """A length scale of the planar set-up: ``unit`` multiplies the task modules' lengths."""
+
+    name: str
+    unit: float
+    links: tuple[float, ...]
+
+    @property
+    def arm(self) -> PlanarArm:
+        return PlanarArm(list(self.links), joint_limits=JOINT_LIMITS)
+
+    def describe(self) -> str:
+        links = ", ".join(f"{x:g}" for x in self.links)
+        return f"scale {self.name}: arm links {links}; task lengths x{self.unit:g} of the metre set-up"
+
+
+SCALES = {"paper": Scale("paper", 4.0, (2.0, 2.0, 1.0)), "metre": Scale("metre", 1.0, (0.5, 0.4, 0.3))}
+
+
+class Scorer(Protocol):
+    """A task's success test: a frozen dataclass of the task's constants (lengths in the scale's units)."""
+
+    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor) -> dict:
+        """Score end-effector poses ``position (T, 2)``, ``angle (T,)`` in the robot frame against
+        the object at ``object_position (2,)``, ``object_angle ()``; returns at least ``"success"``."""
+        ...
 
 
 @dataclass
 class Task:
-    """One planar task.
+    """One planar task at one scale and seed.
 
     Attributes:
         name: key in ``summary.json``.
         positions, angles: demonstrations ``(M, T, 2)``, ``(M, T)`` in the object frame.
         n_phases: phases of the skill.
-        object_poses: ``(generator, n) -> (positions (n, 2), angles (n,))`` of the object in
-            the robot frame for ``n`` trials.
-        score: ``(skill, q (T, 3), object position (2,), object angle ()) -> dict`` with at
-            least ``"success"``, in the object frame.
+        object_poses: ``generator -> (position (2,), angle ())`` of the object in the robot frame.
+        score: the scorer (its fields are the constants the fingerprint records).
+        outline: the object in its frame for the figures: ``(points (n, 2), matplotlib line style)``.
     """
 
     name: str
     positions: Tensor
     angles: Tensor
     n_phases: int
-    object_poses: Callable[[torch.Generator, int], tuple[Tensor, Tensor]]
-    score: Callable[..., dict]
+    object_poses: Callable[[torch.Generator], tuple[Tensor, Tensor]]
+    score: Scorer
+    outline: list[tuple[Tensor, str]]
 
 
 def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     """The shared command line of the planar experiments."""
     parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("--trials", type=int, default=50, help="trials per method (default 50)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of demonstrations and trials")
+    parser.add_argument("--trials", type=int, default=50, help="trials per method and seed (default 50)")
+    parser.add_argument(
+        "--seeds", "--seed", type=int, nargs="+", default=[0, 1, 2, 3, 4],
+        help="seeds of demonstrations and trials (default 0 1 2 3 4)",
+    )  # fmt: skip
+    parser.add_argument("--scale", choices=tuple(SCALES), default="paper", help="default paper (links 2, 2, 1 units)")
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     parser.add_argument(
@@ -71,6 +121,7 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument("--references", choices=("stepwise", "blended"), default="stepwise", help="default stepwise (the paper's)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+    parser.add_argument("--shown", type=int, default=8, help="trials drawn per method in the figures (default 8)")
     parser.add_argument(
         "--threads", type=int, default=1,
         help="torch intra-op threads (default 1: the planar problems are tiny, and extra threads "
@@ -79,61 +130,131 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     return parser
 
 
-def initial_states(g: torch.Generator, n: int) -> Tensor:
-    """Random joint configurations ``(n, 3)``: shoulder in [0, pi], elbow and wrist in [-pi/2, pi/2]."""
+def initial_state(g: torch.Generator) -> Tensor:
+    """A random joint configuration ``(3,)``: shoulder in [0, pi], elbow and wrist in [-pi/2, pi/2]."""
     low = torch.tensor([0.0, -math.pi / 2, -math.pi / 2], dtype=F64)
     high = torch.tensor([math.pi, math.pi / 2, math.pi / 2], dtype=F64)
-    return low + (high - low) * torch.rand(n, 3, dtype=F64, generator=g)
+    return low + (high - low) * torch.rand(3, dtype=F64, generator=g)
 
 
-def run(task: Task, args: argparse.Namespace) -> dict:
-    """Fit, reproduce, score, log and plot ``task``; returns the summary."""
-    if args.trials < 1:
-        raise SystemExit(f"--trials must be >= 1, got {args.trials}")
+def trial_generator(seed: int, trial: int) -> torch.Generator:
+    """The generator of trial ``trial`` of seed ``seed``, independent of every other trial's."""
+    digest = hashlib.sha256(f"planar trial {seed} {trial}".encode()).digest()
+    return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") >> 1)
+
+
+def trial_setups(task: Task, seed: int, n: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Initial configurations ``(n, 3)``, object positions ``(n, 2)`` and angles ``(n,)`` of trials ``0..n-1``."""
+    q0, pos, ang = [], [], []
+    for i in range(n):
+        g = trial_generator(seed, i)
+        q0.append(initial_state(g))
+        p, a = task.object_poses(g)
+        pos.append(p)
+        ang.append(a)
+    return torch.stack(q0), torch.stack(pos), torch.stack(ang)
+
+
+def result_config(args: argparse.Namespace) -> dict:
+    """The options that determine a trial's result, JSON-able."""
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in sorted(vars(args).items()) if k not in NEUTRAL_OPTIONS}
+
+
+def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> dict:
+    """Fit, reproduce, score, log and plot a task for every seed; returns the summary.
+
+    Args:
+        make_task: ``(scale, seed) -> Task``.
+        args: parsed :func:`arguments`.
+    """
+    for name in ("trials", "batch", "shown"):
+        if getattr(args, name) < 1:
+            raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if any(s < 0 for s in args.seeds):
+        raise SystemExit(f"--seeds must be >= 0, got {args.seeds}")
     torch.set_num_threads(args.threads)
-    out = args.out
-    skill = Skill.fit(
-        task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references
-    )
-    print(skill.report())
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("out", "no_plots", "methods", "threads")}
-    log = TrialLog(out, config)
-    (out / "determinants.txt").write_text(skill.report() + "\n")
-    g = torch.Generator().manual_seed(args.seed + 1)  # trials: a stream apart from the demonstrations'
-    q0 = initial_states(g, args.trials)
-    obj_pos, obj_angle = task.object_poses(g, args.trials)
-    T = skill.n_steps
-
-    def solve(method: str, idx: Tensor):
-        residual, precision = skill.residual(ARM, METHODS[method], obj_pos[idx], obj_angle[idx])
-        return ilqr(
-            residual, q0[idx], T, args.dt, args.control_weight, precision,
-            start=args.start, joint_limits=ARM.joint_limits, max_iter=args.max_iter, compute_gains=False,
-        )  # fmt: skip
-
-    for method in args.methods:
-        todo = sorted(set(range(args.trials)) - log.done(task.name, method))
-        for chunk in tqdm([todo[i : i + args.batch] for i in range(0, len(todo), args.batch)], desc=f"{task.name} {method}"):
-            result = solve(method, torch.tensor(chunk))
-            for j, i in enumerate(chunk):
-                record = task.score(skill, result.q[j], obj_pos[i], obj_angle[i])
-                log.append({"task": task.name, "method": method, "trial": i, **record,
-                            "solver": result.reason[j], "cost": result.cost[j].item()})  # fmt: skip
+    scale = SCALES[args.scale]
+    arm = scale.arm
+    print(scale.describe())
+    log = TrialLog(args.out)
+    config = result_config(args)
+    reports = [scale.describe()]
+    for seed in dict.fromkeys(args.seeds):  # in order, without repeats
+        task = make_task(scale, seed)
+        skill = Skill.fit(
+            task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references
+        )
+        reports.append(f"seed {seed}\n{skill.report()}")
+        print(reports[-1])
+        constants = {"scorer": type(task.score).__name__, **dataclasses.asdict(task.score)}
+        log.register(
+            f"{task.name} seed {seed}",
+            {**config, "seed": seed},
+            fingerprint(config, seed, task.positions, task.angles, constants, versions()),
+        )
+        q0, obj_pos, obj_angle = trial_setups(task, seed, args.trials)
+        for method in args.methods:
+            todo = sorted(set(range(args.trials)) - log.done(task=task.name, method=method, seed=seed))
+            chunks = [todo[i : i + args.batch] for i in range(0, len(todo), args.batch)]
+            for chunk in tqdm(chunks, desc=f"{task.name} seed {seed} {method}"):
+                idx = torch.tensor(chunk)
+                result = solve(skill, arm, method, q0[idx], obj_pos[idx], obj_angle[idx], args)
+                for j, i in enumerate(chunk):
+                    record = task.score(*arm.fk(result.q[j]), obj_pos[i], obj_angle[i])
+                    log.append({"task": task.name, "method": method, "seed": seed, "trial": i, **record,
+                                "solver": result.reason[j], "cost": result.cost[j].item()})  # fmt: skip
+        if seed == args.seeds[0] and not args.no_plots:
+            figures = draw(task, skill, arm, args, q0, obj_pos, obj_angle)
+            print("figures: " + ", ".join(str(f) for f in figures))
+    (args.out / "determinants.txt").write_text("\n\n".join(reports) + "\n")
     summary = log.summary()
+    print(scale.describe())
     print_summary({task.name: summary[task.name]})
-    if not args.no_plots:
-        shown = torch.arange(min(4, args.trials))  # Fig. 2: a few initial states per method
-        plans = {m: solve(m, shown).q for m in args.methods}
-        figures = plotting.planar_figures(skill, ARM, q0[shown], obj_pos[shown], obj_angle[shown], plans, out, task.name)
-        print("figures: " + ", ".join(str(f) for f in figures))
     return summary
 
 
-def object_frame(q: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> tuple[Tensor, Tensor]:
-    """End-effector poses of states ``q (T, 3)`` in the object frame: position ``(T, 2)``, angle ``(T,)``."""
-    return residuals.object_frame(*ARM.fk(q), obj_pos, obj_angle)
+def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, args: argparse.Namespace):
+    """The iLQR plans of ``method`` from ``q0 (B, 3)`` for objects ``(B, 2)``, ``(B,)``."""
+    residual, precision = skill.residual(arm, METHODS[method], obj_pos, obj_angle)
+    return ilqr(
+        residual, q0, skill.n_steps, args.dt, args.control_weight, precision,
+        start=args.start, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False,
+    )  # fmt: skip
+
+
+def draw(task: Task, skill: Skill, arm: PlanarArm, args, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> list[Path]:
+    """Fig. 1 (Gaussians), Fig. 2 (paths of the first ``--shown`` trials per method in the object
+    frame, marked by the scorer) and the phase figure (paths coloured by phase) into ``--out``."""
+    shown = torch.arange(min(args.shown, args.trials))
+    paths, successes, final_arms = {}, {}, {}
+    for method in args.methods:
+        q = solve(skill, arm, method, q0[shown], obj_pos[shown], obj_angle[shown], args).q  # (n, T, 3)
+        position, angle = arm.fk(q)
+        paths[method] = residuals.object_frame(position, angle, obj_pos[shown], obj_angle[shown])[0]
+        successes[method] = [bool(task.score(position[j], angle[j], obj_pos[j], obj_angle[j])["success"]) for j in range(len(shown))]
+        # The final arm of the first trial, in its object's frame: base, joints and tip.
+        links = arm.link_positions(q[0, -1])
+        final_arms[method] = residuals.object_frame(links, torch.zeros(links.shape[0], dtype=F64), obj_pos[0], obj_angle[0])[0]
+    out, name = args.out, task.name
+    demos = skill.demonstrations[0]
+    return [
+        plotting.planar_gaussians(skill, demos, out / f"{name}_gaussians.png"),
+        plotting.planar_paths(paths, successes, final_arms, demos, task.outline, out / f"{name}_reproductions.png"),
+        plotting.planar_phase_paths(skill, paths, task.outline, out / f"{name}_phases.png"),
+    ]
+
+
+def object_frame(position: Tensor, angle: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> tuple[Tensor, Tensor]:
+    """Robot-frame end-effector poses ``(T, 2)``, ``(T,)`` in the object frame."""
+    return residuals.object_frame(position, angle, obj_pos, obj_angle)
 
 
 def wrap(angle: Tensor) -> Tensor:
     """Angles wrapped to ``[-pi, pi)``."""
     return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
+
+
+def circle(radius: float, start: float = 0.0, stop: float = 2 * math.pi, n: int = 64) -> Tensor:
+    """Points ``(n, 2)`` of an arc of ``radius`` about the origin from angle ``start`` to ``stop``."""
+    a = torch.linspace(start, stop, n, dtype=F64)
+    return radius * torch.stack((a.cos(), a.sin()), -1)

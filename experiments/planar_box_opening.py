@@ -1,76 +1,111 @@
-"""Planar box opening (paper, sec. IV-B, Fig. 3, Table II): one demonstration reaches the edge
-of a lid hinged at the object origin, follows the edge along an arc about the hinge, and holds
-the lid open (three thirds: reach, open, hold; the hold makes the last phase's reference the
-open lid, since stepwise references are phase means).
+"""Planar box opening (paper, sec. IV-B, Fig. 3, Table II): one demonstration reaches the handle
+at the edge of a lid hinged at the object origin, follows the edge along an arc about the hinge,
+and holds the lid open (three thirds: reach, open, hold; the hold makes the last phase's
+reference the open lid, since stepwise references are phase means).
 
-Success: from two steps after the reach to the end (opening and hold) the end effector stays
-within ``RADIUS_TOL`` of the lid's radius, and the final opening angle is within ``ANGLE_TOL``
-of the demonstrated one.
+Success is the handle's capture and the lid's opening. The handle is a 4 cm tab across the lid's
+edge, 25 cm from the hinge; the gripper holds it while the end effector stays within 2 cm (half
+the tab) of the edge's radius about the hinge. It must hold it from the end of the reach, after
+``GRASP_STEPS`` steps to close on it, to the last step, and the lid must end open at the
+demonstrated 100 degrees within ``ANGLE_TOL``. Lengths are metres at ``--scale metre`` and 4
+times these values at ``--scale paper``.
 
-    python -m experiments.planar_box_opening --trials 50 --seed 0 --out results/planar_box_opening
+    python -m experiments.planar_box_opening --trials 50 --seeds 0 1 2 3 4 --out results/planar_box_opening
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
+from torch import Tensor
 
 from experiments import planar
 
 F64 = torch.float64
 N_STEPS = 60
-LID = 0.25  # m, hinge to edge
+N_REACH = N_STEPS // 3  # steps of the reach; the opening starts at this step
+LID = 0.25  # m, hinge to the handle
+HANDLE = 0.04  # m, width of the handle across the lid's edge
+BOX_DEPTH = 0.1  # m, drawn only
 OPEN = math.radians(100.0)  # demonstrated opening angle
-RADIUS_TOL = 0.02  # m
-ANGLE_TOL = math.radians(10.0)
+ANGLE_TOL = math.radians(10.0)  # the task: the lid open to 100 +- 10 degrees
+GRASP_STEPS = 2  # steps (0.2 s at dt 0.1) after the reach to close the gripper on the handle
 
 
-def demonstrations(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """One demonstration ``(positions (1, T, 2), angles (1, T))`` in the object frame.
+def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
+    """One demonstration ``(positions (1, T, 2), angles (1, T))`` in the object frame, lengths in
+    metres times ``unit``.
 
     First third: from ``(0.45, 0.15)`` to the lid's edge ``(LID, 0)``, turning to point along
     the arc (perpendicular to the lid, pushing it open); second third: the lid opens to ``OPEN``
     with the end effector on the arc; last third: it holds the lid open.
     """
-    n_reach = N_STEPS // 3
-    s = torch.linspace(0, 1, n_reach, dtype=F64)[:, None]
+    s = torch.linspace(0, 1, N_REACH, dtype=F64)[:, None]
     start, edge = torch.tensor([0.45, 0.15], dtype=F64), torch.tensor([LID, 0.0], dtype=F64)
     reach = (1 - s) * start + s * edge
     reach_angle = (1 - s[:, 0]) * math.radians(30) + s[:, 0] * (math.pi / 2)
-    opening = torch.linspace(0, OPEN, n_reach + 1, dtype=F64)[1:]
-    phi = torch.cat((opening, torch.full((N_STEPS - 2 * n_reach,), OPEN, dtype=F64)))
+    opening = torch.linspace(0, OPEN, N_REACH + 1, dtype=F64)[1:]
+    phi = torch.cat((opening, torch.full((N_STEPS - 2 * N_REACH,), OPEN, dtype=F64)))
     arc = LID * torch.stack((torch.cos(phi), torch.sin(phi)), -1)
     positions = torch.cat((reach, arc)) + 0.002 * torch.randn(N_STEPS, 2, dtype=F64, generator=g)
     angles = torch.cat((reach_angle, phi + math.pi / 2)) + 0.02 * torch.randn(N_STEPS, dtype=F64, generator=g)
-    return positions[None], angles[None]
+    return unit * positions[None], angles[None]
 
 
-def object_poses(g: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Boxes with their hinge around ``(0.25, 0.3)`` (+-0.05 m), turned by up to +-20 degrees
+def object_pose(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
+    """A box with its hinge around ``(0.25, 0.3) unit`` (+-0.05 unit), turned by up to +-20 degrees
     (the wrist stays within the arm's reach along the whole opening)."""
-    position = torch.tensor([0.25, 0.3], dtype=F64) + 0.05 * (2 * torch.rand(n, 2, dtype=F64, generator=g) - 1)
-    return position, math.radians(20) * (2 * torch.rand(n, dtype=F64, generator=g) - 1)
+    position = unit * (torch.tensor([0.25, 0.3], dtype=F64) + 0.05 * (2 * torch.rand(2, dtype=F64, generator=g) - 1))
+    return position, math.radians(20) * (2 * torch.rand((), dtype=F64, generator=g) - 1)
 
 
-def score(skill, q, obj_pos, obj_angle) -> dict:
-    """Radius kept along the opening and hold (steps after the reach) and final opening angle."""
-    p, _ = planar.object_frame(q, obj_pos, obj_angle)
-    opening = p[N_STEPS // 3 + 2 :]
-    radius_error = (opening.norm(dim=-1) - LID).abs().max().item()
-    final_angle = torch.atan2(p[-1, 1], p[-1, 0]).item()
-    return {
-        "success": radius_error < RADIUS_TOL and abs(final_angle - OPEN) < ANGLE_TOL,
-        "max_radius_error": radius_error,
-        "final_angle_deg": math.degrees(final_angle),
-    }
+@dataclass(frozen=True)
+class BoxScorer:
+    """The handle's capture and the lid's opening (lengths in the scale's units).
+
+    Attributes:
+        lid: hinge-to-handle radius; radius_tol: half the handle's width.
+        held_from: first step at which the handle must be held.
+        open_angle, angle_tol: the demonstrated opening angle and its tolerance (radians).
+    """
+
+    lid: float
+    radius_tol: float
+    held_from: int
+    open_angle: float
+    angle_tol: float
+
+    @classmethod
+    def at(cls, unit: float) -> "BoxScorer":
+        return cls(unit * LID, unit * HANDLE / 2, N_REACH + GRASP_STEPS, OPEN, ANGLE_TOL)
+
+    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor) -> dict:
+        """Radius kept from ``held_from`` to the end, and the final opening angle (see :class:`planar.Scorer`)."""
+        p, _ = planar.object_frame(position, angle, object_position, object_angle)
+        radius_error = (p[self.held_from :].norm(dim=-1) - self.lid).abs().max().item()
+        final_angle = torch.atan2(p[-1, 1], p[-1, 0]).item()
+        return {
+            "success": radius_error <= self.radius_tol and abs(final_angle - self.open_angle) <= self.angle_tol,
+            "max_radius_error": radius_error,
+            "final_angle_deg": math.degrees(final_angle),
+        }
+
+
+def make_task(scale: planar.Scale, seed: int) -> planar.Task:
+    """The box-opening task at ``scale`` with the demonstration of ``seed``."""
+    unit = scale.unit
+    positions, angles = demonstrations(torch.Generator().manual_seed(seed), unit)
+    box = unit * torch.tensor([[0.0, 0.0], [LID, 0.0], [LID, -BOX_DEPTH], [0.0, -BOX_DEPTH], [0.0, 0.0]], dtype=F64)
+    lid_open = unit * torch.tensor([[0.0, 0.0], [LID * math.cos(OPEN), LID * math.sin(OPEN)]], dtype=F64)
+    outline = [(box, "-"), (lid_open, "-"), (planar.circle(unit * LID, 0.0, OPEN), "--")]
+    return planar.Task("planar_box_opening", positions, angles, 3, lambda g: object_pose(g, unit), BoxScorer.at(unit), outline)
 
 
 def main(argv: list[str] | None = None) -> dict:
     args = planar.arguments(__doc__.split("\n\n")[0], "results/planar_box_opening").parse_args(argv)
-    positions, angles = demonstrations(torch.Generator().manual_seed(args.seed))
-    task = planar.Task("planar_box_opening", positions, angles, 3, object_poses, score)
-    return planar.run(task, args)
+    return planar.run(make_task, args)
 
 
 if __name__ == "__main__":

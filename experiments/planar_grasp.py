@@ -1,30 +1,38 @@
 """Planar grasping (paper, sec. IV-A, Fig. 1-2, Table II): six demonstrations approach an object
 from different directions while pointing at it, the radius shrinking phase by phase.
 
-Success: the final end effector within ``RADIUS_TOL`` of the approach radius (the demonstrations'
-mean final distance to the object, from any direction) and pointing at the object within
-``ANGLE_TOL``.
+Success is the gripper's capture: at the last step, the object's centre lies between the open
+fingers. The object is a disc of diameter 5 cm; the gripper opens 8 cm wide with finger pads
+4 cm long, centred at the grasp stand-off (the teacher's final radius, 15 cm from the object's
+centre). So, in the gripper's frame, the object's centre must lie within 2 cm of the stand-off
+along the approach axis (half the pad length) and within 1.5 cm of the axis sideways (half the
+opening less the object's radius). Lengths are metres at ``--scale metre`` and 4 times these
+values at ``--scale paper``.
 
-    python -m experiments.planar_grasp --trials 50 --seed 0 --out results/planar_grasp
+    python -m experiments.planar_grasp --trials 50 --seeds 0 1 2 3 4 --out results/planar_grasp
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
+from torch import Tensor
 
 from experiments import planar
 
 F64 = torch.float64
 N_DEMOS, N_STEPS = 6, 60
-RADII = (0.45, 0.30, 0.15)  # radius dwelt at in each phase
-RADIUS_TOL = 0.02  # m
-ANGLE_TOL = math.radians(10.0)
+RADII = (0.45, 0.30, 0.15)  # m, radius dwelt at in each phase; the last is the grasp stand-off
+OBJECT_RADIUS = 0.025  # m
+GRIPPER_OPENING = 0.08  # m, between the open fingers
+FINGER_PAD = 0.04  # m, length of the finger pads along the approach axis
 
 
-def demonstrations(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(positions (6, T, 2), angles (6, T))`` in the object frame, from a scripted teacher.
+def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
+    """``(positions (6, T, 2), angles (6, T))`` in the object frame, from a scripted teacher;
+    lengths in metres times ``unit``.
 
     Directions spread over the robot's side of the object (polar angles -160 to -20 degrees),
     each with its own drift, radius staircase timing and heading jitter.
@@ -38,35 +46,60 @@ def demonstrations(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     step = lambda at: torch.sigmoid(25 * (s - at))  # noqa: E731
     rho = RADII[0] - (RADII[0] - RADII[1]) * step(1 / 3 + shift[:, 0]) - (RADII[1] - RADII[2]) * step(2 / 3 + shift[:, 1])
     rho = rho + 0.003 * torch.randn(N_DEMOS, N_STEPS, dtype=F64, generator=g)
-    positions = rho[..., None] * torch.stack((torch.cos(phi), torch.sin(phi)), -1)
+    positions = unit * rho[..., None] * torch.stack((torch.cos(phi), torch.sin(phi)), -1)
     angles = phi + math.pi + 0.03 * torch.randn(N_DEMOS, N_STEPS, dtype=F64, generator=g)
     return positions, angles
 
 
-def object_poses(g: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Objects around ``(0, 0.8)`` (+-0.1 m), turned by up to +-30 degrees."""
-    position = torch.tensor([0.0, 0.8], dtype=F64) + 0.1 * (2 * torch.rand(n, 2, dtype=F64, generator=g) - 1)
-    return position, math.radians(30) * (2 * torch.rand(n, dtype=F64, generator=g) - 1)
+def object_pose(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
+    """An object around ``(0, 0.8) unit`` (+-0.1 unit), turned by up to +-30 degrees."""
+    position = unit * (torch.tensor([0.0, 0.8], dtype=F64) + 0.1 * (2 * torch.rand(2, dtype=F64, generator=g) - 1))
+    return position, math.radians(30) * (2 * torch.rand((), dtype=F64, generator=g) - 1)
 
 
-def score(skill, q, obj_pos, obj_angle) -> dict:
-    """Radius and pointing errors of the final pose."""
-    p, a = planar.object_frame(q, obj_pos, obj_angle)
-    target = skill.demonstrations[0][:, -1].norm(dim=-1).mean().item()  # demonstrated final radius
-    radius_error = (p[-1].norm() - target).abs().item()
-    pointing_error = planar.wrap(a[-1] - torch.atan2(p[-1, 1], p[-1, 0]) - math.pi).abs().item()
-    return {
-        "success": radius_error < RADIUS_TOL and pointing_error < ANGLE_TOL,
-        "radius_error": radius_error,
-        "pointing_error_deg": math.degrees(pointing_error),
-    }
+@dataclass(frozen=True)
+class GraspScorer:
+    """The gripper's capture test (lengths in the scale's units).
+
+    Attributes:
+        standoff: distance from the end effector to the object's centre at the grasp.
+        along_tol: half the finger pads' length: tolerance along the approach axis.
+        lateral_tol: half the opening less the object's radius: tolerance across the axis.
+    """
+
+    standoff: float
+    along_tol: float
+    lateral_tol: float
+
+    @classmethod
+    def at(cls, unit: float) -> "GraspScorer":
+        return cls(unit * RADII[-1], unit * FINGER_PAD / 2, unit * (GRIPPER_OPENING / 2 - OBJECT_RADIUS))
+
+    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor) -> dict:
+        """Where the object's centre lies in the gripper's frame at the last step (see :class:`planar.Scorer`)."""
+        p, a = planar.object_frame(position[-1], angle[-1], object_position, object_angle)
+        to_object = -p  # from the end effector to the object's centre, object frame
+        heading = torch.stack((torch.cos(a), torch.sin(a)))
+        along = (to_object * heading).sum().item()
+        lateral = (heading[0] * to_object[1] - heading[1] * to_object[0]).item()
+        return {
+            "success": abs(along - self.standoff) <= self.along_tol and abs(lateral) <= self.lateral_tol,
+            "along_error": along - self.standoff,
+            "lateral_error": lateral,
+        }
+
+
+def make_task(scale: planar.Scale, seed: int) -> planar.Task:
+    """The grasping task at ``scale`` with the demonstrations of ``seed``."""
+    unit = scale.unit
+    positions, angles = demonstrations(torch.Generator().manual_seed(seed), unit)
+    outline = [(planar.circle(unit * OBJECT_RADIUS), "-")]
+    return planar.Task("planar_grasp", positions, angles, 3, lambda g: object_pose(g, unit), GraspScorer.at(unit), outline)
 
 
 def main(argv: list[str] | None = None) -> dict:
     args = planar.arguments(__doc__.split("\n\n")[0], "results/planar_grasp").parse_args(argv)
-    positions, angles = demonstrations(torch.Generator().manual_seed(args.seed))
-    task = planar.Task("planar_grasp", positions, angles, 3, object_poses, score)
-    return planar.run(task, args)
+    return planar.run(make_task, args)
 
 
 if __name__ == "__main__":

@@ -2,8 +2,9 @@
 
     python -m experiments.reproduce [--out results]
 
-Runs the geometry table (synthetic grasp poses), the planar grasping and the planar box
-opening experiments (50 trials per method each). Interrupted runs resume where they stopped.
+Runs the geometry table (synthetic grasp poses), the planar Table II at both scales, and the
+planar grasping and box-opening experiments at the paper's scale (50 trials per method and
+seed, seeds 0-4: about five minutes on 2 cores). Interrupted runs resume where they stopped.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from experiments import geometry_table, planar_box_opening, planar_grasp
+from experiments import geometry_table, planar_box_opening, planar_grasp, planar_table
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -19,6 +20,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("results"), help="root output folder")
     args = parser.parse_args(argv)
     geometry_table.main(["--out", str(args.out / "geometry_table")])
+    planar_table.main(["--out", str(args.out / "planar_table")])
     planar_grasp.main(["--out", str(args.out / "planar_grasp")])
     planar_box_opening.main(["--out", str(args.out / "planar_box_opening")])
 

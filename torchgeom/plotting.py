@@ -1,5 +1,6 @@
-"""Figures of planar skills, after the paper's Fig. 1 (Gaussians in each system) and Fig. 2
-(reproductions from several initial states). Headless (Agg); every function writes PNG files.
+"""Figures of planar skills, after the paper's Fig. 1 (Gaussians in each system), Fig. 2
+(reproductions from several initial states) and Fig. 3 (regenerated paths by phase). Headless
+(Agg); every function writes a PNG file and returns its path.
 """
 
 from __future__ import annotations
@@ -61,9 +62,9 @@ def planar_gaussians(skill, positions: Tensor, path: Path) -> Path:
             radius = 1 + 0.08 * k
             ax.plot(radius * arc.cos(), radius * arc.sin(), c=colour, lw=3)
             ax.scatter(radius * mean.cos(), radius * mean.sin(), c=colour, marker=marker, s=60)
-    ax_c.set(title="M1 Cartesian: position $(x_{1,1}, x_{2,1})$", xlabel="x [m]", ylabel="y [m]", aspect="equal")
-    ax_p.set(title="M2 polar: position $(x_{1,2}, x_{2,2})$", xlabel="polar angle [rad]", ylabel="radius [m]")
-    ax_pc.set(title="M2 Gaussians drawn in Cartesian space", xlabel="x [m]", ylabel="y [m]", aspect="equal")
+    ax_c.set(title="M1 Cartesian: position $(x_{1,1}, x_{2,1})$", xlabel="x", ylabel="y", aspect="equal")
+    ax_p.set(title="M2 polar: position $(x_{1,2}, x_{2,2})$", xlabel="polar angle [rad]", ylabel="radius")
+    ax_pc.set(title="M2 Gaussians drawn in Cartesian space", xlabel="x", ylabel="y", aspect="equal")
     for ax, title in ((ax_oc, "M1 orientation on $S^1$ (absolute)"), (ax_op, "M2 orientation on $S^1$ (relative to polar angle)")):
         circle = torch.linspace(0, 2 * math.pi, 128)
         ax.plot(circle.cos(), circle.sin(), c="0.8", lw=1)
@@ -80,50 +81,97 @@ def planar_gaussians(skill, positions: Tensor, path: Path) -> Path:
     return path
 
 
-def planar_reproductions(arm, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, plans: dict[str, Tensor], demos: Tensor, path: Path) -> Path:
-    """Fig. 2: the arm along each method's plans from a few initial states, lightest first.
+def _outline(ax, outline) -> None:
+    for points, style in outline:
+        ax.plot(points[:, 0], points[:, 1], c="k", ls=style, lw=1.5, zorder=4)
+
+
+def planar_paths(
+    paths: dict[str, Tensor],
+    successes: dict[str, list[bool]],
+    final_arms: dict[str, Tensor],
+    demos: Tensor,
+    outline: list[tuple[Tensor, str]],
+    path: Path,
+) -> Path:
+    """Fig. 2: per method, the end-effector paths of several trials in the object frame.
 
     Args:
-        arm: a :class:`~torchgeom.robots.PlanarArm`.
-        q0: initial states ``(n, D)``; obj_pos ``(n, 2)``, obj_angle ``(n,)``: object poses.
-        plans: per method the planned states ``(n, T, D)``.
-        demos: demonstrated positions ``(M, T, 2)`` in the object frame (drawn per object).
+        paths: per method the end-effector positions ``(n, T, 2)`` of ``n`` trials, object frame.
+        successes: per method ``n`` flags; a success path is green and ends in a dot, a failure
+            red and ends in a cross.
+        final_arms: per method one trial's final arm ``(dof + 1, 2)`` (base, joints, tip) in its
+            object's frame, drawn once.
+        demos: demonstrated positions ``(M, T, 2)`` in the object frame (light grey).
+        outline: the object, ``(points (k, 2), line style)`` polylines in its frame.
     """
-    n = q0.shape[0]
-    fig, axes = plt.subplots(len(plans), n, figsize=(3.6 * n, 3.6 * len(plans)), squeeze=False)
-    for row, (method, q) in enumerate(plans.items()):
-        for col in range(n):
-            ax = axes[row, col]
-            states = torch.cat((q0[col : col + 1], q[col]))
-            shown = torch.linspace(0, states.shape[0] - 1, 8).round().long()
-            for i, t in enumerate(shown):
-                links = arm.link_positions(states[t])
-                shade = 0.85 - 0.85 * i / (len(shown) - 1)
-                ax.plot(links[:, 0], links[:, 1], "-o", c=str(shade), ms=2.5, lw=1.5)
-            tip, _ = arm.fk(states)
-            ax.plot(tip[:, 0], tip[:, 1], c="tab:blue", lw=1)
-            c, s = torch.cos(obj_angle[col]), torch.sin(obj_angle[col])
-            rot = torch.stack((torch.stack((c, -s)), torch.stack((s, c))))
-            world = demos @ rot.T + obj_pos[col]
-            for demo in world:
-                ax.plot(demo[:, 0], demo[:, 1], c="tab:red", lw=0.6, alpha=0.5)
-            ax.scatter(*obj_pos[col], c="k", marker="x", s=50, zorder=5)
-            ax.set(aspect="equal", xlim=(-1.3, 1.3), ylim=(-0.6, 1.4))
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if col == 0:
-                ax.set_ylabel(method)
-    fig.suptitle("Reproductions from new initial states (light: start, dark: end; red: demonstrations)")
+    methods = list(paths)
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 4.6), squeeze=False)
+    everything = torch.cat([demos.reshape(-1, 2)] + [p.reshape(-1, 2) for p in paths.values()])
+    low, high = everything.amin(0), everything.amax(0)
+    pad = 0.08 * (high - low).max()
+    for ax, method in zip(axes[0], methods):
+        for demo in demos:
+            ax.plot(demo[:, 0], demo[:, 1], c="0.8", lw=2.5, zorder=1)
+        arm = final_arms[method]
+        ax.plot(arm[:, 0], arm[:, 1], "-o", c="0.45", lw=2, ms=4, zorder=2)
+        for trial, ok in zip(paths[method], successes[method]):
+            colour = "tab:green" if ok else "tab:red"
+            ax.plot(trial[:, 0], trial[:, 1], c=colour, lw=1, alpha=0.85, zorder=3)
+            ax.scatter(*trial[-1], c=colour, marker="o" if ok else "x", s=30, zorder=5)
+        _outline(ax, outline)
+        n_ok = sum(successes[method])
+        ax.set(title=f"{method}: {n_ok}/{len(successes[method])} succeed", aspect="equal")
+        ax.set(xlim=(low[0] - pad, high[0] + pad), ylim=(low[1] - pad, high[1] + pad), xlabel="x (object frame)")
+    axes[0, 0].set_ylabel("y (object frame)")
+    fig.suptitle(
+        "End-effector paths in the object frame (grey: demonstrations; green dot: success, red cross: failure; "
+        "dark grey: one final arm pose; black: the object)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
 
-def planar_figures(skill, arm, q0, obj_pos, obj_angle, plans, out: Path, name: str) -> list[Path]:
-    """Both planar figures into ``out``: ``{name}_gaussians.png``, ``{name}_reproductions.png``."""
-    demos = skill.demonstrations
-    return [
-        planar_gaussians(skill, demos[0], Path(out) / f"{name}_gaussians.png"),
-        planar_reproductions(arm, q0, obj_pos, obj_angle, plans, demos[0], Path(out) / f"{name}_reproductions.png"),
-    ]
+def planar_phase_paths(skill, paths: dict[str, Tensor], outline: list[tuple[Tensor, str]], path: Path) -> Path:
+    """The regenerated paths of each method in the object frame, coloured by the skill's phase
+    of largest weight at each step, against the object (as the paper's Fig. 3, bottom left).
+
+    Args:
+        skill: the planar :class:`~torchgeom.skill.Skill` the paths reproduce.
+        paths: per method the end-effector positions ``(n, T, 2)`` in the object frame.
+        outline: the object, ``(points (k, 2), line style)`` polylines in its frame.
+    """
+    phase = skill.h.argmax(0)
+    demos = skill.demonstrations[0]
+    methods = list(paths)
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods), 4.6), squeeze=False)
+    everything = torch.cat([demos.reshape(-1, 2)] + [p.reshape(-1, 2) for p in paths.values()])
+    low, high = everything.amin(0), everything.amax(0)
+    pad = 0.08 * (high - low).max()
+    for ax, method in zip(axes[0], methods):
+        _outline(ax, outline)
+        for demo in demos:
+            ax.plot(demo[:, 0], demo[:, 1], c="0.85", lw=3, zorder=1)
+        for trial in paths[method]:
+            for k in range(skill.phases.n_phases):
+                # Each phase's steps, joined to the next phase's first step so the path is unbroken.
+                steps = torch.nonzero(phase == k).flatten()
+                if steps.numel() == 0:
+                    continue
+                upto = min(int(steps.max()) + 2, trial.shape[0])
+                segment = trial[int(steps.min()) : upto]
+                ax.plot(segment[:, 0], segment[:, 1], c=PHASE_COLOURS[k % 6], lw=1.2, alpha=0.8, zorder=3)
+        for k in range(skill.phases.n_phases):
+            ax.plot([], [], c=PHASE_COLOURS[k % 6], lw=2, label=f"P{k + 1}")
+        ax.set(title=f"{method}: regenerated paths", aspect="equal", xlabel="x (object frame)")
+        ax.set(xlim=(low[0] - pad, high[0] + pad), ylim=(low[1] - pad, high[1] + pad))
+        ax.legend(loc="best", fontsize=8)
+    axes[0, 0].set_ylabel("y (object frame)")
+    fig.suptitle("Paths coloured by phase (grey: demonstrations; black: the object; dashed: the arc its handle moves on)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,158 @@
+"""The planar experiments' scorers on hand-made trajectories that must pass and must fail.
+
+Trajectories are written in the object frame and carried to the robot frame by scipy's
+``Rotation`` (an independent computation of the object transform), for translated and rotated
+objects, so a scorer that reads the object frame wrongly (R instead of R^T, the angle's sign)
+fails here.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from experiments import planar, planar_box_opening, planar_grasp
+from experiments.planar_box_opening import BoxScorer
+from experiments.planar_grasp import GraspScorer
+
+F64 = torch.float64
+OBJECTS = [((0.0, 0.0), 0.0), ((0.3, 3.1), 0.0), ((-0.4, 2.6), 0.5), ((1.2, 0.9), -2.4)]
+
+
+def to_robot(position: np.ndarray, angle: np.ndarray, object_position, object_angle):
+    """Object-frame poses ``(T, 2)``, ``(T,)`` in the robot frame."""
+    rotation = Rotation.from_euler("z", object_angle)
+    world = rotation.apply(np.c_[position, np.zeros(len(position))])[:, :2] + np.asarray(object_position)
+    return torch.tensor(world, dtype=F64), torch.tensor(angle + object_angle, dtype=F64)
+
+
+def grasp_score(scorer, along, lateral, pointing=0.0, direction=-2.0, obj=OBJECTS[0]):
+    """Score a 5-step approach ending with the object's centre at ``(along, lateral)`` in the
+    gripper's frame, the gripper coming from polar angle ``direction`` and turned by ``pointing``."""
+    heading = direction + math.pi + pointing
+    axis = np.array([math.cos(heading), math.sin(heading)])
+    normal = np.array([-axis[1], axis[0]])
+    end = -(along * axis + lateral * normal)  # the end effector, object at the origin
+    start = end - 2 * scorer.standoff * axis
+    path = np.linspace(start, end, 5)
+    return scorer(*to_robot(path, np.full(5, heading), *obj), torch.tensor(obj[0], dtype=F64), torch.tensor(obj[1], dtype=F64))
+
+
+@pytest.mark.parametrize("obj", OBJECTS)
+@pytest.mark.parametrize("unit", [1.0, 4.0])
+def test_grasp_scorer_passes_inside_the_capture_range_and_fails_outside(obj, unit):
+    s = GraspScorer.at(unit)
+    inside, outside = 0.95, 1.05
+    for direction in (-2.8, -1.6, -0.4):
+        result = grasp_score(s, s.standoff, 0.0, direction=direction, obj=obj)
+        assert result["success"] and abs(result["along_error"]) < 1e-12 and abs(result["lateral_error"]) < 1e-12
+        for along, lateral, ok in [
+            (s.standoff + inside * s.along_tol, 0.0, True),
+            (s.standoff - inside * s.along_tol, inside * s.lateral_tol, True),
+            (s.standoff, -inside * s.lateral_tol, True),
+            (s.standoff + outside * s.along_tol, 0.0, False),
+            (s.standoff - outside * s.along_tol, 0.0, False),
+            (s.standoff, outside * s.lateral_tol, False),
+            (s.standoff, -outside * s.lateral_tol, False),
+        ]:
+            result = grasp_score(s, along, lateral, direction=direction, obj=obj)
+            assert result["success"] is ok, (along, lateral, direction, result)
+            assert result["along_error"] == pytest.approx(along - s.standoff, abs=1e-9)
+            assert result["lateral_error"] == pytest.approx(lateral, abs=1e-9)
+
+
+@pytest.mark.parametrize("obj", OBJECTS)
+def test_grasp_scorer_fails_a_gripper_not_pointing_at_the_object(obj):
+    s = GraspScorer.at(4.0)
+    # At the stand-off the right distance but turned: the object leaves the opening sideways.
+    limit = math.asin(s.lateral_tol / s.standoff)
+    heading_ok = grasp_score(s, s.standoff * math.cos(0.9 * limit), s.standoff * math.sin(0.9 * limit), obj=obj)
+    turned = grasp_score(s, s.standoff * math.cos(1.2 * limit), s.standoff * math.sin(1.2 * limit), obj=obj)
+    backwards = grasp_score(s, -s.standoff, 0.0, obj=obj)  # the object behind the gripper
+    assert heading_ok["success"] and not turned["success"] and not backwards["success"]
+
+
+def test_grasp_scorer_reads_only_the_last_step():
+    s = GraspScorer.at(1.0)
+    good = grasp_score(s, s.standoff, 0.0)
+    assert good["success"]
+    # Move the object: the same robot-frame path now ends 3 tolerances away.
+    path, heading = to_robot(np.array([[0.0, -1.0], [0.0, -s.standoff]]), np.full(2, math.pi / 2), (0.0, 0.0), 0.0)
+    moved = s(path, heading, torch.tensor([0.0, 3 * s.along_tol], dtype=F64), torch.tensor(0.0, dtype=F64))
+    assert moved["success"] is False and moved["along_error"] == pytest.approx(3 * s.along_tol)
+
+
+def test_scorer_constants_follow_the_task_and_scale():
+    g1, g4 = GraspScorer.at(1.0), GraspScorer.at(4.0)
+    assert (g1.standoff, g1.along_tol, g1.lateral_tol) == pytest.approx((0.15, 0.02, 0.015))
+    assert (g4.standoff, g4.along_tol, g4.lateral_tol) == pytest.approx((0.6, 0.08, 0.06))
+    b1, b4 = BoxScorer.at(1.0), BoxScorer.at(4.0)
+    assert (b1.lid, b1.radius_tol, b4.lid, b4.radius_tol) == pytest.approx((0.25, 0.02, 1.0, 0.08))
+    assert b1.held_from == b4.held_from == planar_box_opening.N_REACH + planar_box_opening.GRASP_STEPS
+    assert b1.open_angle == pytest.approx(math.radians(100)) and b1.angle_tol == pytest.approx(math.radians(10))
+
+
+def lid_path(scorer: BoxScorer, radius_offset: float = 0.0, final_angle: float | None = None, chord: bool = False):
+    """A 60-step box opening in the object frame: reach to the handle, open along the arc (or the
+    chord), hold; ``radius_offset`` added to the radius over the opening and hold."""
+    T, n = planar_box_opening.N_STEPS, planar_box_opening.N_REACH
+    final = scorer.open_angle if final_angle is None else final_angle
+    s = np.linspace(0, 1, n)[:, None]
+    reach = (1 - s) * np.array([1.8 * scorer.lid, 0.6 * scorer.lid]) + s * np.array([scorer.lid, 0.0])
+    phi = np.r_[np.linspace(0, final, n + 1)[1:], np.full(T - 2 * n, final)]
+    if chord:  # straight from the handle to the open position, as a Cartesian-only skill may do
+        a = np.linspace(0, 1, n + 1)[1:, None]
+        edge, opened = np.array([scorer.lid, 0.0]), scorer.lid * np.array([math.cos(final), math.sin(final)])
+        opening = (1 - a) * edge + a * opened
+        hold = np.repeat(opened[None], T - 2 * n, 0)
+        rest = np.r_[opening, hold]
+    else:
+        rest = (scorer.lid + radius_offset) * np.c_[np.cos(phi), np.sin(phi)]
+    return np.r_[reach, rest], np.r_[np.full(n, math.pi / 2), phi + math.pi / 2]
+
+
+@pytest.mark.parametrize("obj", OBJECTS)
+@pytest.mark.parametrize("unit", [1.0, 4.0])
+def test_box_scorer_passes_on_the_arc_and_fails_off_it(obj, unit):
+    s = BoxScorer.at(unit)
+    pose = (torch.tensor(obj[0], dtype=F64), torch.tensor(obj[1], dtype=F64))
+
+    def score(**kw):
+        return s(*to_robot(*lid_path(s, **kw), *obj), *pose)
+
+    exact = score()
+    assert exact["success"] and exact["max_radius_error"] < 1e-9
+    assert exact["final_angle_deg"] == pytest.approx(100.0)
+    assert score(radius_offset=0.95 * s.radius_tol)["success"]
+    assert score(radius_offset=-0.95 * s.radius_tol)["success"]
+    assert not score(radius_offset=1.05 * s.radius_tol)["success"]
+    assert not score(radius_offset=-1.05 * s.radius_tol)["success"]
+    assert score(final_angle=s.open_angle + 0.9 * s.angle_tol)["success"]
+    assert not score(final_angle=s.open_angle - 1.1 * s.angle_tol)["success"]
+    assert not score(final_angle=s.open_angle + 1.1 * s.angle_tol)["success"]
+    chord = score(chord=True)  # cuts inside the arc: the handle slips out
+    assert not chord["success"] and chord["max_radius_error"] > s.radius_tol
+
+
+def test_box_scorer_allows_the_grasp_steps_and_only_those():
+    s = BoxScorer.at(4.0)
+    position, angle = lid_path(s)
+    late = position.copy()
+    late[s.held_from - 1] *= 1.5  # off the handle one step before it must hold it: allowed
+    assert s(*to_robot(late, angle, (0.0, 0.0), 0.0), torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64))["success"]
+    late = position.copy()
+    late[s.held_from] *= 1.5  # off the handle once it must hold it: fails
+    assert not s(*to_robot(late, angle, (0.0, 0.0), 0.0), torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64))["success"]
+
+
+def test_demonstrations_pass_their_own_scorer_at_both_scales():
+    """The teacher's demonstrations, replayed in the robot frame of a turned object, succeed."""
+    for scale in planar.SCALES.values():
+        for module in (planar_grasp, planar_box_opening):
+            task = module.make_task(scale, seed=0)
+            obj_pos, obj_angle = torch.tensor([0.2, 0.5], dtype=F64) * scale.unit, torch.tensor(0.4, dtype=F64)
+            for position, angle in zip(task.positions, task.angles):
+                world, heading = to_robot(position.numpy(), angle.numpy(), obj_pos.numpy(), 0.4)
+                assert task.score(world, heading, obj_pos, obj_angle)["success"], (scale.name, task.name)
