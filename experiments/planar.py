@@ -38,7 +38,11 @@ from torchgeom.control import residuals
 
 F64 = torch.float64
 METHODS = {"M1": "system:0", "M2": "system:1", "selected": "selected", "fusion": "fusion"}
-JOINT_LIMITS = ([-math.pi] * 3, [math.pi] * 3)
+#: ``--joint-limits``: ``none`` (default) leaves every joint continuous, as the planar arm has no
+#: self-collision and the paper's group's planar arm no limits; ``pi`` bounds every joint to
+#: [-pi, pi] (a soft cost), the seam of the angle's representation rather than a stop: reaching
+#: the grasp often needs a joint past it, and the plans then stall against the bound.
+JOINT_LIMITS = {"none": None, "pi": ([-math.pi] * 3, [math.pi] * 3)}
 
 #: Options that do not change any trial's result: left out of the fingerprint, so changing
 #: them never blocks a resume. Every other option (including ones added later) counts.
@@ -53,9 +57,9 @@ class Scale:
     unit: float
     links: tuple[float, ...]
 
-    @property
-    def arm(self) -> PlanarArm:
-        return PlanarArm(list(self.links), joint_limits=JOINT_LIMITS)
+    def arm(self, joint_limits: str = "none") -> PlanarArm:
+        """The arm at this scale, with the :data:`JOINT_LIMITS` named ``joint_limits``."""
+        return PlanarArm(list(self.links), joint_limits=JOINT_LIMITS[joint_limits])
 
     def describe(self) -> str:
         links = ", ".join(f"{x:g}" for x in self.links)
@@ -105,6 +109,10 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
         help="seeds of demonstrations and trials (default 0 1 2 3 4)",
     )  # fmt: skip
     parser.add_argument("--scale", choices=tuple(SCALES), default="paper", help="default paper (links 2, 2, 1 units)")
+    parser.add_argument(
+        "--joint-limits", choices=tuple(JOINT_LIMITS), default="none",
+        help="none (default: continuous joints) or pi (every joint in [-pi, pi], a soft cost)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     parser.add_argument(
@@ -174,11 +182,11 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
         raise SystemExit(f"--seeds must be >= 0, got {args.seeds}")
     torch.set_num_threads(args.threads)
     scale = SCALES[args.scale]
-    arm = scale.arm
-    print(scale.describe())
+    arm = scale.arm(args.joint_limits)
+    print(f"{scale.describe()}; joint limits: {args.joint_limits}")
     log = TrialLog(args.out)
     config = result_config(args)
-    reports = [scale.describe()]
+    reports = [f"{scale.describe()}; joint limits: {args.joint_limits}"]
     for seed in dict.fromkeys(args.seeds):  # in order, without repeats
         task = make_task(scale, seed)
         skill = Skill.fit(
@@ -208,7 +216,7 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
             print("figures: " + ", ".join(str(f) for f in figures))
     (args.out / "determinants.txt").write_text("\n\n".join(reports) + "\n")
     summary = log.summary()
-    print(scale.describe())
+    print(reports[0])
     print_summary({task.name: summary[task.name]})
     return summary
 
@@ -224,7 +232,8 @@ def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor
 
 def draw(task: Task, skill: Skill, arm: PlanarArm, args, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> list[Path]:
     """Fig. 1 (Gaussians), Fig. 2 (paths of the first ``--shown`` trials per method in the object
-    frame, marked by the scorer) and the phase figure (paths coloured by phase) into ``--out``."""
+    frame, marked by the scorer) and Fig. 3's bottom left (M1's and M2's paths coloured by
+    phase) into ``--out``."""
     shown = torch.arange(min(args.shown, args.trials))
     paths, successes, final_arms = {}, {}, {}
     for method in args.methods:
@@ -236,11 +245,12 @@ def draw(task: Task, skill: Skill, arm: PlanarArm, args, q0: Tensor, obj_pos: Te
         links = arm.link_positions(q[0, -1])
         final_arms[method] = residuals.object_frame(links, torch.zeros(links.shape[0], dtype=F64), obj_pos[0], obj_angle[0])[0]
     out, name = args.out, task.name
+    pair = {m: paths[m] for m in ("M1", "M2") if m in paths} or paths  # the paper's Fig. 3 compares M1 and M2
     demos = skill.demonstrations[0]
     return [
         plotting.planar_gaussians(skill, demos, out / f"{name}_gaussians.png"),
-        plotting.planar_paths(paths, successes, final_arms, demos, task.outline, out / f"{name}_reproductions.png"),
-        plotting.planar_phase_paths(skill, paths, task.outline, out / f"{name}_phases.png"),
+        plotting.planar_paths(paths, successes, final_arms, demos, task.outline, out / f"{name}_reproductions.png", args.start),
+        plotting.planar_phase_paths(skill, pair, successes, task.outline, out / f"{name}_phases.png", args.start),
     ]
 
 

@@ -86,6 +86,19 @@ def _outline(ax, outline) -> None:
         ax.plot(points[:, 0], points[:, 1], c="k", ls=style, lw=1.5, zorder=4)
 
 
+def _frame(ax, *points: Tensor, pad: float = 0.25) -> None:
+    """Equal-aspect limits around ``points`` (each ``(..., 2)``), padded by ``pad`` of their extent."""
+    everything = torch.cat([p.reshape(-1, 2) for p in points])
+    low, high = everything.amin(0), everything.amax(0)
+    margin = pad * (high - low).max()
+    ax.set(aspect="equal", xlim=(low[0] - margin, high[0] + margin), ylim=(low[1] - margin, high[1] + margin))
+
+
+def _before_start(ax, trial: Tensor, start: int) -> None:
+    """The free part of a path, before the references count: thin and dotted."""
+    ax.plot(trial[: start + 1, 0], trial[: start + 1, 1], c="0.55", ls=":", lw=0.8, zorder=2)
+
+
 def planar_paths(
     paths: dict[str, Tensor],
     successes: dict[str, list[bool]],
@@ -93,6 +106,7 @@ def planar_paths(
     demos: Tensor,
     outline: list[tuple[Tensor, str]],
     path: Path,
+    start: int = 0,
 ) -> Path:
     """Fig. 2: per method, the end-effector paths of several trials in the object frame.
 
@@ -104,74 +118,88 @@ def planar_paths(
             object's frame, drawn once.
         demos: demonstrated positions ``(M, T, 2)`` in the object frame (light grey).
         outline: the object, ``(points (k, 2), line style)`` polylines in its frame.
+        start: first step whose references count; the steps before it are drawn dotted.
     """
     methods = list(paths)
     fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 4.6), squeeze=False)
-    everything = torch.cat([demos.reshape(-1, 2)] + [p.reshape(-1, 2) for p in paths.values()])
-    low, high = everything.amin(0), everything.amax(0)
-    pad = 0.08 * (high - low).max()
     for ax, method in zip(axes[0], methods):
         for demo in demos:
-            ax.plot(demo[:, 0], demo[:, 1], c="0.8", lw=2.5, zorder=1)
+            ax.plot(demo[:, 0], demo[:, 1], c="0.8", lw=3, zorder=1)
         arm = final_arms[method]
-        ax.plot(arm[:, 0], arm[:, 1], "-o", c="0.45", lw=2, ms=4, zorder=2)
+        ax.plot(arm[:, 0], arm[:, 1], "-o", c="0.4", lw=2.5, ms=4, zorder=2)
         for trial, ok in zip(paths[method], successes[method]):
             colour = "tab:green" if ok else "tab:red"
-            ax.plot(trial[:, 0], trial[:, 1], c=colour, lw=1, alpha=0.85, zorder=3)
-            ax.scatter(*trial[-1], c=colour, marker="o" if ok else "x", s=30, zorder=5)
+            _before_start(ax, trial, start)
+            ax.plot(trial[start:, 0], trial[start:, 1], c=colour, lw=1.6 if ok else 0.8, alpha=0.9 if ok else 0.6, zorder=3)
+            ax.scatter(*trial[-1], c=colour, marker="o" if ok else "x", s=36, zorder=5)
         _outline(ax, outline)
         n_ok = sum(successes[method])
-        ax.set(title=f"{method}: {n_ok}/{len(successes[method])} succeed", aspect="equal")
-        ax.set(xlim=(low[0] - pad, high[0] + pad), ylim=(low[1] - pad, high[1] + pad), xlabel="x (object frame)")
+        ax.set(title=f"{method}: {n_ok}/{len(successes[method])} succeed", xlabel="x (object frame)")
+        _frame(ax, demos, torch.cat(list(final_arms.values())), *[p for p, _ in outline])
     axes[0, 0].set_ylabel("y (object frame)")
     fig.suptitle(
-        "End-effector paths in the object frame (grey: demonstrations; green dot: success, red cross: failure; "
-        "dark grey: one final arm pose; black: the object)",
-        fontsize=9,
+        "End-effector paths in the object frame. Grey: demonstrations; green, ending in a dot: success; red, ending in "
+        "a cross: failure;\ndotted: before the references count; dark grey: one trial's final arm; black: the object",
+        fontsize=8.5,
     )
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
 
-def planar_phase_paths(skill, paths: dict[str, Tensor], outline: list[tuple[Tensor, str]], path: Path) -> Path:
+def planar_phase_paths(
+    skill,
+    paths: dict[str, Tensor],
+    successes: dict[str, list[bool]],
+    outline: list[tuple[Tensor, str]],
+    path: Path,
+    start: int = 0,
+) -> Path:
     """The regenerated paths of each method in the object frame, coloured by the skill's phase
     of largest weight at each step, against the object (as the paper's Fig. 3, bottom left).
 
     Args:
         skill: the planar :class:`~torchgeom.skill.Skill` the paths reproduce.
         paths: per method the end-effector positions ``(n, T, 2)`` in the object frame.
+        successes: per method ``n`` flags; failures are drawn thin and faint.
         outline: the object, ``(points (k, 2), line style)`` polylines in its frame.
+        start: first step whose references count; the steps before it are drawn dotted.
     """
     phase = skill.h.argmax(0)
     demos = skill.demonstrations[0]
     methods = list(paths)
-    fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods), 4.6), squeeze=False)
-    everything = torch.cat([demos.reshape(-1, 2)] + [p.reshape(-1, 2) for p in paths.values()])
-    low, high = everything.amin(0), everything.amax(0)
-    pad = 0.08 * (high - low).max()
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.8 * len(methods), 4.8), squeeze=False)
     for ax, method in zip(axes[0], methods):
         _outline(ax, outline)
         for demo in demos:
-            ax.plot(demo[:, 0], demo[:, 1], c="0.85", lw=3, zorder=1)
-        for trial in paths[method]:
+            ax.plot(demo[:, 0], demo[:, 1], c="0.85", lw=4, zorder=1)
+        for trial, ok in zip(paths[method], successes[method]):
+            _before_start(ax, trial, start)
+            style = {"lw": 2.0, "alpha": 0.9} if ok else {"lw": 0.8, "alpha": 0.35}
             for k in range(skill.phases.n_phases):
-                # Each phase's steps, joined to the next phase's first step so the path is unbroken.
-                steps = torch.nonzero(phase == k).flatten()
+                # The phase's steps from ``start`` on, joined to the next phase's first step.
+                steps = torch.nonzero((phase == k) & (torch.arange(phase.numel()) >= start)).flatten()
                 if steps.numel() == 0:
                     continue
-                upto = min(int(steps.max()) + 2, trial.shape[0])
-                segment = trial[int(steps.min()) : upto]
-                ax.plot(segment[:, 0], segment[:, 1], c=PHASE_COLOURS[k % 6], lw=1.2, alpha=0.8, zorder=3)
+                segment = trial[int(steps.min()) : min(int(steps.max()) + 2, trial.shape[0])]
+                ax.plot(segment[:, 0], segment[:, 1], c=PHASE_COLOURS[k % 6], zorder=3, **style)
+            ax.scatter(*trial[-1], c="k", marker="o" if ok else "x", s=20, zorder=5)
         for k in range(skill.phases.n_phases):
+            at = demos[:, phase == k].reshape(-1, 2).mean(0)  # where the demonstrations spend phase k
+            ax.annotate(f"P{k + 1}", at.tolist(), color=PHASE_COLOURS[k % 6], fontsize=12, fontweight="bold", zorder=6)
             ax.plot([], [], c=PHASE_COLOURS[k % 6], lw=2, label=f"P{k + 1}")
-        ax.set(title=f"{method}: regenerated paths", aspect="equal", xlabel="x (object frame)")
-        ax.set(xlim=(low[0] - pad, high[0] + pad), ylim=(low[1] - pad, high[1] + pad))
-        ax.legend(loc="best", fontsize=8)
+        n_ok = sum(successes[method])
+        ax.set(title=f"{method}: regenerated paths ({n_ok}/{len(successes[method])} succeed)", xlabel="x (object frame)")
+        _frame(ax, demos, *[p for p, _ in outline], pad=0.35)
+        ax.legend(loc="lower left", fontsize=8)
     axes[0, 0].set_ylabel("y (object frame)")
-    fig.suptitle("Paths coloured by phase (grey: demonstrations; black: the object; dashed: the arc its handle moves on)", fontsize=9)
-    fig.tight_layout()
+    fig.suptitle(
+        "Regenerated paths coloured by phase; bold, ending in a dot: success; faint, ending in a cross: failure\n"
+        "(grey: the demonstrations; dotted: before the references count; black: the object, dashed: the arc of its handle)",
+        fontsize=8.5,
+    )
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
