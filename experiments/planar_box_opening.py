@@ -6,9 +6,12 @@ reference the open lid, since stepwise references are phase means).
 Success is the handle's capture and the lid's opening. The handle is a 4 cm tab across the lid's
 edge, 25 cm from the hinge; the gripper holds it while the end effector stays within 2 cm (half
 the tab) of the edge's radius about the hinge. It must hold it from the end of the reach, after
-``GRASP_STEPS`` steps to close on it, to the last step, and the lid must end open at the
-demonstrated 100 degrees within ``ANGLE_TOL``. Lengths are metres at ``--scale metre`` and 4
-times these values at ``--scale paper``.
+``GRASP_STEPS`` steps to close on it, to the last step. While held, the lid turns with the
+handle, so the handle's angle about the hinge is the lid's: it must stay between closed (the box
+stops the lid at 0) and open, within ``ANGLE_TOL``, and end at the demonstrated 100 degrees
+within ``ANGLE_TOL``. (A plan that keeps the radius but swings round the hinge the other way
+would push the lid through the box.) Lengths are metres at ``--scale metre`` and 4 times these
+values at ``--scale paper``.
 
     python -m experiments.planar_box_opening --trials 50 --seeds 0 1 2 3 4 --out results/planar_box_opening
 """
@@ -30,7 +33,7 @@ LID = 0.25  # m, hinge to the handle
 HANDLE = 0.04  # m, width of the handle across the lid's edge
 BOX_DEPTH = 0.1  # m, drawn only
 OPEN = math.radians(100.0)  # demonstrated opening angle
-ANGLE_TOL = math.radians(10.0)  # the task: the lid open to 100 +- 10 degrees
+ANGLE_TOL = math.radians(10.0)  # the task: the lid open to 100 +- 10 degrees, never past closed by more
 GRASP_STEPS = 2  # steps (0.2 s at dt 0.1) after the reach to close the gripper on the handle
 
 
@@ -68,7 +71,8 @@ class BoxScorer:
     Attributes:
         lid: hinge-to-handle radius; radius_tol: half the handle's width.
         held_from: first step at which the handle must be held.
-        open_angle, angle_tol: the demonstrated opening angle and its tolerance (radians).
+        open_angle, angle_tol: the demonstrated opening angle and the tolerance (radians) of the
+            final angle and of the lid's range ``[0, open_angle]`` while held.
     """
 
     lid: float
@@ -82,13 +86,22 @@ class BoxScorer:
         return cls(unit * LID, unit * HANDLE / 2, N_REACH + GRASP_STEPS, OPEN, ANGLE_TOL)
 
     def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor) -> dict:
-        """Radius kept from ``held_from`` to the end, and the final opening angle (see :class:`planar.Scorer`)."""
+        """Radius and lid angle kept from ``held_from`` to the end, and the final opening angle
+        (see :class:`planar.Scorer`)."""
         p, _ = planar.object_frame(position, angle, object_position, object_angle)
-        radius_error = (p[self.held_from :].norm(dim=-1) - self.lid).abs().max().item()
-        final_angle = torch.atan2(p[-1, 1], p[-1, 0]).item()
+        held = p[self.held_from :]
+        radius_error = (held.norm(dim=-1) - self.lid).abs().max().item()
+        # The lid's angle, continuous from the closed lid (0) on: a swing the other way round
+        # the hinge reads as negative angles, not as wrapped ones near +180 degrees.
+        lid = torch.atan2(held[:, 1], held[:, 0])
+        lid = lid[0] + torch.cat((lid.new_zeros(1), planar.wrap(lid.diff()).cumsum(0)))
+        low, high = lid.min().item(), lid.max().item()
+        final_angle = lid[-1].item()
+        in_range = low >= -self.angle_tol and high <= self.open_angle + self.angle_tol
         return {
-            "success": radius_error <= self.radius_tol and abs(final_angle - self.open_angle) <= self.angle_tol,
+            "success": radius_error <= self.radius_tol and in_range and abs(final_angle - self.open_angle) <= self.angle_tol,
             "max_radius_error": radius_error,
+            "lid_range_deg": [math.degrees(low), math.degrees(high)],
             "final_angle_deg": math.degrees(final_angle),
         }
 

@@ -94,14 +94,19 @@ def test_scorer_constants_follow_the_task_and_scale():
     assert b1.open_angle == pytest.approx(math.radians(100)) and b1.angle_tol == pytest.approx(math.radians(10))
 
 
-def lid_path(scorer: BoxScorer, radius_offset: float = 0.0, final_angle: float | None = None, chord: bool = False):
+def lid_path(
+    scorer: BoxScorer, radius_offset: float = 0.0, final_angle: float | None = None, chord: bool = False, via: float = 0.0
+):
     """A 60-step box opening in the object frame: reach to the handle, open along the arc (or the
-    chord), hold; ``radius_offset`` added to the radius over the opening and hold."""
+    chord), hold; ``radius_offset`` added to the radius over the opening and hold; ``via`` an
+    angle the opening passes through (halfway) on its way to the final angle."""
     T, n = planar_box_opening.N_STEPS, planar_box_opening.N_REACH
     final = scorer.open_angle if final_angle is None else final_angle
     s = np.linspace(0, 1, n)[:, None]
     reach = (1 - s) * np.array([1.8 * scorer.lid, 0.6 * scorer.lid]) + s * np.array([scorer.lid, 0.0])
-    phi = np.r_[np.linspace(0, final, n + 1)[1:], np.full(T - 2 * n, final)]
+    h = n // 2
+    opening = np.r_[np.linspace(0, via, h + 1)[1:], np.linspace(via, final, n - h + 1)[1:]]
+    phi = np.r_[opening, np.full(T - 2 * n, final)]
     if chord:  # straight from the handle to the open position, as a Cartesian-only skill may do
         a = np.linspace(0, 1, n + 1)[1:, None]
         edge, opened = np.array([scorer.lid, 0.0]), scorer.lid * np.array([math.cos(final), math.sin(final)])
@@ -134,6 +139,16 @@ def test_box_scorer_passes_on_the_arc_and_fails_off_it(obj, unit):
     assert not score(final_angle=s.open_angle + 1.1 * s.angle_tol)["success"]
     chord = score(chord=True)  # cuts inside the arc: the handle slips out
     assert not chord["success"] and chord["max_radius_error"] > s.radius_tol
+    # On the arc all along, but round the hinge the other way first: the lid would go through the box.
+    backwards = score(via=-math.radians(120))
+    assert backwards["max_radius_error"] < 1e-9 and not backwards["success"]
+    assert backwards["lid_range_deg"][0] == pytest.approx(-120.0, abs=0.1)
+    # ... and the long way round, ending at the right angle modulo a turn: the lid cannot turn 460 degrees.
+    around = score(via=math.radians(280), final_angle=s.open_angle + 2 * math.pi)
+    assert around["max_radius_error"] < 1e-9 and not around["success"]
+    # Opening a little past the target and coming back stays a success.
+    assert score(via=s.open_angle + 0.9 * s.angle_tol)["success"]
+    assert not score(via=s.open_angle + 1.1 * s.angle_tol)["success"]
 
 
 def test_box_scorer_allows_the_grasp_steps_and_only_those():
