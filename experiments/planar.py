@@ -13,6 +13,9 @@ Two scales (``--scale``), geometrically similar set-ups:
   magnitudes (a Cartesian determinant of 3.2e1) imply positions of the order of units.
 - ``metre``: links of 0.5, 0.4 and 0.3 m, the task lengths as written in the task modules.
 
+The joints are continuous by default (``--joint-limits none``); ``--joint-limits pi`` bounds them
+to [-pi, pi] (see :data:`JOINT_LIMITS`).
+
 Randomness: the demonstrations of seed ``s`` come from a generator seeded with ``s``; trial
 ``i`` of seed ``s`` (initial configuration and object pose) from a generator of its own, so a
 trial's set-up does not depend on ``--trials`` and a run can be extended with more trials or seeds.
