@@ -4,7 +4,7 @@
 
 Runs the geometry table (synthetic grasp poses), the planar Table II at both scales, and the
 planar grasping and box-opening experiments at the paper's scale (50 trials per method and
-seed, seeds 0-4: about five minutes on 2 cores). Interrupted runs resume where they stopped.
+seed, seeds 0-4: about 2.5 minutes of CPU, one thread). Interrupted runs resume where they stopped.
 """
 
 from __future__ import annotations
