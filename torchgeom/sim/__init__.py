@@ -1,0 +1,26 @@
+"""PyBullet evaluation: the scene (table, Panda, object), objects as data files, execution scored by physics.
+
+``load_object`` reads an object file (``urdf/objects/NAME.toml`` or any path), ``run_trial``
+executes a joint plan and returns a ``Verdict``; ``filmstrip`` draws a trial's frames.
+"""
+
+from torchgeom.sim.execute import Perturbation, run_trial, run_trials
+from torchgeom.sim.objects import ObjectSpec, load_object, object_names
+from torchgeom.sim.render import filmstrip
+from torchgeom.sim.scene import Scene
+from torchgeom.sim.scoring import REASONS, Verdict
+from torchgeom.sim.world import World
+
+__all__ = [
+    "World",
+    "Scene",
+    "ObjectSpec",
+    "load_object",
+    "object_names",
+    "run_trial",
+    "run_trials",
+    "Perturbation",
+    "Verdict",
+    "REASONS",
+    "filmstrip",
+]

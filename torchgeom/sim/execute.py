@@ -1,0 +1,323 @@
+"""Execution of a joint plan in the scene, scored by physics: :func:`run_trial`, :func:`run_trials`.
+
+A trial rebuilds the world, places the object (its nominal pose, or the caller's, plus an
+optional seeded :class:`Perturbation`), lets it settle, tracks the plan with position control
+(each plan step's target interpolated over the physics steps of ``dt``), closes the gripper at
+``close_step``, and then
+- grasp task: finishes the plan with the gripper closed, lifts the hand straight up by
+  :data:`LIFT` over :data:`LIFT_TIME` along a Cartesian path (``torchgeom.robots.ik``), holds it
+  ``hold_time`` and scores (``torchgeom.sim.scoring.score_grasp``);
+- lid task: finishes the plan with the gripper closed (the opening phase) and scores.
+A trial is a pure function of its inputs: the same inputs and seed give the same verdict and
+object trajectory bit for bit, in any process. PyBullet errors become the trial's failure.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from typing import Any, Sequence
+
+import numpy as np
+import pybullet
+import torch
+
+from torchgeom.robots import Panda
+from torchgeom.robots.ik import IKFailure, cartesian_path
+from torchgeom.sim.objects import ObjectSpec, load_object
+from torchgeom.sim.scene import Scene
+from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
+
+__all__ = ["run_trial", "run_trials", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
+
+SETTLE_TIME = 0.3  # s, the object comes to rest on the table before the plan starts
+CLOSE_TIME = 0.8  # s, fingers closing at the scene's finger force, arm holding still
+LIFT = 0.12  # m, straight up from the hand's pose at the plan's last target
+LIFT_TIME = 1.5  # s
+LIFT_WAYPOINTS = 30
+# A lift is a coarse motion: millimetre waypoints are enough, and tighter ones cost IK
+# iterations near joint limits (the pitcher's handle grasp is close to the base).
+LIFT_TOLERANCES = {"position_tol": 1e-3, "rotation_tol": 2e-2, "max_iter": 100}
+PREGRASP_LEAD = 1.5  # s before closing: the "pre-grasp" frame
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """Seeded object perturbation: position offsets uniform in ``[-position, position]`` (m) along
+    world x and y, yaw offset uniform in ``[-yaw, yaw]`` (rad). Off unless passed to a trial."""
+
+    position: float = 0.02
+    yaw: float = math.radians(15)
+
+    def sample(self, seed: int) -> tuple[np.ndarray, float]:
+        rng = np.random.default_rng(seed)
+        dx, dy = rng.uniform(-self.position, self.position, 2)
+        return np.array([dx, dy, 0.0]), float(rng.uniform(-self.yaw, self.yaw))
+
+
+_SCENE: Scene | None = None
+_PANDA: Panda | None = None
+
+
+def _scene() -> Scene:
+    """The process's one scene (one PyBullet client, rebuilt per trial)."""
+    global _SCENE
+    if _SCENE is None:
+        _SCENE = Scene()
+    return _SCENE
+
+
+def _panda() -> Panda:
+    global _PANDA
+    if _PANDA is None:
+        _PANDA = Panda()
+    return _PANDA
+
+
+def _angle(q1: np.ndarray, q2: np.ndarray) -> float:
+    """Rotation angle (rad) between two unit quaternions ``(w, x, y, z)``."""
+    return 2.0 * math.acos(min(1.0, abs(float(np.dot(q1, q2)))))
+
+
+def _as_plan(plan: object, q_start: object, dt: float, close_step: int | None) -> tuple[np.ndarray, np.ndarray, int, int]:
+    if isinstance(plan, torch.Tensor):
+        plan = plan.detach().cpu().double().numpy()
+    if isinstance(q_start, torch.Tensor):
+        q_start = q_start.detach().cpu().double().numpy()
+    plan = np.asarray(plan, dtype=np.float64)
+    q_start = np.asarray(q_start, dtype=np.float64)
+    if plan.ndim != 2 or plan.shape[1] != 7 or plan.shape[0] < 1:
+        raise ValueError(f"plan must have shape (T, 7) with T >= 1, got {plan.shape}")
+    if q_start.shape != (7,):
+        raise ValueError(f"q_start must have shape (7,), got {q_start.shape}")
+    if not (np.isfinite(plan).all() and np.isfinite(q_start).all()):
+        raise ValueError("plan and q_start must be finite")
+    if not (isinstance(dt, (int, float)) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    T = plan.shape[0]
+    close = T - 1 if close_step is None else close_step
+    if not isinstance(close, (int, np.integer)) or not 0 <= close < T:
+        raise ValueError(f"close_step must be an int in [0, {T - 1}] or None, got {close_step!r}")
+    return plan, q_start, int(close), T
+
+
+def run_trial(
+    spec: ObjectSpec | str,
+    plan: object,
+    dt: float,
+    *,
+    q_start: object,
+    close_step: int | None = None,
+    object_position: Sequence[float] | None = None,
+    object_yaw: float | None = None,
+    seed: int = 0,
+    perturbation: Perturbation | None = None,
+    solver_reason: str | None = None,
+    record_frames: bool = False,
+) -> Verdict:
+    """Execute one plan and score it.
+
+    Args:
+        spec: an :class:`ObjectSpec`, or a name or path for :func:`load_object`.
+        plan: ``(T, 7)`` arm joint targets, one per ``dt`` seconds (tensor or array).
+        dt: seconds per plan step (``dt / 240`` physics steps of 1/240 s each, at least one).
+        q_start: ``(7,)`` the arm's configuration when the trial starts.
+        close_step: the plan step after which the gripper closes (default: the last).
+        object_position, object_yaw: the object frame's world pose (default: the spec's).
+        seed: seeds the perturbation (the physics itself is deterministic).
+        perturbation: a :class:`Perturbation` of the object's pose, or ``None`` (off).
+        solver_reason: a failed plan's reason: the trial is a ``solver`` failure, not run.
+        record_frames: keep rendered frames (start, pre-grasp, grasp, lifted / opened).
+
+    Returns:
+        A :class:`~torchgeom.sim.scoring.Verdict`.
+    """
+    if isinstance(spec, (str, os.PathLike)):
+        spec = load_object(spec)
+    if not isinstance(spec, ObjectSpec):
+        raise TypeError(f"spec must be an ObjectSpec or an object name/path, got {type(spec).__name__}")
+    plan, q0, close, T = _as_plan(plan, q_start, dt, close_step)
+    if solver_reason is not None:
+        return Verdict(False, "solver", {"solver_reason": str(solver_reason)})
+    position = np.asarray(spec.position if object_position is None else object_position, dtype=np.float64)
+    yaw = float(spec.yaw if object_yaw is None else object_yaw)
+    if perturbation is not None:
+        offset, dyaw = perturbation.sample(seed)
+        position, yaw = position + offset, yaw + dyaw
+    lift = None
+    if spec.task == "grasp":
+        try:
+            lift = _lift_path(plan[-1])
+        except IKFailure as error:
+            return Verdict(False, "solver", {"solver_reason": f"no straight lift from the plan's last pose: {error}"})
+    try:
+        return _simulate(spec, plan, float(dt), q0, close, position, yaw, lift, record_frames)
+    except pybullet.error as error:
+        return Verdict(False, "simulator", {"error": str(error)})
+
+
+class _Recorder:
+    """The object trajectory (one pose per plan step) and optional frames of a trial."""
+
+    def __init__(self, scene: Scene, record_frames: bool) -> None:
+        self.scene, self.record_frames = scene, record_frames
+        self.poses: list[np.ndarray] = []
+        self.frames: dict[str, np.ndarray] = {}
+
+    def pose(self) -> None:
+        p = self.scene.object_pose()
+        self.poses.append(np.concatenate((p.position, p.quaternion)))
+
+    def frame(self, label: str) -> None:
+        if self.record_frames:
+            from torchgeom.sim.render import render
+
+            self.frames[label] = render(self.scene)
+
+
+def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, close: int,
+              position: np.ndarray, yaw: float, lift: np.ndarray | None, record_frames: bool) -> Verdict:  # fmt: skip
+    scene = _scene()
+    scene.reset(spec, q0, position, yaw)
+    substeps = max(1, round(dt / scene.world.time_step))
+    step_time = scene.world.time_step
+    rec = _Recorder(scene, record_frames)
+    scene.step(round(SETTLE_TIME / step_time))
+    start = scene.object_pose()
+    rec.pose()
+    rec.frame("start")
+    lid = spec.task == "lid"
+    lid_start = scene.lid_angle() if lid else 0.0
+    pregrasp = max(0, close - round(PREGRASP_LEAD / dt))
+    max_force, on_lid, opening_steps = 0.0, 0, 0
+    details: dict[str, Any] = {}
+    previous = q0
+    for t in range(plan.shape[0]):
+        for k in range(1, substeps + 1):
+            scene.arm_targets(previous + (plan[t] - previous) * (k / substeps))
+            scene.step()
+            if t > close:
+                max_force = max(max_force, scene.max_contact_force())
+        previous = plan[t]
+        rec.pose()
+        if t == pregrasp and t < close:
+            rec.frame("pre-grasp")
+        if t > close and lid:
+            opening_steps += 1
+            # Either finger: the hinge holds the lid sideways, so when the hand is a millimetre
+            # off centre the gear-coupled fingers press the tab from one side only.
+            on_lid += any(scene.finger_contacts(link=0))
+        if t == close:
+            now = scene.object_pose()
+            details["displacement"] = float(np.linalg.norm(now.position - start.position))
+            details["rotation"] = _angle(now.quaternion, start.quaternion)
+            details["lid_motion"] = abs(scene.lid_angle() - lid_start) if lid else 0.0
+            scene.close_gripper()
+            for _ in range(round(CLOSE_TIME / step_time)):
+                scene.step()
+                max_force = max(max_force, scene.max_contact_force())
+            details["contacts_closed"] = scene.finger_contacts(link=0 if lid else None)
+            details["finger_gap_closed"] = scene.finger_gap()
+            rec.frame("grasp")
+    if lid:
+        details |= {"lid_angle": scene.lid_angle(), "max_force": max_force,
+                    "contact_fraction": on_lid / opening_steps if opening_steps else 0.0}  # fmt: skip
+        rec.frame("opened")
+        record = LidRecord(
+            details["displacement"], details["rotation"], details["lid_motion"], details["contacts_closed"],
+            details["contact_fraction"], max_force, details["lid_angle"],
+        )  # fmt: skip
+        success, reason = score_lid(spec.success, record)
+    else:
+        _lift(scene, plan[-1], lift, rec)
+        scene.step(round(spec.success["hold_time"] / step_time))
+        rec.pose()
+        end = scene.object_pose()
+        details |= {"rise": float(end.position[2] - start.position[2]), "finger_gap": scene.finger_gap(),
+                    "contacts_end": scene.finger_contacts()}  # fmt: skip
+        rec.frame("lifted")
+        record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"],
+                             details["contacts_end"], details["rise"])  # fmt: skip
+        success, reason = score_grasp(spec.success, record)
+    details["object_trajectory"] = np.stack(rec.poses)
+    return Verdict(success, reason, details, rec.frames)
+
+
+def _lift_path(q_last: np.ndarray) -> np.ndarray:
+    """Joint waypoints ``(LIFT_WAYPOINTS, 7)`` raising the hand straight up by :data:`LIFT` from its
+    pose at ``q_last``, orientation kept (raises ``IKFailure`` where unreachable)."""
+    panda = _panda()
+    q = torch.as_tensor(q_last, dtype=torch.float64)
+    position, rotation = panda.fk(q)
+    heights = torch.linspace(LIFT / LIFT_WAYPOINTS, LIFT, LIFT_WAYPOINTS, dtype=torch.float64)
+    positions = position + heights[:, None] * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    return cartesian_path(panda, q, positions, rotation.expand(LIFT_WAYPOINTS, 3, 3), **LIFT_TOLERANCES).numpy()
+
+
+def _lift(scene: Scene, q_last: np.ndarray, path: np.ndarray, rec: _Recorder) -> None:
+    """Track the lift waypoints over :data:`LIFT_TIME`."""
+    per_waypoint = max(1, round(LIFT_TIME / len(path) / scene.world.time_step))
+    previous = q_last
+    for target in path:
+        for k in range(1, per_waypoint + 1):
+            scene.arm_targets(previous + (target - previous) * (k / per_waypoint))
+            scene.step()
+        previous = target
+    rec.pose()
+
+
+def _single_thread() -> None:
+    """Worker set-up: the trial's small IK solves are fastest on one torch thread."""
+    torch.set_num_threads(1)
+
+
+def _trial_kwargs(job: tuple[Any, dict[str, Any]]) -> Verdict:
+    args, kwargs = job
+    return run_trial(*args, **kwargs)
+
+
+def run_trials(
+    spec: ObjectSpec | str,
+    plans: object,
+    dt: float,
+    *,
+    q_starts: object,
+    close_steps: Sequence[int | None] | int | None = None,
+    seeds: Sequence[int] | None = None,
+    solver_reasons: Sequence[str | None] | None = None,
+    perturbation: Perturbation | None = None,
+    workers: int = 1,
+) -> list[Verdict]:
+    """:func:`run_trial` for a batch: ``plans (B, T, 7)``, ``q_starts (B, 7)``; per-trial
+    ``close_steps``, ``seeds`` (default ``0..B-1``) and ``solver_reasons`` (``None`` where a
+    plan converged). ``workers > 1`` runs the trials in that many processes; the verdicts are
+    the same as with one."""
+    if isinstance(spec, (str, os.PathLike)):
+        spec = load_object(spec)
+    plans = plans.detach().cpu().double().numpy() if isinstance(plans, torch.Tensor) else np.asarray(plans, dtype=np.float64)
+    if isinstance(q_starts, torch.Tensor):
+        q_starts = q_starts.detach().cpu().double().numpy()
+    q_starts = np.asarray(q_starts, dtype=np.float64)
+    if plans.ndim != 3 or q_starts.shape != (plans.shape[0], 7):
+        raise ValueError(f"plans must be (B, T, 7) and q_starts (B, 7), got {plans.shape} and {q_starts.shape}")
+    B = plans.shape[0]
+    closes = list(close_steps) if isinstance(close_steps, Sequence) else [close_steps] * B
+    seeds = list(range(B)) if seeds is None else list(seeds)
+    reasons = [None] * B if solver_reasons is None else list(solver_reasons)
+    for name, values in (("close_steps", closes), ("seeds", seeds), ("solver_reasons", reasons)):
+        if len(values) != B:
+            raise ValueError(f"{name} must hold {B} entries (one per plan), got {len(values)}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    jobs = [
+        ((spec, plans[b], dt), dict(q_start=q_starts[b], close_step=closes[b], seed=seeds[b],
+                                    perturbation=perturbation, solver_reason=reasons[b]))
+        for b in range(B)
+    ]  # fmt: skip
+    if workers == 1 or B == 1:
+        return [_trial_kwargs(job) for job in jobs]
+    with ProcessPoolExecutor(max_workers=min(workers, B), mp_context=get_context("spawn"), initializer=_single_thread) as pool:
+        return list(pool.map(_trial_kwargs, jobs))

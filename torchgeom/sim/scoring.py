@@ -1,0 +1,97 @@
+"""Success by physics: what a trial measured -> a :class:`Verdict` with its reason.
+
+Grasp: the object rose at least ``lift_height`` above its start and both fingers still touch
+it after the hold. Lid: both fingers closed on the lid, the hinge reached ``opening_angle``, a
+finger touched the lid during at least ``min_contact_fraction`` of the opening phase, and no
+robot link pressed on the object with more than ``max_contact_force``. (During the opening one
+finger counts: the hinge holds the lid sideways, so the gear-coupled fingers may press its tab
+from one side.) Failure reasons, checked in this order:
+
+- ``solver``: the caller's plan had failed (its reason in ``details["solver_reason"]``);
+- ``simulator``: PyBullet raised (the message in ``details["error"]``);
+- ``collision``: the object (or lid) moved more than the knock tolerances before closing;
+- ``missed``: after closing, the fingers do not both touch the object (the lid);
+- ``excess_force`` (lid): a contact force exceeded the bound;
+- ``lost_contact`` (lid): the fingers lost the lid during the opening;
+- ``not_opened`` (lid): contact kept, but the lid stayed short of the opening angle;
+- ``slipped`` (grasp): held after closing, but not lifted or not held at the end.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from torchgeom.sim.objects import Success
+
+__all__ = ["Verdict", "GraspRecord", "LidRecord", "REASONS", "score_grasp", "score_lid", "knocked"]
+
+REASONS = ("success", "solver", "simulator", "collision", "missed", "excess_force", "lost_contact", "not_opened", "slipped")
+
+
+@dataclass
+class Verdict:
+    """A trial's outcome: ``success``, ``reason`` (one of :data:`REASONS`), measured ``details``
+    (numbers, and ``object_trajectory`` ``(K, 7)``: position and ``(w, x, y, z)`` per plan
+    step), and the rendered ``frames`` when asked for (label -> RGB ``(H, W, 3)`` uint8)."""
+
+    success: bool
+    reason: str
+    details: dict[str, Any] = field(default_factory=dict)
+    frames: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class GraspRecord:
+    """Measurements of a grasp trial: the object's displacement (m) and rotation (rad) from its
+    settled start until closing, finger contacts after closing and after the hold, the rise (m)."""
+
+    displacement: float
+    rotation: float
+    contacts_closed: tuple[bool, bool]
+    contacts_end: tuple[bool, bool]
+    rise: float
+
+
+@dataclass
+class LidRecord:
+    """Measurements of a lid trial: the box's displacement and rotation and the lid's angle change
+    before closing, finger-lid contacts after closing, the share of opening steps with a
+    finger on the lid, the largest contact force (N) and the final lid angle (rad)."""
+
+    displacement: float
+    rotation: float
+    lid_motion: float
+    contacts_closed: tuple[bool, bool]
+    contact_fraction: float
+    max_force: float
+    angle: float
+
+
+def knocked(success: Success, displacement: float, rotation: float) -> bool:
+    """Whether the object moved more than the knock tolerances (it was hit before the grasp)."""
+    return displacement > success["knock_distance"] or rotation > success["knock_angle"]
+
+
+def score_grasp(success: Success, record: GraspRecord) -> tuple[bool, str]:
+    if knocked(success, record.displacement, record.rotation):
+        return False, "collision"
+    if not all(record.contacts_closed):
+        return False, "missed"
+    if record.rise < success["lift_height"] or not all(record.contacts_end):
+        return False, "slipped"
+    return True, "success"
+
+
+def score_lid(success: Success, record: LidRecord) -> tuple[bool, str]:
+    if knocked(success, record.displacement, record.rotation) or record.lid_motion > success["knock_angle"]:
+        return False, "collision"
+    if not all(record.contacts_closed):
+        return False, "missed"
+    if record.max_force > success["max_contact_force"]:
+        return False, "excess_force"
+    if record.contact_fraction < success["min_contact_fraction"]:
+        return False, "lost_contact"
+    if record.angle < success["opening_angle"]:
+        return False, "not_opened"
+    return True, "success"
