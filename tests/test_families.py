@@ -25,7 +25,7 @@ TABLES = {
     "rim": {"radius": 0.07, "height": 0.03, "azimuth_bands": [[150, 210]], "tilt": [0, 15]},
     "hinge": {
         "grasp_point": [0.1, 0.0, 0.05], "approach": [0, 0, -1], "close": [1, 0, 0], "edge": [0, 1, 0],
-        "edge_offset": [-0.01, 0.01], "open_angle": [60, 70], "open_time": [2, 3],
+        "edge_offset": [-0.01, 0.01], "open_angle": [60, 70], "open_time": [2, 3], "wrist_turn": 1.0,
     },
 }  # fmt: skip
 
@@ -146,3 +146,20 @@ def test_missing_keys_are_refused(family):
 def test_face_refuses_a_closing_axis_along_the_normal():
     with pytest.raises(ValueError, match="box.toml.*close_axis"):
         parse_family({**table("face"), "close_axis": "z"}, "box.toml")
+
+
+def test_hinge_opening_moves_the_grasp_point_on_the_arc_and_turns_the_hand_by_its_share():
+    fam = parse_family({**table("hinge"), "wrist_turn": 0.5}, "lid.toml")
+    g = fam.sample(1, np.random.default_rng(6))[0]
+    origin, axis = np.array([0.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0])
+    angles = np.linspace(0, g.open_angle, 6)
+    positions, rotations = fam.opening(g, origin, axis, angles)
+    start = grasp_point(g)
+    for p, R, a in zip(positions, rotations, angles):
+        point = p + GRASP_DEPTH * R[:, 2]
+        # The grasp point turned by the full angle (closed form for a rotation about -y) ...
+        c, s = math.cos(a), math.sin(a)
+        np.testing.assert_allclose(point, [c * start[0] - s * start[2], start[1], s * start[0] + c * start[2]], atol=1e-12)
+        # ... the hand by half of it.
+        turned = math.acos(np.clip((np.trace(R @ g.rotation.T) - 1) / 2, -1, 1))
+        assert turned == pytest.approx(a / 2, abs=1e-7)

@@ -49,7 +49,16 @@ class IKResult(NamedTuple):
 
 
 class IKFailure(RuntimeError):
-    """A waypoint of ``cartesian_path`` was not reached within the tolerances."""
+    """A waypoint of ``cartesian_path`` was not reached within the tolerances.
+
+    Attributes:
+        waypoint: the index of the waypoint not reached.
+        q: ``(..., dof)`` the configuration at the last waypoint reached (or ``q_start``).
+    """
+
+    def __init__(self, message: str, waypoint: int, q: Tensor) -> None:
+        super().__init__(message)
+        self.waypoint, self.q = waypoint, q
 
 
 def _planar(robot: Robot) -> bool:
@@ -92,22 +101,37 @@ def _limits(robot: Robot, dtype: torch.dtype, device: torch.device) -> tuple[Ten
     return limits[0].to(dtype=dtype, device=device), limits[1].to(dtype=dtype, device=device)
 
 
-def _step(e: Tensor, jac: Tensor, damping: float, max_step: float) -> Tensor:
-    """Damped least-squares step ``(N, dof)``, scaled so that ``max |dq| <= max_step``."""
+def _step(e: Tensor, jac: Tensor, damping: float, max_step: float, centring: Tensor | None = None) -> Tensor:
+    """Damped least-squares step ``(N, dof)``, scaled so that ``max |dq| <= max_step``.
+
+    ``centring (N, dof)``, when given, is a joint motion projected onto the (approximate)
+    null space of the task, ``(I - J^+ J) centring``: it uses the redundancy to keep the
+    joints away from their limits without moving the end link.
+    """
     eye = torch.eye(jac.shape[-2], dtype=jac.dtype, device=jac.device)
     gram = jac @ jac.transpose(-1, -2) + damping**2 * eye
     # Cholesky: the Gram matrix is SPD, and batched LU solves are unreliable here.
     chol = torch.linalg.cholesky(gram)
-    dq = (jac.transpose(-1, -2) @ torch.cholesky_solve(e[..., None], chol))[..., 0]
+    jt = jac.transpose(-1, -2)
+    dq = (jt @ torch.cholesky_solve(e[..., None], chol))[..., 0]
+    if centring is not None:
+        dq = dq + centring - (jt @ torch.cholesky_solve(jac @ centring[..., None], chol))[..., 0]
     biggest = dq.abs().amax(-1, keepdim=True)
     return dq * torch.clamp(max_step / biggest.clamp_min(1e-300), max=1.0)
 
 
 def _iterate(
     robot: Robot, planar: bool, q: Tensor, position: Tensor, rotation: Tensor, lower: Tensor, upper: Tensor,
-    *, damping: float, max_step: float, n_iter: int, position_tol: float, rotation_tol: float,
+    *, damping: float, max_step: float, n_iter: int, position_tol: float, rotation_tol: float, limit_gain: float = 0.0,
 ) -> IKResult:  # fmt: skip
-    """Run ``n_iter`` damped steps on every row (stopping rows that converged)."""
+    """Run ``n_iter`` damped steps on every row (stopping rows that converged).
+
+    ``limit_gain > 0`` adds a null-space pull of each joint towards the middle of its range,
+    ``limit_gain`` rad per step at a limit (joints without finite limits are not pulled).
+    """
+    finite = torch.isfinite(lower) & torch.isfinite(upper)
+    middle = torch.where(finite, (lower + upper) / 2, 0.0)
+    half = torch.where(finite, (upper - lower) / 2, math.inf)
     q = q.clone()
     active = torch.ones(q.shape[0], dtype=torch.bool, device=q.device)
     pos_err = torch.full((q.shape[0],), math.inf, dtype=q.dtype, device=q.device)
@@ -126,7 +150,8 @@ def _iterate(
         # A diverged row (NaN) must not spread to the others: it is frozen and reported.
         keep &= torch.isfinite(e).all(-1)
         idx, e, jac = idx[keep], e[keep], jac[keep]
-        q[idx] = torch.clamp(q[idx] + _step(e, jac, damping, max_step), lower, upper)
+        centring = -limit_gain * (q[idx] - middle) / half if limit_gain > 0 else None
+        q[idx] = torch.clamp(q[idx] + _step(e, jac, damping, max_step, centring), lower, upper)
     return IKResult(q, pos_err, rot_err)
 
 
@@ -249,6 +274,7 @@ def cartesian_path(
     position_tol: float = 1e-4,
     rotation_tol: float = 1e-3,
     max_joint_jump: float = 0.5,
+    limit_gain: float = 0.05,
 ) -> Tensor:
     """A joint path tracking a Cartesian path, each waypoint warm-started from the previous.
 
@@ -264,6 +290,9 @@ def cartesian_path(
             per waypoint.
         max_joint_jump: largest change of any joint between consecutive waypoints (and from
             ``q_start`` to the first); a larger one means the path crossed a singularity.
+        limit_gain: the redundancy (a 7-joint arm has one spare degree of freedom) pulls each
+            joint towards the middle of its range by up to this much per step (rad), so a long
+            path does not run into a joint limit; 0 turns it off.
 
     Returns:
         ``(..., N, dof)`` joint positions, one per waypoint.
@@ -300,16 +329,26 @@ def cartesian_path(
     lower, upper = _limits(robot, positions.dtype, positions.device)
     q = q_start.reshape(-1, robot.dof)
     out = []
-    options = dict(max_step=max_step, position_tol=position_tol, rotation_tol=rotation_tol)
+    if not limit_gain >= 0:
+        raise ValueError(f"limit_gain must be >= 0, got {limit_gain}")
+    options = dict(max_step=max_step, position_tol=position_tol, rotation_tol=rotation_tol, limit_gain=limit_gain)
     for n in range(N):
-        res = _iterate(robot, planar, q, flat_p[:, n], flat_r[:, n], lower, upper, damping=damping, n_iter=max_iter, **options)
+        target = (flat_p[:, n], flat_r[:, n])
+        res = _iterate(robot, planar, q, *target, lower, upper, damping=damping, n_iter=max_iter, **options)
         bad = ~((res.position_error <= position_tol) & (res.rotation_error <= rotation_tol))
+        if bool(bad.any()):  # a tight pass, without the pull from the limits, finishes them
+            tight = _iterate(robot, planar, res.q[bad], target[0][bad], target[1][bad], lower, upper,
+                             damping=damping / 100, n_iter=max_iter, **dict(options, limit_gain=0.0))  # fmt: skip
+            for full, part in zip(res, tight):
+                full[bad] = part
+            bad = ~((res.position_error <= position_tol) & (res.rotation_error <= rotation_tol))
         jump = (res.q - q).abs().amax(-1)
         if bool(bad.any()) or bool((jump > max_joint_jump).any()):
             raise IKFailure(
                 f"cartesian_path: waypoint {n} of {N} not reached: position error {res.position_error.max().item():.3g} m "
                 f"(tol {position_tol:g}), rotation error {res.rotation_error.max().item():.3g} (tol {rotation_tol:g}), "
-                f"largest joint change {jump.max().item():.3g} rad (max_joint_jump {max_joint_jump:g})"
+                f"largest joint change {jump.max().item():.3g} rad (max_joint_jump {max_joint_jump:g})",
+                n, q.reshape(*lead, robot.dof),
             )
         q = res.q
         out.append(q)

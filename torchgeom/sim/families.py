@@ -135,6 +135,13 @@ def _positive(value: Any) -> float:
     return value
 
 
+def _fraction(value: Any) -> float:
+    value = _number(value)
+    if not 0 <= value <= 1:
+        raise ValueError(f"expected a number in [0, 1], got {value!r}")
+    return value
+
+
 def _range(value: Any) -> tuple[float, float]:
     if not isinstance(value, (list, tuple)) or len(value) != 2:
         raise ValueError(f"expected [min, max], got {value!r}")
@@ -392,6 +399,9 @@ class Hinge(Family):
     Attributes:
         open_angle: ``[min, max]`` opening of the demonstration (deg) about the hinge axis.
         open_time: ``[min, max]`` duration of the opening (s).
+        wrist_turn: share of the lid's angle the hand turns by while its grasp point follows
+            the arc (1: the hand rigidly with the lid; less: the tab pivots between the pads,
+            as a person's fingers let it, which keeps the wrist within reach).
     """
 
     grasp_point: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -401,16 +411,26 @@ class Hinge(Family):
     edge_offset: tuple[float, float] = (0.0, 0.0)
     open_angle: tuple[float, float] = (0.0, 0.0)
     open_time: tuple[float, float] = (1.0, 1.0)
+    wrist_turn: float = 1.0
 
     name: ClassVar[str] = "hinge"
     KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
         **Family.KINDS, "grasp_point": _vector, "approach": _direction, "close": _direction, "edge": _direction,
-        "edge_offset": _range, "open_angle": _positive_range, "open_time": _positive_range,
+        "edge_offset": _range, "open_angle": _positive_range, "open_time": _positive_range, "wrist_turn": _fraction,
     }  # fmt: skip
 
     def __post_init__(self) -> None:
         if abs(np.dot(self.approach, self.close)) > 0.99:
             raise ValueError("close must not be parallel to approach")
+
+    def opening(self, grasp: Grasp, origin: np.ndarray, axis: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hand poses ``(N, 3)``, ``(N, 3, 3)`` while the lid turns by ``angles (N,)`` (rad) about
+        the hinge line through ``origin (3,)`` along ``axis (3,)`` (all in one frame): the grasp
+        point turns with the lid, the hand by ``wrist_turn`` times the angle."""
+        point = grasp.position + GRASP_DEPTH * grasp.rotation[:, 2]
+        points, _ = rotate_about_axis(point, grasp.rotation, origin, axis, angles)
+        _, rotations = rotate_about_axis(point, grasp.rotation, origin, axis, self.wrist_turn * angles)
+        return points - GRASP_DEPTH * rotations[:, :, 2], rotations
 
     def _sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         shifts = _uniform(rng, self.edge_offset, n)
