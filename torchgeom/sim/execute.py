@@ -181,7 +181,7 @@ class _Recorder:
 def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, close: int,
               position: np.ndarray, yaw: float, lift: np.ndarray | None, record_frames: bool) -> Verdict:  # fmt: skip
     scene = _scene()
-    scene.reset(spec, q0, position, yaw)
+    scene.reset(spec, q0, position, yaw, visuals=record_frames)
     substeps = max(1, round(dt / scene.world.time_step))
     step_time = scene.world.time_step
     rec = _Recorder(scene, record_frames)

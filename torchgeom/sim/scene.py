@@ -40,16 +40,20 @@ class Scene:
         self.robot = self.object = self.table = -1
 
     # -- building -------------------------------------------------------------
-    def reset(self, spec: ObjectSpec, q: Sequence[float], position: Sequence[float] | None = None, yaw: float | None = None) -> None:
+    def reset(
+        self, spec: ObjectSpec, q: Sequence[float], position: Sequence[float] | None = None,
+        yaw: float | None = None, *, visuals: bool = True,
+    ) -> None:  # fmt: skip
         """Rebuild the world: the table, the Panda at ``q (7,)`` with open fingers, the object's
-        frame at ``position (3,)`` and ``yaw`` (the spec's nominal pose where ``None``)."""
+        frame at ``position (3,)`` and ``yaw`` (the spec's nominal pose where ``None``).
+        ``visuals=False`` leaves out the Panda's visual meshes (faster; nothing to render then)."""
         w = self.world
         w.reset()
         self.spec = spec
         origin = Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
         self.table = w.load_urdf(str(objects_dir().parent / "table.urdf"), origin, fixed=True)
         w.set_dynamics(self.table, -1, lateralFriction=FRICTION["table"])
-        self.robot = w.load_urdf(panda_urdf_path(), origin, fixed=True)
+        self.robot = w.load_urdf(panda_urdf_path(), origin, fixed=True, visuals=visuals)
         for link in FINGER_JOINTS:
             w.set_dynamics(self.robot, link, lateralFriction=FRICTION["fingers"])
         w.gear_constraint(self.robot, FINGER_JOINTS[0], FINGER_JOINTS[1], GEAR["ratio"], GEAR["erp"], GEAR["max_force"])

@@ -88,14 +88,19 @@ class World:
 
     # -- bodies ---------------------------------------------------------------
     def load_urdf(
-        self, path: str, pose: Pose, *, fixed: bool = False, self_collision: bool = False, parent_collision: bool = False
-    ) -> int:
+        self, path: str, pose: Pose, *, fixed: bool = False, self_collision: bool = False,
+        parent_collision: bool = False, visuals: bool = True,
+    ) -> int:  # fmt: skip
         """Load a URDF with its link frame at ``pose``; inertias are read from the file.
 
         ``self_collision`` turns on collisions between the body's own links;
-        ``parent_collision`` includes a link and its parent (a lid and its box).
+        ``parent_collision`` includes a link and its parent (a lid and its box);
+        ``visuals=False`` skips the visual meshes (only images need them; the Panda then loads
+        about five times faster, and the physics is the same).
         """
         flags = pybullet.URDF_USE_INERTIA_FROM_FILE
+        if not visuals:
+            flags |= pybullet.URDF_IGNORE_VISUAL_SHAPES
         if self_collision:
             flags |= pybullet.URDF_USE_SELF_COLLISION
         if parent_collision:
@@ -106,6 +111,14 @@ class World:
 
     def body_count(self) -> int:
         return self.client.getNumBodies()
+
+    def constraint_count(self) -> int:
+        return self.client.getNumConstraints()
+
+    def dynamics(self, body: int, link: int) -> tuple[float, np.ndarray, Pose]:
+        """Mass (kg), principal inertia ``(3,)`` and the inertial frame in the link frame."""
+        info = self.client.getDynamicsInfo(body, link)
+        return float(info[0]), np.array(info[2], dtype=np.float64), Pose(np.array(info[3], dtype=np.float64), from_pybullet(info[4]))
 
     def joint_count(self, body: int) -> int:
         return self.client.getNumJoints(body)
@@ -149,8 +162,10 @@ class World:
         state = self.client.getLinkState(body, link, computeForwardKinematics=True)
         return Pose(np.array(state[4], dtype=np.float64), from_pybullet(state[5]))
 
-    def quaternion_from_yaw(self, yaw: float) -> np.ndarray:
-        return from_pybullet(self.client.getQuaternionFromEuler([0.0, 0.0, float(yaw)]))
+    @staticmethod
+    def quaternion_from_yaw(yaw: float) -> np.ndarray:
+        """``(w, x, y, z)`` of a turn by ``yaw`` about z (exact; PyBullet's Euler helper rounds to float32)."""
+        return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)], dtype=np.float64)
 
     def rotation_matrix(self, quaternion: Sequence[float]) -> np.ndarray:
         """``(3, 3)`` rotation matrix of a ``(w, x, y, z)`` quaternion."""
