@@ -102,3 +102,20 @@ def test_teacher_demonstrations_succeed_when_replayed_in_the_simulator(turned_cu
     for rec in result.recordings:
         verdict = replay(turned_cube, rec)
         assert verdict.success, verdict.reason
+
+
+@pytest.mark.pybullet
+def test_teach_script_writes_loadable_recordings_a_report_and_a_figure(tmp_path):
+    from experiments.teach import main
+
+    from torchgeom.recordings import load_recordings
+    from torchgeom.sim.objects import objects_dir
+
+    (report,) = main(["--object-spec", str(objects_dir() / "cracker_box.toml"), "--out", str(tmp_path), "--demos", "2"])
+    folder = tmp_path / "cracker_box"
+    recordings = load_recordings(folder, "cracker_box")
+    assert len(recordings) == 2 == report["demonstrations"]
+    assert report["simulated_successes"] == 2 and 0 < report["teacher_success_rate"] <= 1
+    png = (folder / "demonstrations.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+    assert (folder / "teacher.json").exists()
