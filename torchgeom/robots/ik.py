@@ -24,7 +24,7 @@ from torch import Tensor
 from torchgeom import checks
 from torchgeom.rotations import check_rotation, matrix_to_quaternion, rotation_error
 
-__all__ = ["IKResult", "IKFailure", "solve_ik", "cartesian_path"]
+__all__ = ["IKResult", "IKFailure", "solve_ik", "cartesian_path", "rotation_vector"]
 
 
 class Robot(Protocol):
@@ -66,7 +66,7 @@ def _planar(robot: Robot) -> bool:
     return robot.fk_jacobian(torch.zeros(1, robot.dof, dtype=torch.float64))[0].shape[-1] == 2
 
 
-def _rotation_vector(R: Tensor) -> Tensor:
+def rotation_vector(R: Tensor) -> Tensor:
     """The rotation vector ``(..., 3)`` (axis times angle in [0, pi]) of rotations ``(..., 3, 3)``."""
     quat = matrix_to_quaternion(R)
     quat = torch.where(quat[..., :1] < 0, -quat, quat)
@@ -89,7 +89,7 @@ def _errors(robot: Robot, planar: bool, q: Tensor, position: Tensor, rotation: T
     if planar:
         dr = _wrap(rotation - r)
         return torch.cat((dp, dr[:, None]), -1), jac, torch.linalg.vector_norm(dp, dim=-1), dr.abs()
-    dr = _rotation_vector(rotation @ r.transpose(-1, -2))
+    dr = rotation_vector(rotation @ r.transpose(-1, -2))
     return torch.cat((dp, dr), -1), jac, torch.linalg.vector_norm(dp, dim=-1), rotation_error(r, rotation)
 
 

@@ -50,6 +50,7 @@ __all__ = [
     "FAMILIES",
     "parse_family",
     "rotate_about_axis",
+    "axis_rotations",
 ]
 
 #: Distance from the ``panda_hand`` frame to the grasp point between the fingertips (m).
@@ -83,6 +84,14 @@ def _hand(grasp_point: np.ndarray, approach: np.ndarray, close: np.ndarray, open
     return Grasp(grasp_point - GRASP_DEPTH * z, R, z, open_angle)
 
 
+def axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Rotations ``(N, 3, 3)`` by ``angles (N,)`` (rad) about the unit ``axis (3,)`` (Rodrigues)."""
+    k = axis / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
+    return np.eye(3) + s * K + (1 - c) * (K @ K)
+
+
 def rotate_about_axis(points: np.ndarray, rotations: np.ndarray, origin: np.ndarray, axis: np.ndarray, angles: np.ndarray):
     """Poses turned by ``angles (N,)`` about the line through ``origin (3,)`` along ``axis (3,)``.
 
@@ -90,12 +99,9 @@ def rotate_about_axis(points: np.ndarray, rotations: np.ndarray, origin: np.ndar
         points: ``(3,)`` a position; rotations: ``(3, 3)`` a rotation.
 
     Returns:
-        positions ``(N, 3)`` and rotations ``(N, 3, 3)`` (Rodrigues' formula).
+        positions ``(N, 3)`` and rotations ``(N, 3, 3)``.
     """
-    k = axis / np.linalg.norm(axis)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
-    turn = np.eye(3) + s * K + (1 - c) * (K @ K)
+    turn = axis_rotations(axis, angles)
     return origin + (turn @ (points - origin)), turn @ rotations
 
 

@@ -3,7 +3,8 @@
 For every demonstration the teacher draws a grasp from the object's family (its ``[teacher]``
 table), a start configuration around :data:`HOME`, a speed, and a smooth human-like deviation
 of the hand's pose (``position_noise`` m of the grasp point between the fingertips and
-``angle_noise`` deg of the hand about that point, along the whole path, faded in from the start). The hand then moves start -> pre-grasp -> grasp along Cartesian paths with
+``angle_noise`` deg of the hand about that point, along the whole path, faded in from the
+start). The hand then moves start -> pre-grasp -> grasp along Cartesian paths with
 minimum-jerk timing, turned into joint space by :func:`torchgeom.robots.ik.cartesian_path`
 (each waypoint warm-started from the previous, so the arm never jumps between IK branches),
 and dwells at the grasp. For a lid the fingers close on the lip and the hand follows the arc
@@ -19,16 +20,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Sequence
-
 import numpy as np
 import torch
 
 from torchgeom.recordings import SCHEMA_VERSION, Recording
 from torchgeom.robots import Panda
-from torchgeom.robots.ik import IKFailure, cartesian_path
-from torchgeom.rotations import matrix_to_quaternion, quaternion_to_matrix
-from torchgeom.sim.families import GRASP_DEPTH, Family, Grasp
+from torchgeom.robots.ik import IKFailure, cartesian_path, rotation_vector
+from torchgeom.rotations import matrix_to_quaternion
+from torchgeom.sim.families import GRASP_DEPTH, Family, Grasp, axis_rotations
 from torchgeom.sim.objects import ObjectSpec, load_object
 
 __all__ = ["HOME", "DT", "Attempt", "TeachResult", "teach", "run_teacher", "replay", "demonstration_plan", "flipped"]
@@ -89,19 +88,14 @@ def _slerp(R0: np.ndarray, R1: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 def _exp(w: np.ndarray) -> np.ndarray:
+    """The rotation ``(3, 3)`` of rotation vector ``w (3,)``."""
     angle = float(np.linalg.norm(w))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = w / angle
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+    return np.eye(3) if angle < 1e-12 else axis_rotations(w, np.array([angle]))[0]
 
 
 def _log(R: np.ndarray) -> np.ndarray:
-    q = matrix_to_quaternion(torch.from_numpy(R)).numpy()
-    q = -q if q[0] < 0 else q
-    s = float(np.linalg.norm(q[1:]))
-    return np.zeros(3) if s < 1e-12 else 2 * math.atan2(s, q[0]) * q[1:] / s
+    """The rotation vector ``(3,)`` of ``R (3, 3)``."""
+    return rotation_vector(torch.from_numpy(R)).numpy()
 
 
 def _smooth_noise(n: int, rng: np.random.Generator, sigma: float) -> np.ndarray:
@@ -284,7 +278,9 @@ def run_teacher(
                     f"{max_attempts} attempts ({reasons})"
                 )
             rng = np.random.default_rng([seed, i, retry])
-            grasp = spec.teacher.sample(n_demos, np.random.default_rng([seed, retry]) if retry == 0 else rng)[i]
+            # First tries share one stratified draw; a retry draws afresh, in the same band.
+            grasps = spec.teacher.sample(n_demos, np.random.default_rng(seed) if retry == 0 else rng)
+            grasp = grasps[i]
             plan = _plan_either_way(spec, grasp, rng, robot)
             if plan is None:
                 attempts.append(Attempt(i, retry, False, "ik"))
