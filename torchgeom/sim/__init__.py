@@ -9,6 +9,7 @@ from torchgeom.sim.objects import ObjectSpec, load_object, object_names
 from torchgeom.sim.render import filmstrip
 from torchgeom.sim.scene import Scene
 from torchgeom.sim.scoring import REASONS, Verdict
+from torchgeom.sim.teacher import replay, run_teacher, teach
 from torchgeom.sim.world import World
 
 __all__ = [
@@ -23,4 +24,7 @@ __all__ = [
     "Verdict",
     "REASONS",
     "filmstrip",
+    "teach",
+    "run_teacher",
+    "replay",
 ]
