@@ -293,8 +293,9 @@ def run_trials(
 ) -> list[Verdict]:
     """:func:`run_trial` for a batch: ``plans (B, T, 7)``, ``q_starts (B, 7)``; per-trial
     ``close_steps``, ``seeds`` (default ``0..B-1``) and ``solver_reasons`` (``None`` where a
-    plan converged). ``workers > 1`` runs the trials in that many processes; the verdicts are
-    the same as with one."""
+    plan converged). ``workers > 1`` runs the trials in that many processes (started with
+    ``spawn``: a calling script needs the ``if __name__ == "__main__":`` guard); the verdicts
+    are the same as with one."""
     if isinstance(spec, (str, os.PathLike)):
         spec = load_object(spec)
     plans = plans.detach().cpu().double().numpy() if isinstance(plans, torch.Tensor) else np.asarray(plans, dtype=np.float64)
