@@ -119,7 +119,6 @@ def test_malformed_specs_are_refused_naming_file_and_key(tmp_path, name: str, ed
 
 
 def test_unknown_teacher_family_is_refused_naming_file(tmp_path) -> None:
-    pytest.importorskip("torchgeom.sim.families")
     text = (objects_dir() / "chips_can.toml").read_text()
     assert 'family = "ring"' in text
     path = _write(tmp_path, "chips_can", lambda t: t.replace('family = "ring"', 'family = "spiral"'))

@@ -20,7 +20,7 @@ from torchgeom import Panda
 from torchgeom.robots.ik import cartesian_path, solve_ik
 from torchgeom.sim import Perturbation, filmstrip, load_object, run_trial, run_trials
 from torchgeom.sim import execute
-from torchgeom.sim.families import GRASP_DEPTH
+from torchgeom.sim.families import GRASP_DEPTH, axis_rotations
 
 pytestmark = pytest.mark.pybullet
 
@@ -95,7 +95,7 @@ def grasp_plan(name: str, variant: str) -> np.ndarray:
         direction = close if shift == "close" else -approach
         point = point + 0.03 * direction / np.linalg.norm(direction)
     spec = load_object(name)
-    yaw = _rotation_about([0.0, 0.0, 1.0], spec.yaw)
+    yaw = axis_rotations(np.array([0.0, 0.0, 1.0]), np.array([spec.yaw]))[0]
     return scripted_grasp(np.array(spec.position) + yaw @ point, yaw @ approach, yaw @ close)
 
 
@@ -126,12 +126,6 @@ def test_grasp_3_cm_off_fails(name: str) -> None:
 
 
 # -- the lid ------------------------------------------------------------------------
-def _rotation_about(axis, angle: float) -> np.ndarray:
-    a = np.asarray(axis, dtype=np.float64)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-
-
 @functools.lru_cache(maxsize=None)
 def lid_plan(motion: str) -> tuple[np.ndarray, int]:
     """Grip the tab from above (fingers across its width), then either pull it along the arc
@@ -146,8 +140,8 @@ def lid_plan(motion: str) -> tuple[np.ndarray, int]:
     hand = tab - GRASP_DEPTH * R[:, 2]
     if motion == "pull":
         angles = 1.25 * _smooth(60)
-        points = np.stack([hinge + _rotation_about(axis, a) @ (hand - hinge) for a in angles])
-        rotations = np.stack([_rotation_about(axis, a / 2) @ R for a in angles])
+        points = hinge + (axis_rotations(axis, angles) @ (hand - hinge))
+        rotations = axis_rotations(axis, angles / 2) @ R
     else:
         points = hand + _smooth(40)[:, None] * np.array([0.08, 0.0, 0.0])
         rotations = np.repeat(R[None], len(points), 0)

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from torchgeom.sim.families import Family, parse_family
+
 __all__ = ["Shape", "Hinge", "Success", "ObjectSpec", "load_object", "object_names", "objects_dir", "urdf_text", "urdf_path"]
 
 SHAPE_SIZES: dict[str, tuple[str, ...]] = {
@@ -80,7 +82,8 @@ class Success:
 @dataclass(frozen=True)
 class ObjectSpec:
     """A parsed object file. ``position (3,)`` and ``yaw`` are the nominal world pose of the
-    object frame; ``teacher`` is the parsed ``[teacher]`` table (``None`` when absent)."""
+    object frame; ``teacher`` is the ``[teacher]`` table parsed into a grasp family (``None``
+    when the file has none: such an object can be executed but not taught)."""
 
     name: str
     source: str
@@ -96,7 +99,7 @@ class ObjectSpec:
     yaw: float
     success: Success
     hinge: Hinge | None = None
-    teacher: Any = None
+    teacher: Family | None = None
     notes: str = ""
 
     @property
@@ -238,15 +241,6 @@ def _success(table: _Table, task: str) -> Success:
     return Success(values)
 
 
-def _teacher(table: dict, source: str) -> Any:
-    """The ``[teacher]`` table, parsed by the teacher's family parser when it is installed."""
-    try:
-        from torchgeom.sim.families import parse_family
-    except ImportError:
-        return dict(table)
-    return parse_family(table, source)
-
-
 def parse_object(data: dict, source: str) -> ObjectSpec:
     """An :class:`ObjectSpec` from a TOML document already read into ``data``."""
     top = _Table(data, source, "")
@@ -287,7 +281,7 @@ def parse_object(data: dict, source: str) -> ObjectSpec:
         yaw=yaw,
         success=_success(top.sub("success"), task),
         hinge=hinge,
-        teacher=_teacher(top.get("teacher", kind=dict), source) if top.has("teacher") else None,
+        teacher=parse_family(top.get("teacher", kind=dict), source) if top.has("teacher") else None,
         notes=top.get("notes", "", str),
     )
     top.done()
