@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import zlib
 import numpy as np
 import torch
 
@@ -242,7 +243,8 @@ def run_teacher(
 
     Demonstration ``i`` first tries grasp ``i`` of one stratified draw of ``n_demos`` grasps
     (so they spread over the family's bands); a failed attempt (IK or simulator) is replaced by
-    grasp ``i`` of a fresh draw, seeded by ``(seed, i, retry)``.
+    grasp ``i`` of a fresh draw, seeded by ``(seed, object, i, retry)`` (``object`` a CRC-32 of
+    the object's name).
 
     Args:
         spec: an ``ObjectSpec`` with a ``[teacher]`` family, or an object name or path.
@@ -265,6 +267,7 @@ def run_teacher(
     if not isinstance(max_attempts, int) or max_attempts < n_demos:
         raise ValueError(f"max_attempts must be an int >= n_demos = {n_demos}, got {max_attempts!r}")
     robot = Panda()
+    salt = zlib.crc32(spec.name.encode())  # each object its own starts and speeds for a seed
     started = time.perf_counter()
     attempts: list[Attempt] = []
     recordings: list[Recording] = []
@@ -277,9 +280,9 @@ def run_teacher(
                     f"teacher: {spec.name}: only {len(recordings)} of {n_demos} demonstrations succeeded in "
                     f"{max_attempts} attempts ({reasons})"
                 )
-            rng = np.random.default_rng([seed, i, retry])
+            rng = np.random.default_rng([seed, salt, i, retry])
             # First tries share one stratified draw; a retry draws afresh, in the same band.
-            grasps = spec.teacher.sample(n_demos, np.random.default_rng(seed) if retry == 0 else rng)
+            grasps = spec.teacher.sample(n_demos, np.random.default_rng([seed, salt]) if retry == 0 else rng)
             grasp = grasps[i]
             plan = _plan_either_way(spec, grasp, rng, robot)
             if plan is None:
