@@ -156,6 +156,8 @@ def test_lid_opens_under_a_pull_along_the_arc() -> None:
     d = verdict.details
     assert verdict.success and verdict.reason == "success", (verdict.reason, d)
     assert d["lid_angle"] >= 1.0 and d["contact_fraction"] >= 0.9 and d["max_force"] <= 120.0
+    angles = d["lid_trajectory"]
+    assert angles.shape == (d["object_trajectory"].shape[0],) and abs(angles[0]) < 1e-3 and angles[-1] == d["lid_angle"]
 
 
 def test_lid_stays_shut_under_a_push_off_the_tab() -> None:

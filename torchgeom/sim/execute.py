@@ -165,11 +165,14 @@ class _Recorder:
     def __init__(self, scene: Scene, record_frames: bool) -> None:
         self.scene, self.record_frames = scene, record_frames
         self.poses: list[np.ndarray] = []
+        self.lid_angles: list[float] = []
         self.frames: dict[str, np.ndarray] = {}
 
     def pose(self) -> None:
         p = self.scene.object_pose()
         self.poses.append(np.concatenate((p.position, p.quaternion)))
+        if self.scene.spec is not None and self.scene.spec.hinge is not None:
+            self.lid_angles.append(self.scene.lid_angle())
 
     def frame(self, label: str) -> None:
         if self.record_frames:
@@ -214,7 +217,8 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
             now = scene.object_pose()
             details["displacement"] = float(np.linalg.norm(now.position - start.position))
             details["rotation"] = _angle(now.quaternion, start.quaternion)
-            details["lid_motion"] = abs(scene.lid_angle() - lid_start) if lid else 0.0
+            if lid:
+                details["lid_motion"] = abs(scene.lid_angle() - lid_start)
             scene.close_gripper()
             for _ in range(round(CLOSE_TIME / step_time)):
                 scene.step()
@@ -242,7 +246,10 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
         record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"],
                              details["contacts_end"], details["rise"])  # fmt: skip
         success, reason = score_grasp(spec.success, record)
+    details["max_force"] = max_force
     details["object_trajectory"] = np.stack(rec.poses)
+    if lid:
+        details["lid_trajectory"] = np.array(rec.lid_angles)
     return Verdict(success, reason, details, rec.frames)
 
 

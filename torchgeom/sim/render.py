@@ -19,7 +19,9 @@ TARGET_OFFSET = np.array([-0.15, 0.0, 0.15])
 
 def render(scene: Scene, size: tuple[int, int] = FRAME_SIZE) -> np.ndarray:
     """An RGB frame ``(H, W, 3)`` uint8 of the scene, looking at the object's nominal place."""
-    centre = scene.object_pose().position if scene.spec is None else np.array(scene.spec.position)
+    if scene.spec is None:
+        raise RuntimeError("Scene.reset(spec, q) must be called before rendering")
+    centre = np.array(scene.spec.position)
     return scene.world.camera_image(size[0], size[1], centre + CAMERA_OFFSET, centre + TARGET_OFFSET)
 
 

@@ -32,8 +32,11 @@ REASONS = ("success", "solver", "simulator", "collision", "missed", "excess_forc
 @dataclass
 class Verdict:
     """A trial's outcome: ``success``, ``reason`` (one of :data:`REASONS`), measured ``details``
-    (numbers, and ``object_trajectory`` ``(K, 7)``: position and ``(w, x, y, z)`` per plan
-    step), and the rendered ``frames`` when asked for (label -> RGB ``(H, W, 3)`` uint8)."""
+    (numbers; ``object_trajectory`` ``(K, 7)``: the object frame's position and ``(w, x, y, z)``
+    after settling, after each plan step, after the lift and after the hold; ``lid_trajectory``
+    ``(K,)``: the lid's angle at the same instants; ``max_force``: the largest force of a robot
+    link on the object from closing on), and the rendered ``frames`` when asked for
+    (label -> RGB ``(H, W, 3)`` uint8)."""
 
     success: bool
     reason: str
