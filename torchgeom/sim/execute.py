@@ -123,7 +123,7 @@ def run_trial(
     Args:
         spec: an :class:`ObjectSpec`, or a name or path for :func:`load_object`.
         plan: ``(T, 7)`` arm joint targets, one per ``dt`` seconds (tensor or array).
-        dt: seconds per plan step (``dt / 240`` physics steps of 1/240 s each, at least one).
+        dt: seconds per plan step (``240 dt`` physics steps of 1/240 s each, at least one).
         q_start: ``(7,)`` the arm's configuration when the trial starts.
         close_step: the plan step after which the gripper closes (default: the last).
         object_position, object_yaw: the object frame's world pose (default: the spec's).
