@@ -119,3 +119,26 @@ def test_teach_script_writes_loadable_recordings_a_report_and_a_figure(tmp_path)
     png = (folder / "demonstrations.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert (folder / "teacher.json").exists()
+
+
+def test_flipped_grasp_is_the_same_grasp_turned_half_a_turn_about_the_approach():
+    from torchgeom.sim.teacher import flipped
+
+    grasp = load_object("chips_can").teacher.sample(1, np.random.default_rng(0))[0]
+    twin = flipped(grasp)
+    turn = grasp.rotation.T @ twin.rotation  # in the hand's frame: pi about its z axis
+    np.testing.assert_allclose(turn, np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
+    assert np.array_equal(twin.position, grasp.position)
+
+
+def test_path_deviation_has_the_stated_spread_and_starts_at_zero():
+    from torchgeom.sim.teacher import NOISE_FADE, _smooth_noise
+
+    rng = np.random.default_rng(0)
+    draws = np.stack([_smooth_noise(200, rng, 0.002) for _ in range(400)])  # (400, 200, 3)
+    assert np.abs(draws[:, 0]).max() == 0.0
+    settled = draws[:, int(NOISE_FADE / DT) + 1 :]
+    assert settled.std() == pytest.approx(0.002, rel=0.05)
+    # Smooth: neighbouring steps are strongly correlated (a 0.4 s kernel, 0.05 s steps).
+    a, b = settled[:, :-1].ravel(), settled[:, 1:].ravel()
+    assert np.corrcoef(a, b)[0, 1] > 0.95
