@@ -22,6 +22,7 @@ from tqdm import tqdm
 from experiments.common import TrialLog, print_summary
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
+from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
 
 F64 = torch.float64
 ARM = PlanarArm([0.5, 0.4, 0.3], joint_limits=([-math.pi] * 3, [math.pi] * 3))
@@ -70,6 +71,26 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
         help="selection criterion of the skill (default logdet, the paper's)",
     )  # fmt: skip
     parser.add_argument("--references", choices=("stepwise", "blended"), default="stepwise", help="default stepwise (the paper's)")
+    parser.add_argument(
+        "--floor", type=float, nargs=2, default=list(DEFAULT_FLOOR), metavar=("LENGTH", "ANGLE"),
+        help="covariance floor: a length relative to the demonstrations' RMS distance from the object and a "
+        f"rotation in radians, the same pose spread in every system (default {DEFAULT_FLOOR[0]:g} {DEFAULT_FLOOR[1]:g})",
+    )  # fmt: skip
+    parser.add_argument("--no-floor", action="store_true", help="no covariance floor (then set --reg)")
+    parser.add_argument("--reg", type=float, default=0.0, help="ridge in each system's own coordinates (default 0)")
+    parser.add_argument(
+        "--terminal-steps", type=int, default=0,
+        help="last steps that take the terminal reference at the demonstrations' final states (default 0: the paper's)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--terminal-cov", choices=("phase", "final"), default="phase",
+        help="covariance of the terminal steps: the phase references' (default) or the final states' own",
+    )  # fmt: skip
+    parser.add_argument(
+        "--fade", type=float, default=None,
+        help="fade length of residuals near singular charts, relative to the demonstrations' scale "
+        f"(default {FUSION_FADE:g} for fusion, 0 otherwise)",
+    )  # fmt: skip
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument(
         "--threads", type=int, default=1,
@@ -93,8 +114,10 @@ def run(task: Task, args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     out = args.out
     skill = Skill.fit(
-        task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references
-    )
+        task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references,
+        floor=None if args.no_floor else tuple(args.floor), reg=args.reg, terminal_steps=args.terminal_steps,
+        terminal_cov=args.terminal_cov,
+    )  # fmt: skip
     print(skill.report())
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("out", "no_plots", "methods", "threads")}
     log = TrialLog(out, config)
@@ -105,7 +128,7 @@ def run(task: Task, args: argparse.Namespace) -> dict:
     T = skill.n_steps
 
     def solve(method: str, idx: Tensor):
-        residual, precision = skill.residual(ARM, METHODS[method], obj_pos[idx], obj_angle[idx])
+        residual, precision = skill.residual(ARM, METHODS[method], obj_pos[idx], obj_angle[idx], fade=args.fade)
         return ilqr(
             residual, q0[idx], T, args.dt, args.control_weight, precision,
             start=args.start, joint_limits=ARM.joint_limits, max_iter=args.max_iter, compute_gains=False,

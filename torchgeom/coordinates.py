@@ -68,6 +68,11 @@ class CoordinateSystem(ABC):
         """
         return torch.zeros(position.shape[:-1], dtype=position.dtype, device=position.device)
 
+    def singular_distance(self, position: Tensor) -> Tensor:
+        """Distance ``(...)`` of object-frame positions ``(..., p)`` from the set where this
+        system's chart is singular (its angles undefined): ``inf`` for Cartesian systems."""
+        return torch.full(position.shape[:-1], float("inf"), dtype=position.dtype, device=position.device)
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
 
@@ -157,6 +162,10 @@ class Cylindrical(CoordinateSystem):
     def log_volume(self, position: Tensor) -> Tensor:
         return torch.log(torch.linalg.vector_norm(position[..., :2], dim=-1))
 
+    def singular_distance(self, position: Tensor) -> Tensor:
+        """The radius: the distance from the z axis."""
+        return torch.linalg.vector_norm(position[..., :2], dim=-1)
+
     def decode(self, x: Tensor) -> tuple[Tensor, Tensor]:
         direction, radius, height = x[..., :2], x[..., 2:3], x[..., 3:4]
         position = torch.cat((radius * direction, height), -1)
@@ -206,6 +215,13 @@ class Spherical(CoordinateSystem):
 
     def log_volume(self, position: Tensor) -> Tensor:
         return 2 * torch.log(torch.linalg.vector_norm(position, dim=-1))
+
+    def singular_distance(self, position: Tensor) -> Tensor:
+        """The distance from the ray from the centre towards ``-origin``: the centre (no
+        direction) and the directions whose base frame is undefined."""
+        along = -(position * self.origin.to(position)).sum(-1)  # component towards -origin
+        r2 = position.square().sum(-1)
+        return torch.sqrt(torch.where(along > 0, r2 - along.square(), r2).clamp_min(0))
 
     def decode(self, x: Tensor) -> tuple[Tensor, Tensor]:
         direction, radius = x[..., :3], x[..., 3:4]
@@ -265,6 +281,10 @@ class Polar(CoordinateSystem):
 
     def log_volume(self, position: Tensor) -> Tensor:
         return torch.log(torch.linalg.vector_norm(position, dim=-1))
+
+    def singular_distance(self, position: Tensor) -> Tensor:
+        """The radius: the distance from the origin."""
+        return torch.linalg.vector_norm(position, dim=-1)
 
     def decode(self, x: Tensor) -> tuple[Tensor, Tensor]:
         d, radius, rel = x[..., :2], x[..., 2:3], x[..., 3:5]

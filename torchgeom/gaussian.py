@@ -60,27 +60,27 @@ class ManifoldGaussian(nn.Module):
         manifold: Manifold,
         x: Tensor,
         weights: Tensor | None = None,
-        reg: float = DEFAULT_REG,
+        reg: float | Tensor = DEFAULT_REG,
         tol: float | None = None,
         max_iter: int = 100,
     ) -> "ManifoldGaussian":
         """Maximum-likelihood style fit: weighted Fréchet mean (eq. 5) and tangent covariance.
 
-        ``Sigma = sum_n w_n Log_mu(x_n) Log_mu(x_n)^T / sum_n w_n + reg * I``.
+        ``Sigma = sum_n w_n Log_mu(x_n) Log_mu(x_n)^T / sum_n w_n + reg * I`` (or ``+ reg`` for a matrix).
 
         Args:
             manifold: the manifold of the samples.
             x: samples ``(..., N, ambient_dim)``.
             weights: non-negative sample weights ``(..., N)``, default uniform; leading
                 dimensions broadcast against ``x``'s (K weightings of shared samples fit K Gaussians).
-            reg: ridge ``>= 0`` added to the covariance diagonal.
+            reg: ridge ``>= 0`` added to the covariance diagonal, or symmetric positive
+                semi-definite matrices ``(..., dim, dim)`` added to the covariances (broadcast
+                against the batch; e.g. a floor stated per coordinate).
             tol, max_iter: passed to :meth:`Manifold.mean`.
         """
         x = manifold.check_point(x, "x")
         checks.check_min_dim("x", x, 2, f"(..., N, {manifold.ambient_dim})")
-        reg = float(reg)
-        if not reg >= 0 or math.isinf(reg):
-            raise ValueError(f"reg must be a finite number >= 0, got {reg}")
+        reg = _check_reg(reg, manifold.dim, x)
         if weights is not None:
             weights = checks.check_sample_weights(weights, x)
         mean = manifold.mean(x, weights, tol=tol, max_iter=max_iter)
@@ -88,8 +88,7 @@ class ManifoldGaussian(nn.Module):
         w = torch.ones(x.shape[:-1], dtype=x.dtype, device=x.device) if weights is None else weights
         w = w / w.sum(-1, keepdim=True)
         cov = torch.einsum("...n,...ni,...nj->...ij", w, r, r)
-        cov = cov + reg * torch.eye(manifold.dim, dtype=x.dtype, device=x.device)
-        return cls(manifold, mean, cov)
+        return cls(manifold, mean, cov + reg)
 
     @property
     def precision(self) -> Tensor:
@@ -112,3 +111,21 @@ class ManifoldGaussian(nn.Module):
 
     def extra_repr(self) -> str:
         return f"{self.manifold!r}, batch_shape={tuple(self.mean.shape[:-1])}"
+
+
+def _check_reg(reg: float | Tensor, dim: int, x: Tensor) -> Tensor:
+    """``reg`` as a ``(..., dim, dim)`` matrix in ``x``'s dtype and device (a scalar: ``reg * I``)."""
+    if isinstance(reg, Tensor) and reg.dim() > 0:
+        if reg.dim() < 2 or reg.shape[-2:] != (dim, dim):
+            raise ValueError(f"reg must be a number or a (..., {dim}, {dim}) matrix, got shape {tuple(reg.shape)}")
+        reg = reg.to(x)
+        checks.check_finite("reg", reg)
+        scale = reg.abs().amax().clamp_min(torch.finfo(x.dtype).tiny)
+        asymmetric = (reg - reg.transpose(-1, -2)).abs().amax() > 1e-6 * scale
+        if asymmetric or bool((torch.linalg.eigvalsh(reg) < -1e-9 * scale).any()):
+            raise ValueError("reg must be symmetric positive semi-definite")
+        return reg
+    reg = float(reg)
+    if not reg >= 0 or math.isinf(reg):
+        raise ValueError(f"reg must be a finite number >= 0, got {reg}")
+    return reg * torch.eye(dim, dtype=x.dtype, device=x.device)

@@ -16,15 +16,30 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from torchgeom import demonstrations
+from torchgeom import checks, demonstrations
 from torchgeom.control.residuals import PoseResidual, Robot, SelectedResidual, StackedResidual
+from torchgeom.control.warm_start import demonstration_commands
 from torchgeom.coordinates import CoordinateSystem
-from torchgeom.gaussian import DEFAULT_REG, ManifoldGaussian, spd_inverse
+from torchgeom.gaussian import ManifoldGaussian, spd_inverse
 from torchgeom.phases import DEFAULT_PHASE_REG, PhaseModel, suggest_n_phases
+from torchgeom.regularisation import physical_floor, position_scale
 
 #: Default tie margin of ``criterion="likelihood"`` (log-determinant units: a determinant
 #: ratio of ``e``): a simpler system (earlier in the list) within it of the best wins.
 LIKELIHOOD_TIE_MARGIN = 1.0
+
+#: Default covariance floor of :meth:`Skill.fit`: ``(length, angle)``, a length of 1e-3 times the
+#: demonstrations' RMS distance from the object's origin and a rotation of 1 mrad, pulled back
+#: into every system's coordinates (:mod:`torchgeom.regularisation`).
+DEFAULT_FLOOR = (1e-3, 1e-3)
+
+#: The sane range of the regularisation: its standard deviations times these factors. A
+#: selection that changes within it is decided by the regularisation, and :meth:`Skill.fit` warns.
+SANE_REG_RANGE = (0.1, 10.0)
+
+#: Default fade length of fused residuals near their charts' singular sets, as a fraction of the
+#: demonstrations' RMS distance from the object's origin (:meth:`Skill.residual`).
+FUSION_FADE = 0.05
 
 
 @dataclass
@@ -35,6 +50,26 @@ class References:
     covs: Tensor
 
 
+@dataclass
+class Stability:
+    """How far each decision (a phase, then the terminal reference) is from flipping.
+
+    Attributes:
+        selected: the winning system per decision column, ``(C,)`` long.
+        margin: the runner-up's score minus the winner's, ``(C,)`` (log-determinant units;
+            negative where a simpler system won within the tie margin).
+        flip_factor: per column, the factor on the regularisation's standard deviations
+            (the regularisation matrix times its square) nearest 1 at which the winner changes,
+            searched in ``[1e-3, 1e3]``; ``inf`` where it does not change there.
+        labels: column names (``P1 .. PK``, then ``end``).
+    """
+
+    selected: Tensor
+    margin: Tensor
+    flip_factor: Tensor
+    labels: list[str]
+
+
 class Skill:
     """Per-phase manifold Gaussians in every coordinate system and the per-step references.
 
@@ -43,12 +78,20 @@ class Skill:
             to the earlier one).
         phases: the :class:`~torchgeom.phases.PhaseModel`; ``h (K, T)`` its temporal weights.
         gaussians: per system a :class:`ManifoldGaussian` with batch shape ``(K,)``.
+        terminal: per system a :class:`ManifoldGaussian` of batch shape ``(1,)`` fitted to the
+            demonstrations' final states, whose mean (and, with ``terminal_cov="final"``,
+            covariance) the last ``terminal_steps`` steps use; None when ``terminal_steps == 0``.
+        terminal_cov: ``"phase"`` or ``"final"`` (see :meth:`fit`).
         references: per system the per-step :class:`References`.
         phase_scores: ``(n_systems, K)`` selection criterion per phase (see :meth:`fit`).
         scores: ``(n_systems, T)`` the criterion per step, on the covariances of the per-step
             references; :attr:`selected` its argmin (within ``tie_margin``).
         criterion, tie_margin: the selection settings it was fitted with.
+        regularisation: per system the matrices ``(C, dim, dim)`` added to the data's
+            covariances of each decision column (the K phases, then the terminal reference).
         demonstrations: the resampled ``(positions (M, T, p), orientations)`` it was fitted to.
+        joint_states: the demonstrations' joint states ``(M, T, D)`` resampled alike, or None.
+        scale: the demonstrations' RMS distance from the object's origin (position units).
     """
 
     def __init__(
@@ -57,20 +100,29 @@ class Skill:
         phases: PhaseModel,
         h: Tensor,
         gaussians: list[ManifoldGaussian],
+        terminal: list[ManifoldGaussian] | None,
         references: list[References],
-        phase_scores: Tensor,
+        regularisation: list[Tensor],
+        volumes: Tensor,
         scores: Tensor,
         criterion: str,
         tie_margin: float,
         demonstrations: tuple[Tensor, Tensor],
+        joint_states: Tensor | None,
+        terminal_cov: str = "phase",
     ):
         self.systems = systems
         self.demonstrations = demonstrations
+        self.joint_states = joint_states
+        self.scale = position_scale(demonstrations[0])
         self.phases = phases
         self.h = h
         self.gaussians = gaussians
+        self.terminal = terminal
+        self.terminal_cov = terminal_cov
         self.references = references
-        self.phase_scores = phase_scores
+        self.regularisation = regularisation
+        self._volumes = volumes  # (N, C): 2 E[log|det J|] per decision column (0 for logdet)
         self.scores = scores
         self.criterion = criterion
         self.tie_margin = tie_margin
@@ -84,12 +136,16 @@ class Skill:
         n_phases: int | str,
         *,
         n_steps: int | None = None,
-        reg: float = DEFAULT_REG,
+        floor: tuple[float, float] | None = DEFAULT_FLOOR,
+        reg: float = 0.0,
         phase_reg: float = DEFAULT_PHASE_REG,
         references: str = "stepwise",
+        terminal_steps: int = 0,
+        terminal_cov: str = "phase",
         criterion: str = "logdet",
         tie_margin: float | None = None,
         phase_data: str = "mean",
+        joint_states: Tensor | Sequence[Tensor] | None = None,
     ) -> "Skill":
         """Learn a skill from ``M`` demonstrations in the object frame.
 
@@ -100,10 +156,28 @@ class Skill:
             systems: coordinate systems of one spatial dimension, simplest first.
             n_phases: number of phases ``K`` of the GMM over ``[t, Cartesian position]``, or
                 ``"bic"`` for the number in 1..6 with the lowest BIC.
-            reg: ridge of the manifold Gaussians' covariances; phase_reg: of the GMM.
+            floor: ``(length, angle)``, the pose spread below which the demonstrations are not
+                trusted: a length of ``length`` times the demonstrations' RMS distance from the
+                object's origin on every position coordinate and a rotation of ``angle``
+                radians, stated in Cartesian coordinates and pulled back into each system's
+                tangent coordinates at each mean (:func:`~torchgeom.regularisation.physical_floor`),
+                so that it is the same pose uncertainty in every system. None: no floor.
+            reg: a further ridge ``reg * I`` in each system's own tangent coordinates (units
+                of those coordinates squared; the paper's kind of regularisation).
+            phase_reg: ridge of the phase GMM.
             references: ``"stepwise"`` (each step takes the phase of largest weight, as in the
                 paper) or ``"blended"`` (means and covariances mixed by the weights ``h[:, t]``,
                 moment-matched in the tangent space of the blended mean).
+            terminal_steps: the last ``terminal_steps`` steps take a terminal reference: per
+                system a Gaussian fitted to the demonstrations' final states (with the same
+                floor; :attr:`terminal`), so that the plan ends where the demonstrations end
+                rather than at the last phase's mean. 0 (default): the paper's phase
+                references to the end.
+            terminal_cov: the covariance of those steps: ``"phase"`` (default: the phase
+                references' covariance is kept, only the mean moves to the final states, so the
+                cost is no stiffer than before) or ``"final"`` (the final states' own covariance,
+                which few demonstrations make very tight; then the terminal reference is also
+                a decision of its own, with its own selection).
             criterion: ``"logdet"`` — ``log|Sigma_n|`` (paper, eq. 6) — or ``"likelihood"`` —
                 ``log|Sigma_n| + 2 E[log|det J_n|]``, with ``J_n`` the Jacobian of the map from
                 system ``n``'s position coordinates to Cartesian positions (``rho`` for
@@ -118,6 +192,15 @@ class Skill:
                 instead of time (straight approaches from distinct directions are thin
                 time-correlated clusters); the mean trajectory has no such groups. A warning
                 says when the phases found are not separated in time.
+            joint_states: the demonstrations' joint states ``(M, T, D)`` or a list of
+                ``(T_m, D)`` sampled at the same times as ``positions``, kept (resampled to
+                ``n_steps``) for :meth:`warm_start`.
+
+        Warns:
+            UserWarning: when a phase's (or the terminal reference's) selected system changes
+            as the regularisation's standard deviations are scaled within
+            :data:`SANE_REG_RANGE`: the regularisation, not the data, decides it
+            (:meth:`stability` says how far each decision is from flipping).
         """
         systems = list(systems)
         if not systems or not all(isinstance(s, CoordinateSystem) for s in systems):
@@ -132,6 +215,10 @@ class Skill:
             tie_margin = 0.0 if criterion == "logdet" else LIKELIHOOD_TIE_MARGIN
         if not 0 <= tie_margin < float("inf"):
             raise ValueError(f"tie_margin must be a finite number >= 0, got {tie_margin}")
+        if floor is not None and (len(floor) != 2 or not all(0 < float(f) < float("inf") for f in floor)):
+            raise ValueError(f"floor must be None or a pair (length, angle) of positive numbers, got {floor!r}")
+        if not 0 <= reg < float("inf"):
+            raise ValueError(f"reg must be a finite number >= 0, got {reg}")
         positions, orientations = demonstrations.prepare(positions, orientations, n_steps)
         if positions.shape[-1] != systems[0].spatial_dim:
             raise ValueError(
@@ -141,8 +228,15 @@ class Skill:
         M, T, _ = positions.shape
         if n_phases != "bic" and (not isinstance(n_phases, int) or not 1 <= n_phases <= T):
             raise ValueError(f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}")
+        if isinstance(terminal_steps, bool) or not isinstance(terminal_steps, int) or not 0 <= terminal_steps <= T:
+            raise ValueError(f"terminal_steps must be an int in [0, T = {T}], got {terminal_steps!r}")
+        if terminal_cov not in ("phase", "final"):
+            raise ValueError(f"terminal_cov must be 'phase' or 'final', got {terminal_cov!r}")
         if phase_data not in ("demonstrations", "mean"):
             raise ValueError(f"phase_data must be 'demonstrations' or 'mean', got {phase_data!r}")
+        joint_states = _prepare_joint_states(joint_states, M, T)
+        if floor is not None:
+            floor = (float(floor[0]) * position_scale(positions), float(floor[1]))
         phase_positions = positions if phase_data == "demonstrations" else positions.mean(0, keepdim=True)
         if n_phases == "bic":
             n_phases = suggest_n_phases(phase_positions, range(1, 7), reg=phase_reg)[0]
@@ -150,24 +244,37 @@ class Skill:
         h = phases.temporal_weights(T)  # (K, T)
         _warn_if_not_temporal(h, phase_data)
         weights = h.repeat(1, M)  # (K, M * T): sample (m, t) lies at m * T + t
-        gaussians, refs, phase_scores, scores = [], [], [], []
+        gaussians, terminals, refs, regularisation, volumes, scores = [], [], [], [], [], []
         for system in systems:
-            x = system.encode(positions, orientations).reshape(M * T, -1)
-            gaussian = ManifoldGaussian.fit(system.manifold, x, weights, reg=reg)  # one per phase
+            x = system.encode(positions, orientations)  # (M, T, ambient)
+            gaussian, P = _fit_with_floor(system, x.reshape(M * T, -1), weights, floor, reg)  # one per phase
             ref = _step_references(system, gaussian, h, references)
             volume = torch.zeros(n_phases, dtype=positions.dtype)  # 2 E_k[log|det J|] per phase
             if criterion == "likelihood":
                 log_volume = system.log_volume(positions).reshape(M * T)
                 volume = 2 * (weights * log_volume).sum(-1) / weights.sum(-1)
+            # Per step: the covariance the cost will use, plus the volume term blended alike.
+            step_score = torch.logdet(ref.covs) + (volume[h.argmax(0)] if references == "stepwise" else volume @ h)
+            if terminal_steps:
+                end, P_end = _fit_with_floor(system, x[:, -1][None], torch.ones(1, M, dtype=x.dtype), floor, reg)
+                ref.means[-terminal_steps:] = end.mean
+                terminals.append(end)
+                if terminal_cov == "final":
+                    end_volume = 2 * system.log_volume(positions[:, -1]).mean()[None] if criterion == "likelihood" else volume[:1] * 0
+                    ref.covs[-terminal_steps:] = end.cov
+                    step_score[-terminal_steps:] = end.logdet() + end_volume
+                    P, volume = torch.cat((P, P_end)), torch.cat((volume, end_volume))
             gaussians.append(gaussian)
             refs.append(ref)
-            phase_scores.append(gaussian.logdet() + volume)
-            # Per step: the covariance the cost will use, plus the volume term blended alike.
-            scores.append(torch.logdet(ref.covs) + (volume[h.argmax(0)] if references == "stepwise" else volume @ h))
-        phase_scores, scores = torch.stack(phase_scores), torch.stack(scores)  # (N, K), (N, T)
-        return cls(
-            systems, phases, h, gaussians, refs, phase_scores, scores, criterion, float(tie_margin), (positions, orientations)
-        )
+            regularisation.append(P)
+            volumes.append(volume)
+            scores.append(step_score)
+        skill = cls(
+            systems, phases, h, gaussians, terminals or None, refs, regularisation, torch.stack(volumes),
+            torch.stack(scores), criterion, float(tie_margin), (positions, orientations), joint_states, terminal_cov,
+        )  # fmt: skip
+        skill._warn_if_regularisation_decides()
+        return skill
 
     # -- selection --------------------------------------------------------------------
     @property
@@ -180,6 +287,12 @@ class Skill:
         return torch.stack([torch.logdet(r.covs) for r in self.references])
 
     @property
+    def phase_scores(self) -> Tensor:
+        """``(n_systems, K)``: the selection criterion of each phase's Gaussian."""
+        K = self.phases.n_phases
+        return torch.stack([g.logdet() for g in self.gaussians]) + self._volumes[:, :K]
+
+    @property
     def selected(self) -> Tensor:
         """The winning system per step, ``(T,)`` long (winner-takes-all, eq. 6)."""
         return _argmin_with_margin(self.scores, self.tie_margin)
@@ -189,6 +302,73 @@ class Skill:
         """The winning system per phase, ``(K,)`` long."""
         return _argmin_with_margin(self.phase_scores, self.tie_margin)
 
+    def _parts(self, n: int) -> list[ManifoldGaussian]:
+        """System ``n``'s Gaussians of the decision columns: the phases', then the terminal one."""
+        return [self.gaussians[n]] + ([self.terminal[n]] if self._terminal_decides else [])
+
+    @property
+    def _terminal_decides(self) -> bool:
+        """Whether the terminal reference's own covariance, hence its own selection, is used."""
+        return self.terminal is not None and self.terminal_cov == "final"
+
+    def _decisions(self, factors: Tensor) -> Tensor:
+        """The winner of each decision column with the regularisation's standard deviations
+        scaled by each of ``factors (S,)``: ``(S, C)`` long."""
+        scores = []
+        for n, P in enumerate(self.regularisation):
+            data = torch.cat([g.cov for g in self._parts(n)]) - P  # the data's own covariances
+            s2 = factors.to(P)[:, None, None, None] ** 2
+            scores.append(torch.logdet(data + s2 * P) + self._volumes[n])  # (S, C)
+        scores = torch.stack(scores)  # (N, S, C)
+        N, S, C = scores.shape
+        return _argmin_with_margin(scores.reshape(N, S * C), self.tie_margin).reshape(S, C)
+
+    def stability(self) -> Stability:
+        """How far each phase's (and the terminal reference's) decision is from flipping."""
+        scores = torch.stack([torch.cat([g.logdet() for g in self._parts(n)]) for n in range(len(self.systems))])
+        scores = scores + self._volumes  # (N, C)
+        winner = _argmin_with_margin(scores, self.tie_margin)
+        others = scores.clone()
+        others[winner, torch.arange(scores.shape[1])] = float("inf")
+        margin = others.min(0).values - scores.gather(0, winner[None])[0]
+        # Scan factors log-spaced in [1e-3, 1e3] (1 included), then bisect next to the change nearest 1.
+        grid = torch.logspace(-3, 3, 121, dtype=torch.float64)
+        decisions = self._decisions(grid)  # (S, C)
+        flip = torch.full((scores.shape[1],), float("inf"), dtype=torch.float64)
+        one = int((grid.log().abs()).argmin())
+        for c in range(scores.shape[1]):
+            changed = torch.nonzero(decisions[:, c] != decisions[one, c]).flatten()
+            if not len(changed):
+                continue
+            j = int(changed[(changed - one).abs().argmin()])
+            lo, hi = grid[j - 1 if j > one else j + 1].item(), grid[j].item()  # same decision as 1 at lo
+            for _ in range(30):
+                mid = (lo * hi) ** 0.5
+                same = bool(self._decisions(torch.tensor([mid]))[0, c] == decisions[one, c])
+                lo, hi = (mid, hi) if same else (lo, mid)
+            flip[c] = hi
+        labels = [f"P{k + 1}" for k in range(self.phases.n_phases)] + (["end"] if self._terminal_decides else [])
+        return Stability(winner, margin, flip, labels)
+
+    def _warn_if_regularisation_decides(self) -> None:
+        low, high = SANE_REG_RANGE
+        factors = torch.logspace(torch.log10(torch.tensor(low)), torch.log10(torch.tensor(high)), 9, dtype=torch.float64)
+        decisions = self._decisions(factors)  # (S, C)
+        unstable = torch.nonzero((decisions != decisions[:1]).any(0)).flatten().tolist()
+        if unstable:
+            labels = [f"P{k + 1}" for k in range(self.phases.n_phases)] + ["end"]
+            cells = ", ".join(
+                f"{labels[c]}: " + " -> ".join(f"M{int(i) + 1}" for i in torch.unique_consecutive(decisions[:, c]))
+                for c in unstable
+            )
+            warnings.warn(
+                f"the selected system changes with the regularisation alone ({cells}, as its standard "
+                f"deviations go from x{low:g} to x{high:g}): the demonstrations do not decide it there; "
+                "see Skill.stability()",
+                UserWarning,
+                stacklevel=3,
+            )
+
     # -- the optimal control problem ----------------------------------------------------
     def residual(
         self,
@@ -196,6 +376,8 @@ class Skill:
         strategy: str = "selected",
         object_position: Tensor | None = None,
         object_rotation: Tensor | None = None,
+        *,
+        fade: float | None = None,
     ) -> tuple[PoseResidual | SelectedResidual | StackedResidual, Tensor]:
         """The iLQR's residual and precisions ``(T, r, r)`` for an object pose in the robot frame.
 
@@ -207,9 +389,20 @@ class Skill:
                 Gaussians).
             object_position, object_rotation: the object frame in the robot base frame
                 (see :class:`~torchgeom.control.residuals.PoseResidual`).
+            fade: each system's residual is scaled by ``1 - exp(-(d / L)^2)``, ``d`` the
+                distance of the pose from that system's singular set (an axis, a centre) and
+                ``L = fade * scale`` (:attr:`scale`: the demonstrations' RMS distance from the
+                object's origin): a chart that loses its meaning near a pose stops weighing
+                on the cost there. Default :data:`FUSION_FADE` for ``"fusion"`` (where the
+                other systems hold the pose) and 0 (off) otherwise: a lone system that fades
+                would leave a zero-cost hole at its singular set.
         """
+        fade = (FUSION_FADE if strategy == "fusion" else 0.0) if fade is None else fade
+        if not 0 <= fade < float("inf"):
+            raise ValueError(f"fade must be None or a finite number >= 0, got {fade}")
         parts = [
-            PoseResidual(robot, s, r.means, object_position, object_rotation) for s, r in zip(self.systems, self.references)
+            PoseResidual(robot, s, r.means, object_position, object_rotation, fade_length=fade * self.scale)
+            for s, r in zip(self.systems, self.references)
         ]
         precisions = [spd_inverse(r.covs) for r in self.references]
         if strategy == "selected":
@@ -224,23 +417,70 @@ class Skill:
             return parts[int(index)], precisions[int(index)]
         raise ValueError(f"strategy must be 'selected', 'fusion' or 'system:<i>', got {strategy!r}")
 
+    def warm_start(self, q0: Tensor, dt: float, shift: str = "fade") -> Tensor:
+        """Initial commands ``(B, M, T, D)`` replaying each demonstration's joint motion from
+        ``q0 (B, D)`` over the skill's ``T`` steps (see
+        :func:`~torchgeom.control.warm_start.demonstration_commands`); needs ``joint_states``
+        at :meth:`fit`. ``[:, m]`` is one start ``(B, T, D)``."""
+        if self.joint_states is None:
+            raise ValueError("warm_start needs the demonstrations' joint states: pass joint_states to Skill.fit")
+        return demonstration_commands(self.joint_states, q0, dt, shift=shift)
+
     # -- reporting ----------------------------------------------------------------------
     def report(self) -> str:
-        """A table of covariance determinants per phase and system (as the paper's Table II)."""
-        K = self.phases.n_phases
-        winners = self.selected_per_phase.tolist()
-        header = f"{'system':<14}" + "".join(f"{'P' + str(k + 1):>12}" for k in range(K))
+        """A table of covariance determinants per phase and system (as the paper's Table II),
+        with each decision's margin and the regularisation factor at which it would flip."""
+        stability = self.stability()
+        winners = stability.selected.tolist()
+        labels = stability.labels
+        header = f"{'system':<14}" + "".join(f"{label:>12}" for label in labels)
         lines = [f"|Sigma| per phase ({self.criterion} criterion; * marks the selected system)", header]
-        for n, (system, gaussian) in enumerate(zip(self.systems, self.gaussians)):
-            dets = torch.exp(gaussian.logdet()).tolist()
+        for n, system in enumerate(self.systems):
+            dets = torch.exp(torch.cat([g.logdet() for g in self._parts(n)])).tolist()
             cells = "".join(f"{('*' if winners[k] == n else '') + f'{d:.1e}':>12}" for k, d in enumerate(dets))
             lines.append(f"{f'M{n + 1} {system.name}':<14}" + cells)
         if self.criterion == "likelihood":
             lines.append("criterion log|Sigma| + 2 E[log|det J|] per phase:")
             for n, system in enumerate(self.systems):
-                cells = "".join(f"{v:>12.2f}" for v in self.phase_scores[n].tolist())
-                lines.append(f"{f'M{n + 1} {system.name}':<14}" + cells)
+                values = torch.cat([g.logdet() for g in self._parts(n)]) + self._volumes[n]
+                lines.append(f"{f'M{n + 1} {system.name}':<14}" + "".join(f"{v:>12.2f}" for v in values.tolist()))
+        lines.append(f"{'margin':<14}" + "".join(f"{m:>12.2f}" for m in stability.margin.tolist()))
+        flips = [f"x{f:.2g}" if f < float("inf") else "none" for f in stability.flip_factor.tolist()]
+        lines.append(f"{'flips at':<14}" + "".join(f"{f:>12}" for f in flips))
+        lines.append(
+            "(margin: the runner-up's score minus the winner's; flips at: the factor on the "
+            "regularisation's standard deviations, searched in [1e-3, 1e3], at which the winner changes)"
+        )
         return "\n".join(lines)
+
+
+def _prepare_joint_states(joint_states: Tensor | Sequence[Tensor] | None, M: int, T: int) -> Tensor | None:
+    """Joint states of ``M`` demonstrations resampled to ``T`` steps, ``(M, T, D)``, or None."""
+    if joint_states is None:
+        return None
+    states = list(joint_states.unbind(0)) if isinstance(joint_states, Tensor) else list(joint_states)
+    if len(states) != M:
+        raise ValueError(f"joint_states must hold one trajectory per demonstration ({M}), got {len(states)}")
+    for m, q in enumerate(states):
+        if not isinstance(q, Tensor) or q.dim() != 2 or q.shape[0] < 2 or q.shape[-1] != states[0].shape[-1]:
+            shape = tuple(q.shape) if isinstance(q, Tensor) else type(q).__name__
+            raise ValueError(f"joint_states[{m}] must be a (T_m >= 2, D) tensor like joint_states[0], got {shape}")
+        checks.check_finite(f"joint_states[{m}]", q)
+    return torch.stack([demonstrations._resample(q, T) for q in states])
+
+
+def _fit_with_floor(
+    system: CoordinateSystem, x: Tensor, weights: Tensor, floor: tuple[float, float] | None, reg: float
+) -> tuple[ManifoldGaussian, Tensor]:
+    """Gaussians of samples ``x (..., N, ambient)`` weighted by ``weights (K, N)`` and the
+    regularisation ``(K, dim, dim)`` added to their covariances: the physical floor at their
+    means plus ``reg * I``."""
+    d = system.manifold.dim
+    P = reg * torch.eye(d, dtype=x.dtype, device=x.device).expand(weights.shape[0], d, d)
+    if floor is not None:
+        # The floor is stated at the mean: find the mean first (the fit finds the same one again).
+        P = P + physical_floor(system, system.manifold.mean(x, weights), *floor)
+    return ManifoldGaussian.fit(system.manifold, x, weights, reg=P), P
 
 
 def _step_references(system: CoordinateSystem, gaussian: ManifoldGaussian, h: Tensor, mode: str) -> References:

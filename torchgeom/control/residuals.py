@@ -80,6 +80,12 @@ class PoseResidual:
             (2D: ``(2,)``/``(B, 2)``); default the base origin.
         object_rotation: object orientation in the base frame, ``(3, 3)``/``(B, 3, 3)``
             (2D: angle ``()``/``(B,)``); default identity.
+        fade_length: if ``L > 0``, the residual is scaled by ``w(d) = 1 - exp(-(d / L)^2)``,
+            ``d`` the pose's distance from the system's singular set
+            (:meth:`~torchgeom.coordinates.CoordinateSystem.singular_distance`): ``w`` vanishes
+            as ``d^2`` there, faster than the chart's derivatives (``1 / d``) grow, so the scaled
+            residual and its Jacobian stay bounded; beyond ``3 L`` it is 1 within ``1.3e-4``.
+            Default 0: no fading.
 
     Calling it on joint states ``q (B, T, D)`` returns residuals ``(B, T, dim)``;
     :meth:`jacobian` returns them with ``J (B, T, dim, D)``.
@@ -92,6 +98,7 @@ class PoseResidual:
         means: Tensor,
         object_position: Tensor | None = None,
         object_rotation: Tensor | None = None,
+        fade_length: float = 0.0,
     ):
         means = system.manifold.check_point(means, "means")
         checks.check_min_dim("means", means, 2, f"(T, {system.manifold.ambient_dim}) or (B, T, ...)")
@@ -117,6 +124,9 @@ class PoseResidual:
         self.object_position = object_position
         self.object_rotation = object_rotation
         self.dim = system.manifold.dim
+        if not 0 <= fade_length < float("inf"):
+            raise ValueError(f"fade_length must be a finite number >= 0, got {fade_length}")
+        self.fade_length = float(fade_length)
 
     def take(self, index: Tensor) -> "PoseResidual":
         """The residual of problems ``index`` (per-problem references and poses indexed)."""
@@ -135,7 +145,11 @@ class PoseResidual:
         """Residuals ``(B, T, dim)`` of base-frame end-effector poses ``(B, T, ...)``."""
         local_p, local_o = object_frame(position, orientation, self.object_position, self.object_rotation)
         x = self.system.encode(local_p, local_o, check=False)
-        return self.system.manifold.log(x, self.means, check=False)
+        f = self.system.manifold.log(x, self.means, check=False)
+        if self.fade_length > 0:
+            distance = self.system.singular_distance(local_p)
+            f = -torch.expm1(-((distance / self.fade_length) ** 2))[..., None] * f
+        return f
 
     # -- the solver's interface ------------------------------------------------------
     def __call__(self, q: Tensor) -> Tensor:
