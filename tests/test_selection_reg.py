@@ -114,3 +114,12 @@ def test_bad_floor():
             Skill.fit(*data, systems_2d(), 3, floor=floor)
     with pytest.raises(ValueError, match="reg"):
         Skill.fit(*data, systems_2d(), 3, reg=-1.0)
+
+
+def test_float32_fits_with_the_floor_and_agrees(generator):
+    data = _arcs(generator, spread=3.0)
+    single = _fit((data[0].float(), data[1].float()), criterion="likelihood", terminal_steps=2, terminal_cov="final")[0]
+    double = _fit(data, criterion="likelihood", terminal_steps=2, terminal_cov="final")[0]
+    assert single.references[1].covs.dtype == torch.float32
+    assert torch.equal(single.stability().selected, double.stability().selected)
+    torch.testing.assert_close(single.stability().margin, double.stability().margin.float(), rtol=0, atol=1e-3)

@@ -88,6 +88,7 @@ class ManifoldGaussian(nn.Module):
         w = torch.ones(x.shape[:-1], dtype=x.dtype, device=x.device) if weights is None else weights
         w = w / w.sum(-1, keepdim=True)
         cov = torch.einsum("...n,...ni,...nj->...ij", w, r, r)
+        cov = 0.5 * (cov + cov.transpose(-1, -2))  # float32 sums are not exactly symmetric
         return cls(manifold, mean, cov + reg)
 
     @property
