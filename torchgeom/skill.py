@@ -260,7 +260,9 @@ class Skill:
                 ref.means[-terminal_steps:] = end.mean
                 terminals.append(end)
                 if terminal_cov == "final":
-                    end_volume = 2 * system.log_volume(positions[:, -1]).mean()[None] if criterion == "likelihood" else volume[:1] * 0
+                    end_volume = torch.zeros(1, dtype=positions.dtype)
+                    if criterion == "likelihood":
+                        end_volume = 2 * system.log_volume(positions[:, -1]).mean()[None]
                     ref.covs[-terminal_steps:] = end.cov
                     step_score[-terminal_steps:] = end.logdet() + end_volume
                     P, volume = torch.cat((P, P_end)), torch.cat((volume, end_volume))
