@@ -38,6 +38,7 @@ from tqdm import tqdm
 from experiments.common import TrialLog, fingerprint, print_summary, versions
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
+from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
 
 F64 = torch.float64
 METHODS = {"M1": "system:0", "M2": "system:1", "selected": "selected", "fusion": "fusion"}
@@ -131,6 +132,26 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
         help="selection criterion of the skill (default logdet, the paper's)",
     )  # fmt: skip
     parser.add_argument("--references", choices=("stepwise", "blended"), default="stepwise", help="default stepwise (the paper's)")
+    parser.add_argument(
+        "--floor", type=float, nargs=2, default=list(DEFAULT_FLOOR), metavar=("LENGTH", "ANGLE"),
+        help="covariance floor: a length relative to the demonstrations' RMS distance from the object and a "
+        f"rotation in radians, the same pose spread in every system (default {DEFAULT_FLOOR[0]:g} {DEFAULT_FLOOR[1]:g})",
+    )  # fmt: skip
+    parser.add_argument("--no-floor", action="store_true", help="no covariance floor (then set --reg)")
+    parser.add_argument("--reg", type=float, default=0.0, help="ridge in each system's own coordinates (default 0)")
+    parser.add_argument(
+        "--terminal-steps", type=int, default=0,
+        help="last steps that take the terminal reference at the demonstrations' final states (default 0: the paper's)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--terminal-cov", choices=("phase", "final"), default="phase",
+        help="covariance of the terminal steps: the phase references' (default) or the final states' own",
+    )  # fmt: skip
+    parser.add_argument(
+        "--fade", type=float, default=None,
+        help="fade length of residuals near singular charts, relative to the demonstrations' scale "
+        f"(default {FUSION_FADE:g} for fusion, 0 otherwise)",
+    )  # fmt: skip
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--shown", type=int, default=8, help="trials drawn per method in the figures (default 8)")
     parser.add_argument(
@@ -193,8 +214,10 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
     for seed in dict.fromkeys(args.seeds):  # in order, without repeats
         task = make_task(scale, seed)
         skill = Skill.fit(
-            task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references
-        )
+            task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references,
+            floor=None if args.no_floor else tuple(args.floor), reg=args.reg, terminal_steps=args.terminal_steps,
+            terminal_cov=args.terminal_cov,
+        )  # fmt: skip
         reports.append(f"seed {seed}\n{skill.report()}")
         print(reports[-1])
         constants = {"scorer": type(task.score).__name__, **dataclasses.asdict(task.score)}
@@ -226,7 +249,7 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
 
 def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, args: argparse.Namespace):
     """The iLQR plans of ``method`` from ``q0 (B, 3)`` for objects ``(B, 2)``, ``(B,)``."""
-    residual, precision = skill.residual(arm, METHODS[method], obj_pos, obj_angle)
+    residual, precision = skill.residual(arm, METHODS[method], obj_pos, obj_angle, fade=args.fade)
     return ilqr(
         residual, q0, skill.n_steps, args.dt, args.control_weight, precision,
         start=args.start, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False,
