@@ -13,18 +13,19 @@ F64 = torch.float64
 def test_the_planar_grasp_ends_at_the_demonstrated_radius():
     """The last phase's mean radius lies 1.7 cm outside the demonstrations' final radius; with a
     terminal reference the reproductions that reach the grasp end on it."""
-    positions, angles = planar_grasp.demonstrations(torch.Generator().manual_seed(0))
+    scale = planar.SCALES["metre"]
+    task = planar_grasp.make_task(scale, 0)
+    positions, angles = task.positions, task.angles
     final_radius = positions[:, -1].norm(dim=-1).mean()
-    g = torch.Generator().manual_seed(1)  # the experiment's trials
-    q0 = planar.initial_states(g, 8)
-    obj_pos, obj_angle = planar_grasp.object_poses(g, 8)
+    q0, obj_pos, obj_angle = planar.trial_setups(task, 0, 8)  # the experiment's trials
+    arm = scale.arm("pi")
     errors, costs = {}, {}
     for steps in (0, 3):
         skill = Skill.fit(positions, angles, systems_2d(), 3, terminal_steps=steps)
-        residual, precision = skill.residual(planar.ARM, "system:1", obj_pos, obj_angle)
+        residual, precision = skill.residual(arm, "system:1", obj_pos, obj_angle)
         result = ilqr(residual, q0, skill.n_steps, 0.1, 0.1, precision, start=10,
-                      joint_limits=planar.ARM.joint_limits, max_iter=30, compute_gains=False)  # fmt: skip
-        p = torch.stack([planar.object_frame(result.q[b], obj_pos[b], obj_angle[b])[0][-1] for b in range(8)])
+                      joint_limits=arm.joint_limits, max_iter=30, compute_gains=False)  # fmt: skip
+        p = torch.stack([planar.object_frame(*arm.fk(result.q[b]), obj_pos[b], obj_angle[b])[0][-1] for b in range(8)])
         errors[steps], costs[steps] = (p.norm(dim=-1) - final_radius).abs(), result.cost
     grasped = (costs[0] < 100) & (costs[3] < 100)  # the others end in another basin, far away
     assert grasped.sum() >= 2
