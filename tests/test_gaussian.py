@@ -120,5 +120,5 @@ def test_weights_broadcast_over_shared_samples():
     copied = m.mean(x.expand(3, 20, 3), w)
     assert shared.shape == (3, 3)
     assert torch.allclose(shared, copied, atol=1e-14)
-    with pytest.raises(ValueError, match="must broadcast"):
+    with pytest.raises(ValueError, match="N = 20 samples"):
         m.mean(x, torch.rand(3, 19, dtype=F64))

@@ -807,7 +807,7 @@ def test_bad_weights_and_sample_counts(manifold):
         manifold.mean(x, torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 0]], dtype=F64))
     with pytest.raises(ValueError, match=r"weights must be non-negative, got minimum -0.5"):
         manifold.mean(x, torch.tensor([1.0, -0.5, 1.0, 1.0], dtype=F64))
-    with pytest.raises(ValueError, match=r"weights must broadcast to \(\.\.\., N\) = \(2, 4\), got \(3,\)"):
+    with pytest.raises(ValueError, match=r"weights must have shape \(\.\.\., N\) with N = 4 samples along the last axis, got \(3,\)"):
         manifold.mean(x, torch.ones(3, dtype=F64))
     with pytest.raises(ValueError, match=r"x must hold at least one sample along axis -2, got N = 0"):
         manifold.mean(x[:, :0])

@@ -28,6 +28,13 @@ def as_float_tensor(name: str, x: object) -> Tensor:
         raise TypeError(f"{name} must be a tensor or array-like of numbers, got {type(x).__name__}") from err
 
 
+def check_linalg_dtype(name: str, x: Tensor) -> None:
+    """Raise ``TypeError`` unless ``x`` is float32 or float64: torch's Cholesky and solves have
+    no half-precision kernels (float16 and bfloat16 work in the manifolds and coordinates only)."""
+    if x.dtype not in (torch.float32, torch.float64):
+        raise TypeError(f"{name} must be float32 or float64 (torch.linalg has no {x.dtype} Cholesky), got {x.dtype}; use .float()")
+
+
 def check_finite(name: str, x: Tensor) -> None:
     """Raise ``ValueError`` if ``x`` holds NaN or inf."""
     if not bool(torch.isfinite(x).all()):
@@ -87,12 +94,47 @@ def check_weights(name: str, weights: Tensor, batch_shape: torch.Size) -> Tensor
     return weights
 
 
+def as_number(name: str, value: object) -> float:
+    """``value`` as a float, or ``TypeError`` naming ``name``: a real number, not a bool or a string."""
+    if isinstance(value, (bool, str, bytes)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}") from err
+
+
 def check_positive(name: str, value: float) -> float:
-    """Raise ``ValueError`` unless ``value`` is a finite number > 0."""
-    value = float(value)
+    """Raise ``ValueError`` unless ``value`` is a finite number > 0 (``TypeError`` if not a number)."""
+    value = as_number(name, value)
     if not value > 0 or value == float("inf"):
         raise ValueError(f"{name} must be a finite positive number, got {value}")
     return value
+
+
+def check_nonnegative(name: str, value: float) -> float:
+    """Raise ``ValueError`` unless ``value`` is a finite number >= 0 (``TypeError`` if not a number)."""
+    value = as_number(name, value)
+    if not value >= 0 or value == float("inf"):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+    return value
+
+
+def check_int(name: str, value: object, low: int, high: int, high_name: str = "") -> int:
+    """``value`` as an int in ``[low, high]`` (bools refused), or ``ValueError`` naming ``name``
+    (and the upper bound as ``high_name``, e.g. ``"T"``)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        upper = f"{high_name} = {high}" if high_name else f"{high}"
+        raise ValueError(f"{name} must be an int in [{low}, {upper}], got {value!r}")
+    return value
+
+
+def symmetry_tolerance(x: Tensor) -> Tensor:
+    """Per matrix of ``x (..., d, d)``, the largest asymmetry ``|x - x^T|`` accepted: a relative
+    ``1e-6`` of the largest entry, or ``100 eps`` where the dtype's rounding is coarser (float32,
+    float16); shaped ``(..., 1, 1)``."""
+    scale = x.abs().amax(dim=(-1, -2), keepdim=True)
+    return max(1e-6, 100 * torch.finfo(x.dtype).eps) * scale
 
 
 def check_sample_weights(weights: object, x: Tensor) -> Tensor:
@@ -101,5 +143,9 @@ def check_sample_weights(weights: object, x: Tensor) -> Tensor:
     Returns the weights broadcast to ``(lead, N)``, ``lead`` the broadcast leading shape.
     """
     weights = as_float_tensor("weights", weights).to(x)
+    N = x.shape[-2]
+    if weights.dim() == 0 or weights.shape[-1] != N:
+        # A (N, 1) column would broadcast to N weightings of uniform weights: never what was meant.
+        raise ValueError(f"weights must have shape (..., N) with N = {N} samples along the last axis, got {tuple(weights.shape)}")
     lead = check_broadcast(("x", "weights"), (x.shape[:-2], weights.shape[:-1]))
     return check_weights("weights", weights, (*lead, x.shape[-2]))

@@ -40,14 +40,16 @@ class ManifoldGaussian(nn.Module):
         super().__init__()
         mean = manifold.check_point(mean, "mean")
         cov = checks.as_float_tensor("cov", cov)
+        checks.check_linalg_dtype("cov", cov)
         d = manifold.dim
         if cov.dim() < 2 or cov.shape[-2:] != (d, d):
             raise ValueError(f"cov must have shape (..., {d}, {d}) for {manifold!r}, got {tuple(cov.shape)}")
         checks.check_finite("cov", cov)
         checks.check_same_dtype(("mean", "cov"), (mean, cov))
         checks.check_broadcast(("mean", "cov"), (mean.shape[:-1], cov.shape[:-2]))
-        if not torch.allclose(cov, cov.transpose(-1, -2), rtol=1e-6, atol=1e-12):
-            raise ValueError("cov must be symmetric")
+        asymmetry = (cov - cov.transpose(-1, -2)).abs()
+        if bool((asymmetry > checks.symmetry_tolerance(cov)).any()):
+            raise ValueError(f"cov must be symmetric, got max |cov - cov^T| = {asymmetry.max().item():.3g}")
         if bool((torch.linalg.cholesky_ex(cov).info != 0).any()):
             raise ValueError("cov must be positive definite (Cholesky failed); add a regularisation term")
         self.manifold = manifold
@@ -73,14 +75,14 @@ class ManifoldGaussian(nn.Module):
             x: samples ``(..., N, ambient_dim)``.
             weights: non-negative sample weights ``(..., N)``, default uniform; leading
                 dimensions broadcast against ``x``'s (K weightings of shared samples fit K Gaussians).
+                The last axis must hold all ``N`` weights: a column ``(N, 1)`` raises ``ValueError``.
             reg: ridge ``>= 0`` added to the covariance diagonal.
             tol, max_iter: passed to :meth:`Manifold.mean`.
         """
         x = manifold.check_point(x, "x")
+        checks.check_linalg_dtype("x", x)
         checks.check_min_dim("x", x, 2, f"(..., N, {manifold.ambient_dim})")
-        reg = float(reg)
-        if not reg >= 0 or math.isinf(reg):
-            raise ValueError(f"reg must be a finite number >= 0, got {reg}")
+        reg = checks.check_nonnegative("reg", reg)
         if weights is not None:
             weights = checks.check_sample_weights(weights, x)
         mean = manifold.mean(x, weights, tol=tol, max_iter=max_iter)
@@ -88,6 +90,7 @@ class ManifoldGaussian(nn.Module):
         w = torch.ones(x.shape[:-1], dtype=x.dtype, device=x.device) if weights is None else weights
         w = w / w.sum(-1, keepdim=True)
         cov = torch.einsum("...n,...ni,...nj->...ij", w, r, r)
+        cov = 0.5 * (cov + cov.transpose(-1, -2))  # the einsum's rounding is not symmetric in float32
         cov = cov + reg * torch.eye(manifold.dim, dtype=x.dtype, device=x.device)
         return cls(manifold, mean, cov)
 

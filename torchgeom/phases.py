@@ -65,13 +65,12 @@ class PhaseModel:
         if positions.dim() != 3:
             raise ValueError(f"positions must have shape (M, T, p), got {tuple(positions.shape)}")
         checks.check_finite("positions", positions)
+        checks.check_linalg_dtype("positions", positions)
         M, T, _ = positions.shape
         if T < 2:
             raise ValueError(f"positions must have at least 2 time steps, got T = {T}")
-        if not isinstance(n_phases, int) or not 1 <= n_phases <= T:
-            raise ValueError(f"n_phases must be an int in [1, T = {T}], got {n_phases!r}")
-        if not 0 <= reg < math.inf:
-            raise ValueError(f"reg must be a finite number >= 0, got {reg}")
+        n_phases = checks.check_int("n_phases", n_phases, 1, T, "T")
+        reg = checks.check_nonnegative("reg", reg)
         x = _with_time(positions).reshape(M * T, -1)  # (N, 1 + p)
         step = torch.arange(T, device=x.device).repeat(M)
         resp = torch.nn.functional.one_hot((step * n_phases) // T, n_phases).to(x)  # equal time splits

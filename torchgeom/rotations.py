@@ -22,10 +22,11 @@ def check_rotation(name: str, R: object) -> Tensor:
     checks.check_finite(name, R)
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
     ortho = (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-1, -2))
-    det = torch.linalg.det(R)
-    if bool((ortho > ROTATION_TOLERANCE).any()) or bool(((det - 1).abs() > ROTATION_TOLERANCE).any()):
+    det = torch.linalg.det(R if R.dtype in (torch.float32, torch.float64) else R.float())  # no half LU
+    tol = max(ROTATION_TOLERANCE, 10 * torch.finfo(R.dtype).eps)  # float16: eps 1e-3
+    if bool((ortho > tol).any()) or bool(((det - 1).abs() > tol).any()):
         raise ValueError(
-            f"{name} must hold rotation matrices (orthonormal, det +1, within {ROTATION_TOLERANCE:g}), "
+            f"{name} must hold rotation matrices (orthonormal, det +1, within {tol:g}), "
             f"got max |R^T R - I| = {ortho.max().item():.3g} and det in [{det.min().item():.3g}, {det.max().item():.3g}]"
         )
     return R

@@ -16,7 +16,7 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from torchgeom import demonstrations
+from torchgeom import checks, demonstrations
 from torchgeom.control.residuals import PoseResidual, Robot, SelectedResidual, StackedResidual
 from torchgeom.coordinates import CoordinateSystem
 from torchgeom.gaussian import DEFAULT_REG, ManifoldGaussian, spd_inverse
@@ -130,8 +130,7 @@ class Skill:
             raise ValueError(f"criterion must be 'logdet' or 'likelihood', got {criterion!r}")
         if tie_margin is None:
             tie_margin = 0.0 if criterion == "logdet" else LIKELIHOOD_TIE_MARGIN
-        if not 0 <= tie_margin < float("inf"):
-            raise ValueError(f"tie_margin must be a finite number >= 0, got {tie_margin}")
+        tie_margin = checks.check_nonnegative("tie_margin", tie_margin)
         positions, orientations = demonstrations.prepare(positions, orientations, n_steps)
         if positions.shape[-1] != systems[0].spatial_dim:
             raise ValueError(
@@ -139,7 +138,7 @@ class Skill:
                 f"got {tuple(positions.shape)}"
             )
         M, T, _ = positions.shape
-        if n_phases != "bic" and (not isinstance(n_phases, int) or not 1 <= n_phases <= T):
+        if n_phases != "bic" and (isinstance(n_phases, bool) or not isinstance(n_phases, int) or not 1 <= n_phases <= T):
             raise ValueError(f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}")
         if phase_data not in ("demonstrations", "mean"):
             raise ValueError(f"phase_data must be 'demonstrations' or 'mean', got {phase_data!r}")

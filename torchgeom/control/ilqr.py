@@ -202,6 +202,8 @@ class _Problem:
                 f"residual must give f of shape {(B, T, r)} and J of shape {(B, T, r, D)}, "
                 f"got {tuple(f.shape)} and {tuple(J.shape)}"
             )
+        if f.dtype != q.dtype or J.dtype != q.dtype:
+            raise TypeError(f"residual.jacobian must return f and J of dtype {q.dtype} (that of q0), got {f.dtype} and {J.dtype}")
         f, J = self._masked(f), self._masked(J)
         QJ = self.Q @ J
         H = J.transpose(-1, -2) @ QJ
@@ -266,8 +268,8 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
     given = tuple(Q.shape)
     if Q.dim() == 3:
         Q = Q.expand(B, *Q.shape)
-    if Q.dim() != 4 or Q.shape[0] != B or Q.shape[1] != T or Q.shape[2] != Q.shape[3]:
-        raise ValueError(f"precision must have shape (T, r, r) or (B, T, r, r) with B={B}, T={T}, "
+    if Q.dim() != 4 or Q.shape[0] != B or Q.shape[1] != T or Q.shape[2] != Q.shape[3] or Q.shape[3] == 0:
+        raise ValueError(f"precision must have shape (T, r, r) or (B, T, r, r) with B={B}, T={T}, r >= 1, "
                          f"got {given}")
     checks.check_finite("precision", Q)
     Q = 0.5 * (Q + Q.transpose(-1, -2))
@@ -310,7 +312,11 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
         checks.check_finite("u_init", u)
         u = u.clone()
     with torch.no_grad():
-        f = residual(rollout(q0, u, dt))
+        try:
+            f = residual(rollout(q0, u, dt))
+        except RuntimeError as err:  # e.g. a PoseResidual's per-problem object pose of another batch size
+            raise ValueError(f"residual failed on states q of shape (B, T, D) = {(B, T, D)} ({err}); its per-problem "
+                             f"inputs (a PoseResidual's object_position, object_rotation, means) must have B = {B}") from err
     if not isinstance(f, Tensor) or f.shape != (B, T, Q.shape[-1]):
         given = tuple(f.shape) if isinstance(f, Tensor) else type(f).__name__
         raise ValueError(f"residual must map q (B, T, D) = {(B, T, D)} to (B, T, r) = {(B, T, Q.shape[-1])} "
