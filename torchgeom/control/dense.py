@@ -36,7 +36,8 @@ def _reverse_cumsum(x: Tensor, dim: int) -> Tensor:
     return x.flip(dim).cumsum(dim).flip(dim)
 
 
-def dense_system(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float) -> tuple[Tensor, Tensor]:
+def dense_system(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
+                 damping: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Assemble the normal equations of eq. 8 for B problems.
 
     Args:
@@ -45,6 +46,8 @@ def dense_system(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float) -> tuple
         R: control weight, ``(D, D)``, symmetric positive definite.
         u: current commands ``u_0 .. u_{T-1}``, ``(B, T, D)``.
         dt: time step of the integrator.
+        damping: Levenberg-Marquardt factors ``lambda (B,)``: ``I_T (x) R`` in ``A`` becomes
+            ``(1 + lambda) I_T (x) R``; None for the plain Gauss-Newton system.
 
     Returns:
         ``(A, b)``: ``A = S_u^T H S_u + I_T (x) R``, ``(B, T*D, T*D)``, and
@@ -55,13 +58,14 @@ def dense_system(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float) -> tuple
     steps = torch.arange(horizon, device=H.device)
     latest = torch.maximum(steps[:, None], steps[None, :])  # (T, T): max(i, j)
     blocks = (dt * dt) * tail[:, latest]  # (B, T, T, D, D)
-    blocks[:, steps, steps] += R
+    blocks[:, steps, steps] += R if damping is None else (1.0 + damping)[:, None, None, None] * R
     A = blocks.permute(0, 1, 3, 2, 4).reshape(batch, horizon * dim, horizon * dim)
     b = -dt * _reverse_cumsum(g, dim=1) - u @ R.transpose(-1, -2)
     return A, b.reshape(batch, horizon * dim)
 
 
-def dense_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float) -> tuple[Tensor, Tensor]:
+def dense_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
+               damping: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Gauss-Newton step of eq. 8 by a batched dense Cholesky solve.
 
     Args: as :func:`dense_system`.
@@ -72,7 +76,7 @@ def dense_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float) -> tuple[T
         finite. Steps of flagged problems are zero; they never affect the others.
     """
     batch, horizon, dim = g.shape
-    A, b = dense_system(H, g, R, u, dt)
+    A, b = dense_system(H, g, R, u, dt, damping)
     L, info = torch.linalg.cholesky_ex(A)
     ok = info == 0
     eye = torch.eye(horizon * dim, dtype=A.dtype, device=A.device)

@@ -27,6 +27,7 @@ from torch import Tensor
 
 from torchgeom import checks
 from torchgeom.control.dense import dense_step
+from torchgeom.control.line_search import backtracking
 from torchgeom.control.riccati import riccati_step
 
 __all__ = ["ILQRResult", "ilqr", "rollout", "residual_jacobian"]
@@ -52,6 +53,8 @@ class ILQRResult:
         gains: feedback gains ``K_t`` of the Riccati pass linearised at the returned
             plan, ``(B, T, D, D)``, so that ``du_t = k_t + K_t dq_t`` around it
             (zeros where that linearisation fails); None if not requested.
+        start: with several starts per problem, the index of the start kept, ``(B,)``
+            int64 (the given starts first, then the generated ones); None otherwise.
     """
 
     u: Tensor
@@ -62,6 +65,7 @@ class ILQRResult:
     converged: Tensor
     reason: list[str]
     gains: Tensor | None
+    start: Tensor | None = None
 
 
 def rollout(q0: Tensor, u: Tensor, dt: float) -> Tensor:
@@ -212,13 +216,14 @@ class _Problem:
             g = g + self.limit_weight * slope * value
         return 0.5 * (H + H.transpose(-1, -2)), g
 
-    def predicted_decrease(self, H: Tensor, g: Tensor, u: Tensor, du: Tensor) -> Tensor:
-        """Decrease of the true cost predicted by the Gauss-Newton model, ``(B,)``."""
+    def model_terms(self, H: Tensor, g: Tensor, u: Tensor, du: Tensor) -> tuple[Tensor, Tensor]:
+        """``(linear, quadratic)`` terms ``(B,)`` of the Gauss-Newton model along ``du``: the
+        model's cost change for the step ``a du`` is ``2 a linear + a^2 quadratic``."""
         dq = self.dt * du.cumsum(dim=1)
         Rdu = du @ self.R.transpose(-1, -2)
         linear = (g * dq).sum(dim=(1, 2)) + (u * Rdu).sum(dim=(1, 2))
         quadratic = torch.einsum("btd,btde,bte->b", dq, H, dq) + (du * Rdu).sum(dim=(1, 2))
-        return -(2.0 * linear + quadratic)
+        return linear, quadratic
 
 
 def _integer(name: str, value: object, minimum: int) -> int:
@@ -320,6 +325,46 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
     return _Problem(residual, q0, dt, R, Q, mask, limits, limit_weight), u, max_iter
 
 
+def _starts(residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_init, n_starts: int,
+            start_spread: float) -> Tensor | None:
+    """The initial commands ``(B, S, T, D)`` of a multi-start solve, or None for one start.
+
+    The given starts come first (``u_init`` of shape ``(B, T, D)`` or ``(B, S, T, D)``, or the
+    zero commands when it is None); ``n_starts`` generated ones follow: the zero commands
+    (when ``u_init`` was given), then straight joint-space lines from ``q0`` to
+    ``q0 + theta``, ``theta ~ U(-start_spread, start_spread)^D`` (seeded, clamped into the
+    joint limits), at constant velocity over the horizon.
+    """
+    given = None if u_init is None else checks.as_float_tensor("u_init", u_init).detach().to(q0)
+    if n_starts == 0 and (given is None or given.dim() != 4):
+        return None
+    B, D = q0.shape
+    if given is None:
+        given = torch.zeros(B, 1, horizon, D, dtype=q0.dtype, device=q0.device)
+        extra = []
+    else:
+        if given.dim() == 3:
+            given = given.unsqueeze(1)
+        if given.dim() != 4 or given.shape[0] != B or given.shape[2:] != (horizon, D):
+            raise ValueError(f"u_init must have shape (B, T, D) = {(B, horizon, D)} or (B, S, T, D) = "
+                             f"{(B, 'S', horizon, D)}, got {tuple(given.shape)}")
+        extra = [torch.zeros(B, 1, horizon, D, dtype=q0.dtype, device=q0.device)] if n_starts > 0 else []
+    n_lines = n_starts - len(extra)
+    if n_lines > 0:
+        generator = torch.Generator().manual_seed(0)
+        theta = start_spread * (2 * torch.rand(B, n_lines, D, generator=generator, dtype=torch.float64) - 1)
+        end = q0[:, None] + theta.to(q0)
+        if joint_limits is not None:
+            lower, upper = (torch.as_tensor(x).to(q0) for x in joint_limits)
+            end = torch.minimum(torch.maximum(end, lower), upper)
+        velocity = (end - q0[:, None]) / (horizon * dt)
+        extra.append(velocity[:, :, None].expand(B, n_lines, horizon, D))
+    starts = torch.cat([given] + extra, 1)
+    if starts.shape[1] > 1 and not hasattr(residual, "take"):
+        raise ValueError("several starts per problem need a residual with take(index) (to repeat its problems)")
+    return starts
+
+
 def ilqr(
     residual: Residual,
     q0: Tensor,
@@ -333,12 +378,16 @@ def ilqr(
     joint_limits: Sequence[Tensor] | None = None,
     limit_weight: float = 1e3,
     u_init: Tensor | None = None,
+    n_starts: int = 0,
+    start_spread: float = 1.0,
     max_iter: int = 100,
     tol: float | None = None,
     step_tol: float | None = None,
     solver: str = "riccati",
+    damping: float | None = None,
     ls_factor: float = 0.5,
     ls_max_steps: int = 30,
+    ls_candidates: int = 4,
     armijo: float = 1e-4,
     compute_gains: bool = True,
     early_stop: bool = True,
@@ -350,8 +399,9 @@ def ilqr(
         residual: maps states ``q (B, T, D)`` (``q_1 .. q_T``) to residuals
             ``f (B, T, r)``; ``f[:, t]`` must depend on ``q[:, t]`` only. An optional
             method ``jacobian(q) -> (f, J (B, T, r, D))`` replaces autograd; an optional
-            ``take(index) -> residual`` of the problems ``index`` lets the line search
-            evaluate only the problems still searching.
+            ``take(index) -> residual`` of the problems ``index`` (repeats allowed) lets the
+            line search evaluate only the problems still searching, several step sizes at
+            once, and is needed for several starts per problem.
         q0: initial states ``(B, D)``; its dtype and device are used throughout.
         horizon: number of commands T.
         dt: integrator time step (> 0).
@@ -361,14 +411,29 @@ def ilqr(
         start: residuals at time indices ``< start`` do not count (the paper: 20th step).
         joint_limits: ``(lower (D,), upper (D,))``; violations are residuals of weight
             ``limit_weight`` at every step.
-        u_init: initial commands ``(B, T, D)``; zeros by default.
+        u_init: initial commands ``(B, T, D)``, or ``(B, S, T, D)`` for S starts per problem;
+            zeros by default.
+        n_starts: generated starts added to the given ones (default 0): the zero commands
+            (if ``u_init`` was given), then straight joint-space lines of random direction.
+            All starts are solved together in one batch; each problem keeps its start of
+            least final cost (``ILQRResult.start`` says which).
+        start_spread: half-width in radians of the generated lines' joint displacement.
         max_iter: maximum number of Gauss-Newton iterations.
         tol: stop when the predicted or achieved relative cost decrease is below it
             (default 1e-9 in float64, ``100 eps`` otherwise).
         step_tol: stop when ``||du|| <= step_tol (1 + ||u||)`` (default: ``tol``).
         solver: ``"riccati"`` (O(T D^3)) or ``"dense"`` (the ``(DT x DT)`` system of eq. 8).
+        damping: None (default) for plain Gauss-Newton steps; a number ``lambda_0 > 0`` for
+            Levenberg-Marquardt steps, whose command weight in the step is
+            ``(1 + lambda) R``, ``lambda`` per problem starting at ``lambda_0`` and adapted
+            by the ratio of actual to predicted decrease (Nielsen's rule; raised when the
+            full step was not accepted). The stopping tests then scale the step and its
+            predicted decrease by ``1 + lambda``.
         ls_factor, ls_max_steps, armijo: backtracking line search: step sizes
             ``ls_factor^j``, accepted when ``c(u + a du) <= c(u) - armijo a pred``.
+        ls_candidates: step sizes evaluated at once per round of the line search (one
+            batch of ``ls_candidates x searching`` problems; needs ``residual.take``,
+            else 1). The accepted step is the one a one-by-one search accepts.
         compute_gains: also return the Riccati gains linearised at the final plan.
         early_stop: False runs exactly ``max_iter`` iterations (for benchmarks): the
             stopping tests are skipped, and a problem whose predicted decrease is below
@@ -388,6 +453,44 @@ def ilqr(
     Raises:
         ValueError / TypeError: on invalid inputs, naming the argument.
     """
+    n_starts = _integer("n_starts", n_starts, 0)
+    start_spread = checks.check_positive("start_spread", start_spread)
+    options = dict(active=active, start=start, joint_limits=joint_limits, limit_weight=limit_weight,
+                   max_iter=max_iter, tol=tol, step_tol=step_tol, solver=solver, damping=damping,
+                   ls_factor=ls_factor, ls_max_steps=ls_max_steps, ls_candidates=ls_candidates, armijo=armijo,
+                   compute_gains=compute_gains, early_stop=early_stop, timings=timings)
+    q0 = checks.as_float_tensor("q0", q0).detach()
+    if q0.dim() != 2:
+        raise ValueError(f"q0 must have shape (B, D), got {tuple(q0.shape)}")
+    T = _integer("horizon", horizon, 1)
+    starts = _starts(residual, q0, T, dt, joint_limits, u_init, n_starts, start_spread)
+    if starts is None or starts.shape[1] == 1:
+        u_init = u_init if starts is None else starts[:, 0]
+        return _solve(residual, q0, T, dt, control_weight, precision, u_init=u_init, **options)
+    B, S = starts.shape[:2]
+    index = torch.arange(B, device=q0.device).repeat_interleave(S)  # start s of problem b at row b S + s
+    precision = torch.as_tensor(precision)
+    if precision.dim() == 4:
+        if precision.shape[0] != B:
+            raise ValueError(f"precision must have shape (T, r, r) or (B, T, r, r) with B={B}, "
+                             f"got {tuple(precision.shape)}")
+        precision = precision[index.to(precision.device)]
+    many = _solve(residual.take(index), q0[index], T, dt, control_weight, precision,
+                  u_init=starts.reshape(B * S, T, -1), **options)
+    cost = torch.where(torch.isfinite(many.cost), many.cost, torch.full_like(many.cost, math.inf)).reshape(B, S)
+    best = torch.argmin(cost, 1)  # a problem whose starts all fail keeps its first
+    rows = torch.arange(B, device=q0.device) * S + best
+    rows_list = rows.tolist()
+    return ILQRResult(u=many.u[rows], q=many.q[rows], cost=many.cost[rows], cost_history=many.cost_history[:, rows],
+                      iterations=many.iterations[rows], converged=many.converged[rows],
+                      reason=[many.reason[r] for r in rows_list],
+                      gains=None if many.gains is None else many.gains[rows], start=best)
+
+
+def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, start, joint_limits, limit_weight,
+           u_init, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps, ls_candidates, armijo,
+           compute_gains, early_stop, timings) -> ILQRResult:
+    """:func:`ilqr` for one start per problem."""
     clock = _Clock(timings)
     problem, u, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
                                      joint_limits, limit_weight, u_init, max_iter, solver)
@@ -402,7 +505,17 @@ def ilqr(
     if not 0 <= armijo < 1:
         raise ValueError(f"armijo must lie in [0, 1), got {armijo}")
     ls_max_steps = _integer("ls_max_steps", ls_max_steps, 1)
+    ls_candidates = _integer("ls_candidates", ls_candidates, 1) if hasattr(residual, "take") else 1
+    if damping is not None:
+        damping = checks.check_positive("damping", damping)
     zero = torch.zeros((), dtype=q0.dtype, device=q0.device)
+
+    def evaluate(trial_u: Tensor, index: Tensor | None) -> tuple[Tensor, Tensor]:
+        if index is None or hasattr(residual, "take"):
+            return problem.evaluate(trial_u, index)
+        # No take: evaluate the whole batch, the other problems at their current commands.
+        trial_q, trial_cost = problem.evaluate(u.index_copy(0, index, trial_u))
+        return trial_q[index], trial_cost[index]
 
     q, cost = problem.evaluate(u)
     running = torch.isfinite(cost)
@@ -410,6 +523,9 @@ def ilqr(
     converged = torch.zeros(B, dtype=torch.bool, device=q0.device)
     iterations = torch.zeros(B, dtype=torch.int64, device=q0.device)
     history = [cost.clone()]
+    # Levenberg-Marquardt state per problem (zeros: plain Gauss-Newton).
+    lam = torch.full((B,), 0.0 if damping is None else damping, dtype=q0.dtype, device=q0.device)
+    nu = torch.full_like(lam, 2.0)
 
     def freeze(mask: Tensor, why: str) -> None:
         nonlocal running
@@ -430,47 +546,32 @@ def ilqr(
         H, g = _neutral_elsewhere(H, g, running)
         u_lin = torch.where(_per_problem(u, running), u, zero)
         clock.lap("other")
+        step_damping = None if damping is None else lam
         if solver == "dense":
-            du, ok = dense_step(H, g, problem.R, u_lin, dt)
+            du, ok = dense_step(H, g, problem.R, u_lin, dt, step_damping)
         else:
-            du, _, ok = riccati_step(H, g, problem.R, u_lin, dt)
+            du, _, ok = riccati_step(H, g, problem.R, u_lin, dt, step_damping)
         clock.lap("solve")
         freeze(running & ~ok, "singular step")
         du = torch.where(_per_problem(du, running), du, zero)
 
         # Stopping test before the line search: nothing left to gain.
-        pred = problem.predicted_decrease(H, g, u_lin, du)
+        linear, quadratic = problem.model_terms(H, g, u_lin, du)
+        pred = -(2.0 * linear + quadratic)
         at_precision = pred <= 100 * eps * cost.abs()  # no decrease left at working precision
         if early_stop:
             u_norm = u.flatten(1).norm(dim=1)
-            small = (pred <= tol * cost.abs()) | (du.flatten(1).norm(dim=1) <= step_tol * (1 + u_norm))
+            small = (((1 + lam) * pred <= tol * cost.abs())
+                     | ((1 + lam) * du.flatten(1).norm(dim=1) <= step_tol * (1 + u_norm)))
             done = running & small
             converged |= done
             freeze(done, "converged")
         clock.lap("other")
 
-        # Backtracking line search on the true cost, one step size per problem.
         pending = running.clone() if early_stop else running & ~at_precision
-        alpha = torch.ones(B, dtype=q0.dtype, device=q0.device)
-        new_u, new_q, new_cost = u, q, cost
-        for _ in range(ls_max_steps):
-            if not bool(pending.any()):
-                break
-            trial_u = u + alpha[:, None, None] * du
-            if hasattr(residual, "take") and int(pending.sum()) < B:
-                # Only the problems still searching: later halvings cost a fraction of a batch.
-                index = torch.nonzero(pending).flatten()
-                sub_q, sub_cost = problem.evaluate(trial_u[index], index)
-                trial_q = q.index_copy(0, index, sub_q)
-                trial_cost = torch.full_like(cost, math.inf).index_copy(0, index, sub_cost)
-            else:
-                trial_q, trial_cost = problem.evaluate(trial_u)
-            good = pending & torch.isfinite(trial_cost) & (trial_cost <= cost - armijo * alpha * pred)
-            new_u = torch.where(_per_problem(u, good), trial_u, new_u)
-            new_q = torch.where(_per_problem(q, good), trial_q, new_q)
-            new_cost = torch.where(good, trial_cost, new_cost)
-            pending = pending & ~good
-            alpha = torch.where(pending, alpha * ls_factor, alpha)
+        new_u, new_q, new_cost, alpha, pending = backtracking(
+            evaluate, u, q, du, cost, pred, pending,
+            factor=ls_factor, max_steps=ls_max_steps, armijo=armijo, candidates=ls_candidates)
         clock.lap("line_search")
         stalled = pending & at_precision
         converged |= stalled
@@ -481,10 +582,13 @@ def ilqr(
         if not early_stop:
             accepted = accepted & ~at_precision  # kept its commands: not a step
         iterations += accepted.to(torch.int64)
+        if damping is not None:
+            lam, nu = _adapt_damping(lam, nu, accepted, alpha, cost - new_cost,
+                                     -(2.0 * alpha * linear + alpha.square() * quadratic))
         if early_stop:
             step_norm = (new_u - u).flatten(1).norm(dim=1)
-            done = accepted & (((cost - new_cost) <= tol * cost.abs())
-                               | (step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
+            done = accepted & (((1 + lam) * (cost - new_cost) <= tol * cost.abs())
+                               | ((1 + lam) * step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
             converged |= done
             freeze(done, "converged")
         u, q, cost = new_u, new_q, new_cost
@@ -502,3 +606,23 @@ def ilqr(
     clock.lap("other")
     return ILQRResult(u=u, q=q, cost=cost, cost_history=torch.stack(history), iterations=iterations,
                       converged=converged, reason=reason, gains=gains)
+
+
+_DAMPING_MIN, _DAMPING_MAX = 1e-12, 1e12
+
+
+def _adapt_damping(lam: Tensor, nu: Tensor, accepted: Tensor, alpha: Tensor, actual: Tensor,
+                   predicted: Tensor) -> tuple[Tensor, Tensor]:
+    """Nielsen's update of the Levenberg-Marquardt factors ``lam (B,)`` of the accepted problems.
+
+    A full step (``alpha = 1``) with gain ratio ``rho = actual / predicted`` scales ``lam`` by
+    ``max(1/3, 1 - (2 rho - 1)^3)``; a step the line search had to shorten scales it by
+    ``nu``, which doubles at each such step in a row.
+    """
+    rho = actual / predicted.clamp_min(torch.finfo(lam.dtype).tiny)
+    full = accepted & (alpha == 1)
+    short = accepted & (alpha < 1)
+    shrink = torch.clamp_min(1 - (2 * rho - 1) ** 3, 1 / 3)
+    lam = torch.where(full, lam * shrink, torch.where(short, lam * nu, lam)).clamp(_DAMPING_MIN, _DAMPING_MAX)
+    nu = torch.where(full, torch.full_like(nu, 2.0), torch.where(short, 2 * nu, nu))
+    return lam, nu

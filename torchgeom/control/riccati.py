@@ -10,6 +10,14 @@ state deviation ``dq_t`` (dimension D) and the command change ``du_t`` (dimensio
 Its backward pass gives affine policies ``du_t = k_t + K_t dq_t``; the forward pass
 from ``dq_0 = 0`` gives the same step as the dense solve of eq. 8 (the quadratic has
 one minimiser), and ``K_t`` are the feedback gains of the local controller.
+
+With A = I and B = dt I the recursion needs one Cholesky factor ``L L^T = Quu`` and
+one triangular solve per step: with ``[W | w] = L^{-1} [dt P | Qu]``,
+
+    P <- P - W^T W (+ H_{t-1}),   p <- p - W^T w (+ g_{t-1}),   [K | k] = -L^{-T} [W | w],
+
+so P stays symmetric by construction, and the gains of all steps come from one batched
+triangular solve after the backward pass.
 """
 
 from __future__ import annotations
@@ -20,7 +28,8 @@ from torch import Tensor
 __all__ = ["riccati_step"]
 
 
-def riccati_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float) -> tuple[Tensor, Tensor, Tensor]:
+def riccati_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
+                 damping: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """Gauss-Newton step of eq. 8 by a batched LQR backward/forward pass.
 
     Args:
@@ -29,6 +38,9 @@ def riccati_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float) -> tuple
         R: control weight, ``(D, D)``, symmetric positive definite.
         u: current commands ``u_0 .. u_{T-1}``, ``(B, T, D)``.
         dt: time step of the integrator.
+        damping: Levenberg-Marquardt factors ``lambda (B,)`` (>= 0): the quadratic term of
+            the commands becomes ``(1 + lambda) R`` (the linear term stays ``R u``);
+            None for the plain Gauss-Newton step.
 
     Returns:
         ``(du, K, ok)``: the step ``(B, T, D)``; the feedback gains ``(B, T, D, D)``
@@ -38,39 +50,35 @@ def riccati_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float) -> tuple
         a zero step and zero gains and never affect the others.
     """
     batch, horizon, dim = g.shape
-    eye = torch.eye(dim, dtype=H.dtype, device=H.device)
-    ok = torch.ones(batch, dtype=torch.bool, device=H.device)
+    like = dict(dtype=H.dtype, device=H.device)
     Ru = u @ R.transpose(-1, -2)  # (B, T, D): linear control term R u_t
-    k = torch.empty_like(u)
-    K = torch.empty(batch, horizon, dim, dim, dtype=H.dtype, device=H.device)
+    Rq = R.expand(batch, dim, dim) if damping is None else (1.0 + damping)[:, None, None] * R
+    factors, solved, infos = [], [], []  # L, [W | w] and the Cholesky flags of steps T-1 .. 0
     P = H[:, -1]  # value function of the last state q_T
     p = g[:, -1]
+    # A failed factor only spoils its own problem (every operation is per problem); the flags
+    # zero it at the end.
     for t in range(horizon - 1, -1, -1):
-        Qux = dt * P  # (B, D, D); Qxx = P, Qx = p (A = I)
-        Quu = R + (dt * dt) * P
-        Qu = Ru[:, t] + dt * p
-        L, info = torch.linalg.cholesky_ex(Quu)
-        good = info == 0
-        ok = ok & good
-        L = torch.where(good[:, None, None], L, eye)
-        K_t = -torch.cholesky_solve(Qux, L)
-        k_t = -torch.cholesky_solve(Qu.unsqueeze(-1), L).squeeze(-1)
-        K[:, t] = K_t
-        k[:, t] = k_t
-        # V_t(dq) = min_du Q_t(dq, du): P = Qxx - Qux^T Quu^-1 Qux, p = Qx - Qux^T Quu^-1 Qu.
-        P = P + Qux.transpose(-1, -2) @ K_t
-        P = 0.5 * (P + P.transpose(-1, -2))
-        p = p + (Qux.transpose(-1, -2) @ k_t.unsqueeze(-1)).squeeze(-1)
+        L, info = torch.linalg.cholesky_ex(torch.add(Rq, P, alpha=dt * dt))
+        Ww = torch.linalg.solve_triangular(L, torch.cat((dt * P, (Ru[:, t] + dt * p).unsqueeze(-1)), -1), upper=False)
+        factors.append(L)
+        solved.append(Ww)
+        infos.append(info)
         if t > 0:  # add the stage cost of q_t (array index t - 1)
-            P = P + H[:, t - 1]
-            p = p + g[:, t - 1]
-    du = torch.empty_like(u)
+            W, w = Ww[..., :dim], Ww[..., dim:]
+            P = torch.baddbmm(P + H[:, t - 1], W.transpose(-1, -2), W, alpha=-1.0)
+            p = torch.baddbmm((p + g[:, t - 1]).unsqueeze(-1), W.transpose(-1, -2), w, alpha=-1.0).squeeze(-1)
+    L = torch.stack(factors[::-1], 1)  # (B, T, D, D)
+    Kk = -torch.linalg.solve_triangular(L.transpose(-1, -2), torch.stack(solved[::-1], 1), upper=True)
+    K, k = Kk[..., :dim], Kk[..., dim]  # (B, T, D, D), (B, T, D)
+    steps = []
     dq = torch.zeros_like(u[:, 0])
     for t in range(horizon):
-        du[:, t] = k[:, t] + (K[:, t] @ dq.unsqueeze(-1)).squeeze(-1)
-        dq = dq + dt * du[:, t]
-    ok = ok & torch.isfinite(du).flatten(1).all(dim=1) & torch.isfinite(K).flatten(1).all(dim=1)
-    zero = torch.zeros((), dtype=H.dtype, device=H.device)
-    du = torch.where(ok[:, None, None], du, zero)
-    K = torch.where(ok[:, None, None, None], K, zero)
-    return du, K, ok
+        du_t = torch.baddbmm(k[:, t, :, None], K[:, t], dq.unsqueeze(-1)).squeeze(-1)
+        steps.append(du_t)
+        dq = torch.add(dq, du_t, alpha=dt)
+    du = torch.stack(steps, 1)
+    # Sums are finite exactly when every entry is (no overflow at these sizes).
+    ok = (torch.stack(infos) == 0).all(0) & torch.isfinite(du.sum((1, 2))) & torch.isfinite(Kk.sum((1, 2, 3)))
+    zero = torch.zeros((), **like)
+    return torch.where(ok[:, None, None], du, zero), torch.where(ok[:, None, None, None], K, zero), ok

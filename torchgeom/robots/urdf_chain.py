@@ -1,11 +1,12 @@
 """Serial robots described by a URDF, through pytorch-kinematics.
 
-``SerialChain`` wraps ``pytorch_kinematics.SerialChain`` behind the library's
-conventions: any leading batch shape, dtype and device following ``q``, poses as
+``SerialChain`` parses the URDF with pytorch-kinematics and evaluates it with the
+fused kernel of :mod:`torchgeom.robots.kinematics`, behind the library's conventions:
+any leading batch shape, dtype and device following ``q``, poses as
 ``(position (..., 3), rotation (..., 3, 3))`` of the end link in the robot's base
-frame, and the geometric Jacobian ``(..., 6, dof)`` from pytorch-kinematics'
-analytic ``chain.jacobian`` (``torch.func`` transforms fail on its forward
-kinematics, which writes tensors in place).
+frame, and the geometric Jacobian ``(..., 6, dof)``. The parsed
+``pytorch_kinematics.SerialChain`` stays available as :attr:`SerialChain.pk_chain`
+(the reference of the tests).
 
 ``Panda`` is the Franka Panda of PyBullet's data package: the very file PyBullet
 loads, so planning and simulation share one kinematic description.
@@ -14,7 +15,6 @@ loads, so planning and simulation share one kinematic description.
 from __future__ import annotations
 
 import contextlib
-import copy
 import io
 import os
 from typing import Callable, Iterator
@@ -27,6 +27,7 @@ from torch import Tensor
 import pytorch_kinematics as pk
 import pytorch_kinematics.transforms as tf
 from torchgeom.checks import as_float_tensor, check_finite, check_last_dim
+from torchgeom.robots.kinematics import ChainKernel
 
 __all__ = [
     "SerialChain",
@@ -119,9 +120,8 @@ class SerialChain:
             raise ValueError(
                 f"cannot build a serial chain from base_link {base_link!r} to end_link {end_link!r}: {err!r}"
             ) from err
-        self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}
-        self._template = chain
-        self._chains[(torch.float64, torch.device("cpu"))] = self._template
+        self._pk_chain = chain
+        self._kernel = ChainKernel(chain)
         self._joint_names = tuple(chain.get_joint_parameter_names())
         lower, upper = chain.get_joint_limits()
         self._lower = torch.tensor(lower, dtype=torch.float64)
@@ -157,12 +157,10 @@ class SerialChain:
         base = self.base_link or "<root>"
         return f"{type(self).__name__}({label}{base} -> {self.end_link}, dof={self.dof})"
 
-    def _chain(self, dtype: torch.dtype, device: torch.device) -> pk.SerialChain:
-        """The pytorch-kinematics chain for ``(dtype, device)``, built once and cached."""
-        key = (dtype, device)
-        if key not in self._chains:
-            self._chains[key] = copy.deepcopy(self._template).to(dtype=dtype, device=device)
-        return self._chains[key]
+    @property
+    def pk_chain(self) -> pk.SerialChain:
+        """The float64 CPU ``pytorch_kinematics.SerialChain`` parsed from the URDF (exact offsets)."""
+        return self._pk_chain
 
     def _flatten(self, q: object, check: bool) -> tuple[Tensor, torch.Size]:
         """Validate ``q`` (..., dof) and return it as ``(B, dof)`` plus the batch shape."""
@@ -175,10 +173,8 @@ class SerialChain:
     def fk(self, q: Tensor, *, check: bool = True) -> tuple[Tensor, Tensor]:
         """Pose of the end link in the base frame.
 
-        Differentiable by ordinary autograd: pytorch-kinematics attaches its
-        analytic Jacobian as the backward. First derivatives only: a second
-        derivative (``create_graph=True`` through ``fk``) misses the terms of
-        the Jacobian's own dependence on ``q`` (a Hessian comes out as zeros).
+        Made of plain torch operations: differentiable by autograd to any order, and
+        usable under ``torch.func`` transforms.
 
         Args:
             q: ``(..., dof)`` joint positions (radians for revolute joints).
@@ -189,8 +185,8 @@ class SerialChain:
             position ``(..., 3)`` and rotation matrix ``(..., 3, 3)``.
         """
         flat, batch = self._flatten(q, check)
-        matrix = self._chain(flat.dtype, flat.device).forward_kinematics(flat).get_matrix()
-        return matrix[:, :3, 3].reshape(*batch, 3), matrix[:, :3, :3].reshape(*batch, 3, 3)
+        position, rotation, _ = self._kernel(flat, jacobian=False)
+        return position.reshape(*batch, 3), rotation.reshape(*batch, 3, 3)
 
     def jacobian(self, q: Tensor, *, check: bool = True) -> Tensor:
         """Geometric Jacobian of the end-link origin, in the base frame.
@@ -203,9 +199,7 @@ class SerialChain:
             ``(..., 6, dof)``: linear-velocity rows ``(vx, vy, vz)``, then
             angular-velocity rows ``(wx, wy, wz)``.
         """
-        flat, batch = self._flatten(q, check)
-        jac = self._chain(flat.dtype, flat.device).jacobian(flat)
-        return jac.reshape(*batch, 6, self.dof)
+        return self.fk_jacobian(q, check=check)[2]
 
     def fk_jacobian(self, q: Tensor, *, check: bool = True) -> tuple[Tensor, Tensor, Tensor]:
         """``fk`` and ``jacobian`` from one forward-kinematics pass.
@@ -214,12 +208,8 @@ class SerialChain:
             position ``(..., 3)``, rotation ``(..., 3, 3)``, Jacobian ``(..., 6, dof)``.
         """
         flat, batch = self._flatten(q, check)
-        jac, matrix = self._chain(flat.dtype, flat.device).jacobian(flat, ret_eef_pose=True)
-        return (
-            matrix[:, :3, 3].reshape(*batch, 3),
-            matrix[:, :3, :3].reshape(*batch, 3, 3),
-            jac.reshape(*batch, 6, self.dof),
-        )
+        position, rotation, jac = self._kernel(flat)
+        return position.reshape(*batch, 3), rotation.reshape(*batch, 3, 3), jac.reshape(*batch, 6, self.dof)
 
 
 # PyBullet's indices for the Panda of its data package (joint i moves link i).
