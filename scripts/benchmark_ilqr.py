@@ -1,4 +1,4 @@
-"""Wall time of the batched Gauss-Newton iLQR on Panda pose tracking (DESIGN.md, "Optimal control").
+"""Wall time of the batched Gauss-Newton iLQR on Panda pose tracking, with its peers in the same run.
 
 The problem: the Franka Panda (D = 7 joints, end link ``panda_hand``) tracks a Cartesian pose
 trajectory (``Cartesian3D``, R^3 x S^3) for T steps. The references are the forward kinematics
@@ -7,16 +7,28 @@ from its own random configuration near the start (seeded, inside the joint limit
 count from step ``--start`` on (the paper switches references on at the 20th step), joint
 limits enter as residuals. Every solve runs exactly ``--iterations`` Gauss-Newton iterations
 (``ilqr(..., early_stop=False)``), for each solver (``dense``: the (DT x DT) Cholesky solve of
-eq. 8; ``riccati``: the O(T D^3) recursion), once batched over B problems and once one problem
-at a time (B = 1 solves; ``--loop-max`` caps how many are looped, the rest is extrapolated
-from their mean time and marked so). The time split comes from ``ilqr(..., timings=...)``.
+eq. 8, at B <= ``--dense-max``; ``riccati``: the O(T D^3) recursion), once batched over B
+problems and once one problem at a time (B = 1 solves; ``--loop-max`` caps how many are looped,
+the rest is extrapolated from their mean time and marked so). The time split comes from
+``ilqr(..., timings=...)``.
 
-    python -m scripts.benchmark_ilqr                      # B in {1, 10, 50, 200}, T = 100, 20 iterations
+Rows measured in the same process and run:
+
+- ``numpy-rcfs``: the per-problem numpy solver of ``scripts.rcfs_reference`` (the literal
+  matrices of eq. 8, as the paper group's RCFS scripts write them; one BLAS thread);
+- ``crocoddyl``: FDDP of ``scripts.crocoddyl_reference`` (joint torques of the rigid-body
+  dynamics: a different problem on the same references, see there), run in a subprocess so
+  that a crash of its binary wheels only skips the row; skipped with a note when missing;
+- ``selected`` / ``fusion``: the project on a skill fitted to synthetic demonstrations (six
+  approaches around a vertical axis, three systems), B = ``--skill-batch``.
+
+    python -m scripts.benchmark_ilqr                       # B in {1, 50, 200, 1200}, T = 100, 20 iterations
     python -m scripts.benchmark_ilqr --quick --out /tmp/bench.json   # a smoke run of a few seconds
 
-Targets, as ratios measured in the same run (Riccati solver for the batching targets):
-batched B = 50 per problem >= 10x faster than the loop of B = 1 solves; Riccati >= 5x faster
-than dense at T = 100 (B = 50); 50 problems of 20 iterations in < 2 s.
+Targets, as ratios measured in the same run (Riccati solver): 50 problems of 20 iterations in
+< 0.5 s on the Cartesian problem and on the skill's selected and fusion residuals; per problem
+>= 100x faster than the numpy reference; 1200 problems in < 10 s; batched B = 50 per problem
+>= 10x faster than the loop of B = 1 solves; Riccati and dense plans equal to 1e-8.
 """
 
 from __future__ import annotations
@@ -26,18 +38,22 @@ import json
 import math
 import os
 import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from torchgeom import Cartesian3D, Panda, PoseResidual, ilqr
+from torchgeom import Cartesian3D, Panda, PoseResidual, Skill, ilqr, rotations, systems_3d
+from scripts import crocoddyl_reference, rcfs_reference
 
 F64 = torch.float64
 SPLIT = ("jacobian", "solve", "line_search", "other")  # "gains" is off: compute_gains=False
 Q_START = (0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8)
 Q_GOAL = (0.8, 0.3, 0.2, -1.5, 0.1, 1.9, 0.4)
-TARGET_B, TARGET_T, TARGET_ITERATIONS = 50, 100, 20
+TARGET_B, TARGET_T, TARGET_ITERATIONS, TARGET_LARGE_B = 50, 100, 20, 1200
 
 
 class Benchmark:
@@ -52,34 +68,83 @@ class Benchmark:
         start, goal = torch.tensor(Q_START, **like), torch.tensor(Q_GOAL, **like)
         s = torch.linspace(0, 1, horizon + 1, **like)[1:, None]  # q_1 .. q_T
         path = start + (10 * s**3 - 15 * s**4 + 6 * s**5) * (goal - start)  # minimum jerk
+        self.reference_pose = self.robot.fk(path)  # (T, 3), (T, 3, 3)
         system = Cartesian3D()
-        means = system.encode(*self.robot.fk(path))  # (T, 7)
-        self.residual = PoseResidual(self.robot, system, means)
-        weights = torch.tensor([args.position_weight] * 3 + [args.rotation_weight] * 3, **like)
-        self.precision = torch.diag(weights).expand(horizon, 6, 6)
+        self.residual = PoseResidual(self.robot, system, system.encode(*self.reference_pose))
+        self.weights = torch.tensor([args.position_weight] * 3 + [args.rotation_weight] * 3, **like)
+        self.precision = torch.diag(self.weights).expand(horizon, 6, 6)
         g = torch.Generator().manual_seed(args.seed)
         noise = 2 * torch.rand(n_problems, 7, generator=g, dtype=F64) - 1
         margin = 0.05
         self.q0 = torch.minimum(torch.maximum(start + args.spread * noise.to(device), lower + margin), upper - margin)
 
-    def solve(self, q0: torch.Tensor, solver: str, iterations: int) -> tuple[float, dict[str, float], object]:
-        """One ``ilqr`` call: wall seconds, its time split and its result."""
+    def solve(self, q0: torch.Tensor, solver: str, iterations: int, residual=None, precision=None
+              ) -> tuple[float, dict[str, float], object]:
+        """One ``ilqr`` call (default: the Cartesian problem): wall seconds, its time split and its result."""
         timings: dict[str, float] = {}
         if q0.is_cuda:
             torch.cuda.synchronize(q0.device)
         begin = time.perf_counter()
-        result = ilqr(self.residual, q0, self.horizon, self.args.dt, self.args.control_weight, self.precision,
+        result = ilqr(residual or self.residual, q0, self.horizon, self.args.dt, self.args.control_weight,
+                      self.precision if precision is None else precision,
                       start=self.args.start, joint_limits=self.limits, max_iter=iterations,
-                      solver=solver, compute_gains=False, early_stop=False, timings=timings)
+                      solver=solver, compute_gains=False, early_stop=False, timings=timings, threads=None)
         if q0.is_cuda:
             torch.cuda.synchronize(q0.device)
         wall = time.perf_counter() - begin
         timings.pop("gains", None)
         return wall, timings, result
 
-    def fastest(self, q0: torch.Tensor, solver: str, iterations: int) -> tuple[float, dict[str, float], object]:
+    def fastest(self, q0: torch.Tensor, solver: str, iterations: int, **problem) -> tuple[float, dict[str, float], object]:
         """The fastest of ``--repeats`` calls of :meth:`solve` (the least disturbed by other load)."""
-        return min((self.solve(q0, solver, iterations) for _ in range(self.args.repeats)), key=lambda run: run[0])
+        return min((self.solve(q0, solver, iterations, **problem) for _ in range(self.args.repeats)),
+                   key=lambda run: run[0])
+
+
+def skill_problems(robot: Panda, horizon: int, device: torch.device) -> dict[str, tuple]:
+    """``strategy -> (residual, precision)`` of a skill fitted to six synthetic approaches
+    (around a vertical axis, pointing at it, radius 0.4 -> 0.1 m), object at (0.5, 0, 0.2)."""
+    phi = torch.linspace(0, 2 * math.pi, 7, dtype=F64)[:-1, None].expand(6, horizon)
+    radial = torch.stack((phi.cos(), phi.sin(), torch.zeros_like(phi)), -1)
+    positions = torch.linspace(0.4, 0.1, horizon, dtype=F64)[:, None] * radial
+    skill = Skill.fit(positions, rotations.approach_frame(-radial), systems_3d(), n_phases=3)
+    obj = torch.tensor([0.5, 0.0, 0.2], dtype=F64, device=device)
+    return {name: skill.residual(robot, name, obj) for name in ("selected", "fusion")}
+
+
+def numpy_reference(bench: Benchmark, n: int, iterations: int) -> dict:
+    """Per-problem seconds and final costs of the RCFS-style numpy solver on the first n problems."""
+    from threadpoolctl import threadpool_limits
+
+    chain = rcfs_reference.NumpyChain(bench.robot._kernel)
+    p_ref, R_ref = (x.cpu().numpy() for x in bench.reference_pose)
+    limits = tuple(x.cpu().numpy() for x in bench.limits)
+    walls, costs = [], []
+    with threadpool_limits(1):  # at 2 threads on a shared machine numpy's LAPACK is ~10x slower
+        for q0 in bench.q0[:n].cpu().numpy():
+            begin = time.perf_counter()
+            _, cost = rcfs_reference.solve(chain, q0, p_ref, R_ref, bench.weights.cpu().numpy(), bench.args.control_weight,
+                                           bench.args.dt, bench.args.start, limits, 1e3, iterations)
+            walls.append(time.perf_counter() - begin)
+            costs.append(cost)
+    return {"name": "numpy-rcfs", "problems_timed": n, "per_problem_s": float(np.mean(walls)),
+            "final_cost_mean": float(np.mean(costs)), "note": "numpy, one problem at a time, literal eq. 8 matrices"}
+
+
+def crocoddyl_row(args: argparse.Namespace, n: int) -> dict:
+    """Crocoddyl's FDDP per problem, in a subprocess (``python -m scripts.crocoddyl_reference``)."""
+    missing = crocoddyl_reference.available()
+    if missing is not None:
+        return {"name": "crocoddyl", "skipped": missing}
+    command = [sys.executable, "-m", "scripts.crocoddyl_reference", "--problems", str(n), "--iterations",
+               str(args.iterations), "--horizon", str(args.horizon), "--seed", str(args.seed)]
+    command += [f"--{k.replace('_', '-')}={getattr(args, k)}" for k in
+                ("dt", "start", "control_weight", "position_weight", "rotation_weight", "spread")]
+    done = subprocess.run(command, capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent)
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"name": "crocoddyl", "skipped": f"crashed (exit {done.returncode}): {last}"}
+    return {"name": "crocoddyl", **json.loads(done.stdout.strip().splitlines()[-1])}
 
 
 def _summary(results: list, iterations: int) -> dict:
@@ -115,25 +180,39 @@ def _row(run: dict) -> str:
     share = "  ".join(f"{t[k]:8.3f} ({100 * t[k] / wall:3.0f}%)" for k in SPLIT)
     mode = run["mode"] if run["mode"] == "batched" else f"loop {run['problems_timed']}/{run['batch_size']}"
     mark = "*" if run["extrapolated"] else " "
-    return (f"{run['solver']:8s} {mode:12s} {run['batch_size']:5d} {wall:10.3f}{mark} {run['per_problem_s']:10.4f}  "
-            f"{share}  {run['iterations']:4d}")
+    return (f"{run['solver']:8s} {run['problem']:9s} {mode:12s} {run['batch_size']:5d} {wall:10.3f}{mark} "
+            f"{run['per_problem_s']:10.4f}  {share}  {run['iterations']:4d} {run['final_cost_mean']:10.4g}")
+
+
+def _batched(solver: str, problem: str, B: int, wall: float, timings: dict, result, iterations: int) -> dict:
+    return {"solver": solver, "problem": problem, "mode": "batched", "batch_size": B, "problems_timed": B,
+            "extrapolated": False, "wall_s": wall, "per_problem_s": wall / B,
+            "timings": {k: timings[k] for k in SPLIT}, **_summary([result], iterations)}
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      epilog=__doc__.split("\n\n", 1)[1],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 10, 50, 200],
-                        help="B values (default 1 10 50 200)")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 50, 200, 1200],
+                        help="B values (default 1 50 200 1200)")
     parser.add_argument("--horizon", type=int, default=TARGET_T, help="T (default 100)")
     parser.add_argument("--iterations", type=int, default=TARGET_ITERATIONS,
                         help="Gauss-Newton iterations per solve (default 20)")
     parser.add_argument("--solvers", nargs="+", choices=("dense", "riccati"), default=["dense", "riccati"])
-    parser.add_argument("--loop-max", type=int, default=10,
+    parser.add_argument("--dense-max", type=int, default=TARGET_B,
+                        help="the dense solver runs at B <= this only (its system is (B, 700, 700); default 50)")
+    parser.add_argument("--loop-max", type=int, default=3,
                         help="at most this many problems are solved one at a time; the loop time of larger B is "
-                             "extrapolated from their mean (default 10)")
+                             "extrapolated from their mean (default 3)")
     parser.add_argument("--repeats", type=int, default=1,
                         help="solves per setting (each batch, each looped problem); the fastest is kept (default 1)")
+    parser.add_argument("--numpy-problems", type=int, default=1,
+                        help="problems timed with the numpy reference (0: skip; default 1)")
+    parser.add_argument("--crocoddyl-problems", type=int, default=3,
+                        help="problems timed with Crocoddyl (0: skip; default 3)")
+    parser.add_argument("--skill-batch", type=int, default=TARGET_B,
+                        help="B of the skill rows (0: skip; default 50)")
     parser.add_argument("--dt", type=float, default=0.05, help="integrator time step in s (default 0.05)")
     parser.add_argument("--start", type=int, default=20, help="residuals count from this step on (default 20)")
     parser.add_argument("--control-weight", type=float, default=1e-2, help="R = this times I (default 1e-2)")
@@ -144,25 +223,31 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--spread", type=float, default=0.5,
                         help="initial states: start + U(-spread, spread) rad (default 0.5)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=None,
-                        help="torch threads (default: torch's default for this machine)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch intra-op threads (default 1, ilqr's own default)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--out", type=Path, default=Path("results/benchmark_ilqr.json"), help="JSON output file")
     parser.add_argument("--quick", action="store_true",
-                        help="smoke configuration: B in {1, 2}, T = 10, 2 iterations, start 2, loop 2")
+                        help="smoke configuration: B in {1, 2}, T = 10, 2 iterations, start 2, loop 2, skill B 2, "
+                             "no peers")
     args = parser.parse_args(argv)
     if args.quick:
         args.batch_sizes, args.horizon, args.iterations, args.start = [1, 2], 10, 2, 2
-        args.loop_max, args.repeats = 2, 1
+        args.loop_max, args.repeats, args.skill_batch = 2, 1, 2
+        args.numpy_problems = args.crocoddyl_problems = 0
     for name in ("horizon", "iterations", "loop_max", "repeats"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    for name in ("numpy_problems", "crocoddyl_problems", "skill_batch", "dense_max"):
+        if getattr(args, name) < 0:
+            parser.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     if not 0 <= args.start < args.horizon:
         parser.error(f"--start must lie in [0, {args.horizon}) (the horizon), got {args.start}")
     if min(args.batch_sizes) < 1:
         parser.error(f"--batch-sizes must be >= 1, got {args.batch_sizes}")
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
+    if args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     sizes = sorted(set(args.batch_sizes))
     n_loop = min(max(sizes), args.loop_max)
@@ -181,20 +266,24 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"Panda pose tracking (Cartesian3D), T = {args.horizon}, D = 7, {args.iterations} Gauss-Newton iterations "
           f"per solve (no early stop), B in {sizes}")
 
-    bench = Benchmark(args.horizon, max(sizes), args, device)
+    bench = Benchmark(args.horizon, max(sizes + [args.skill_batch]), args, device)
     runs: list[dict] = []
+    plans: dict[str, torch.Tensor] = {}
     for solver in args.solvers:
+        solver_sizes = [B for B in sizes if solver != "dense" or B <= args.dense_max]
+        if not solver_sizes:
+            continue
         bench.solve(bench.q0[:1], solver, 1)  # warm-up: caches, lazy initialisation
         single = [bench.fastest(bench.q0[i : i + 1], solver, args.iterations) for i in range(n_loop)]
-        for B in sizes:
+        for B in solver_sizes:
             wall, timings, result = bench.fastest(bench.q0[:B], solver, args.iterations)
-            runs.append({"solver": solver, "mode": "batched", "batch_size": B, "problems_timed": B,
-                         "extrapolated": False, "wall_s": wall, "per_problem_s": wall / B,
-                         "timings": {k: timings[k] for k in SPLIT}, **_summary([result], args.iterations)})
+            runs.append(_batched(solver, "cartesian", B, wall, timings, result, args.iterations))
+            if B == min(TARGET_B, max(solver_sizes)):
+                plans[solver] = result.u
             n = min(B, n_loop)
             scale = B / n
             loop_u = torch.cat([r.u for _, _, r in single[:n]])
-            runs.append({"solver": solver, "mode": "loop", "batch_size": B, "problems_timed": n,
+            runs.append({"solver": solver, "problem": "cartesian", "mode": "loop", "batch_size": B, "problems_timed": n,
                          "extrapolated": n < B, "wall_s": scale * sum(w for w, _, _ in single[:n]),
                          "per_problem_s": sum(w for w, _, _ in single[:n]) / n,
                          "timings": {k: scale * sum(t[k] for _, t, _ in single[:n]) for k in SPLIT},
@@ -202,50 +291,79 @@ def main(argv: list[str] | None = None) -> dict:
                          **_summary([r for _, _, r in single[:n]], args.iterations)})
             print(f"  {solver} B = {B}: batched {wall:.3f} s, loop {runs[-1]['wall_s']:.3f} s"
                   f"{' (extrapolated)' if n < B else ''}", flush=True)
+    if args.skill_batch and "riccati" in args.solvers:
+        for name, (residual, precision) in skill_problems(bench.robot, args.horizon, device).items():
+            q0 = bench.q0[: args.skill_batch]
+            bench.solve(q0[:1], "riccati", 1, residual=residual.take(torch.tensor([0])), precision=precision)
+            wall, timings, result = bench.fastest(q0, "riccati", args.iterations, residual=residual, precision=precision)
+            runs.append(_batched("riccati", name, args.skill_batch, wall, timings, result, args.iterations))
+            print(f"  riccati {name} B = {args.skill_batch}: batched {wall:.3f} s", flush=True)
 
-    header = (f"{'solver':8s} {'mode':12s} {'B':>5s} {'wall [s]':>11s} {'per prob.':>10s}  "
-              + "  ".join(f"{k:>15s}" for k in SPLIT) + f"  {'iter':>4s}")
+    peers = []
+    if args.numpy_problems:
+        peers.append(numpy_reference(bench, args.numpy_problems, args.iterations))
+    if args.crocoddyl_problems:
+        peers.append(crocoddyl_row(args, args.crocoddyl_problems))
+
+    header = (f"{'solver':8s} {'problem':9s} {'mode':12s} {'B':>5s} {'wall [s]':>11s} {'per prob.':>10s}  "
+              + "  ".join(f"{k:>15s}" for k in SPLIT) + f"  {'iter':>4s} {'cost mean':>10s}")
     print()
     print(header)
     print("-" * len(header))
     for run in runs:
         print(_row(run))
+    for peer in peers:
+        if "skipped" in peer:
+            print(f"{peer['name']:18s} skipped: {peer['skipped']}")
+        else:
+            print(f"{peer['name']:18s} {'per problem':12s} {peer['problems_timed']:5d} {'':11s} "
+                  f"{peer['per_problem_s']:10.4f}  cost mean {peer['final_cost_mean']:.4g}  ({peer['note']})")
     print(f"* extrapolated: loop times of B > {n_loop} are B x the mean of the first {n_loop} single solves; "
           "split columns: seconds (share of wall)")
 
-    def find(solver: str, mode: str, B: int) -> dict | None:
-        return next((r for r in runs if (r["solver"], r["mode"], r["batch_size"]) == (solver, mode, B)), None)
+    def find(solver: str, mode: str, B: int, problem: str = "cartesian") -> dict | None:
+        return next((r for r in runs if (r["solver"], r["mode"], r["batch_size"], r["problem"])
+                     == (solver, mode, B, problem)), None)
 
-    B_t = TARGET_B if TARGET_B in sizes else max(sizes)
-    full = B_t == TARGET_B and args.horizon == TARGET_T and args.iterations == TARGET_ITERATIONS
+    full = args.horizon == TARGET_T and args.iterations == TARGET_ITERATIONS
     nan = float("nan")
-    ric_b, ric_l, den_b = find("riccati", "batched", B_t), find("riccati", "loop", B_t), find("dense", "batched", B_t)
+    ric_b, ric_l = find("riccati", "batched", TARGET_B), find("riccati", "loop", TARGET_B)
+    large = find("riccati", "batched", TARGET_LARGE_B)
+    numpy_row = next((p for p in peers if p["name"] == "numpy-rcfs"), None)
     targets = [
-        _target(f"batched B={B_t} vs loop of B=1 solves, per problem (riccati)",
+        _target(f"{TARGET_B} Panda problems, {args.iterations} iterations, wall time [s] (riccati, batched)",
+                ric_b["wall_s"] if ric_b else nan, 0.5, False, full, "seconds"),
+    ]
+    for name in ("selected", "fusion"):
+        row = find("riccati", "batched", TARGET_B, name)
+        targets.append(_target(f"{TARGET_B} problems on a skill's {name} residual, wall time [s]",
+                               row["wall_s"] if row else nan, 0.5, False, full, "seconds"))
+    targets += [
+        _target(f"per problem vs the numpy reference (riccati, B={TARGET_B})",
+                numpy_row["per_problem_s"] / ric_b["per_problem_s"] if ric_b and numpy_row else nan, 100.0, True, full,
+                "numpy per-problem time / batched per-problem time"),
+        _target(f"{TARGET_LARGE_B} Panda problems, wall time [s] (riccati, batched)",
+                large["wall_s"] if large else nan, 10.0, False, full, "seconds"),
+        _target(f"batched B={TARGET_B} vs loop of B=1 solves, per problem (riccati)",
                 ric_l["per_problem_s"] / ric_b["per_problem_s"] if ric_b and ric_l else nan, 10.0, True, full,
                 "loop per-problem time / batched per-problem time"),
-        _target(f"riccati vs dense at T={args.horizon}, whole solve (B={B_t})",
-                den_b["wall_s"] / ric_b["wall_s"] if ric_b and den_b else nan, 5.0, True, full,
-                "dense wall / riccati wall"),
-        _target(f"riccati vs dense at T={args.horizon}, linear solve only (B={B_t})",
-                den_b["timings"]["solve"] / ric_b["timings"]["solve"] if ric_b and den_b else nan, 5.0, True, full,
-                "dense 'solve' seconds / riccati 'solve' seconds"),
-        _target(f"{B_t} Panda problems, {args.iterations} iterations, wall time [s] (riccati, batched)",
-                ric_b["wall_s"] if ric_b else nan, 2.0, False, full, "seconds"),
+        _target("riccati vs dense plans, max |u difference|",
+                float((plans["riccati"] - plans["dense"]).abs().max()) if len(plans) == 2 else nan, 1e-8, False, full,
+                f"after {args.iterations} iterations at the same B"),
     ]
     print()
     for t in targets:
         value = "not measured" if t["value"] is None else f"{t['value']:.3g}"
         print(f"{t['status']:4s}  {t['name']}: {value} (target {t['comparison']} {t['target']:g})")
     if not full:
-        print(f"(targets are judged at B = {TARGET_B}, T = {TARGET_T}, {TARGET_ITERATIONS} iterations; "
-              "this configuration differs: n/a)")
+        print(f"(targets are judged at T = {TARGET_T}, {TARGET_ITERATIONS} iterations; this configuration differs: n/a)")
 
     machine["loadavg_after"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    print(f"load average after: {machine['loadavg_after']}")
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     config.update(batch_sizes=sizes, dof=7, loop_problems=n_loop, residual="PoseResidual(Panda, Cartesian3D)",
                   q_start=list(Q_START), q_goal=list(Q_GOAL))
-    report = {"config": config, "machine": machine, "runs": runs, "targets": targets}
+    report = {"config": config, "machine": machine, "runs": runs, "peers": peers, "targets": targets}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2))
     print(f"wrote {args.out}")

@@ -14,15 +14,15 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
     report = benchmark_ilqr.main(["--quick", "--out", str(out)])
     saved = json.loads(out.read_text())
     assert saved == json.loads(json.dumps(report))
-    assert set(saved) == {"config", "machine", "runs", "targets"}
+    assert set(saved) == {"config", "machine", "runs", "peers", "targets"}
     assert {"torch", "threads", "cpu_count"} <= set(saved["machine"])
     assert saved["machine"]["threads"] >= 1
 
     runs = saved["runs"]
     sizes = saved["config"]["batch_sizes"]
-    assert {(r["solver"], r["mode"], r["batch_size"]) for r in runs} == {
-        (s, m, b) for s in ("dense", "riccati") for m in ("batched", "loop") for b in sizes
-    }
+    assert {(r["solver"], r["problem"], r["mode"], r["batch_size"]) for r in runs} == {
+        (s, "cartesian", m, b) for s in ("dense", "riccati") for m in ("batched", "loop") for b in sizes
+    } | {("riccati", name, "batched", 2) for name in ("selected", "fusion")}
     for run in runs:
         assert run["wall_s"] > 0 and run["per_problem_s"] > 0
         assert set(run["timings"]) == set(SPLIT)
@@ -34,8 +34,11 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
         if run["mode"] == "loop":
             assert run["max_abs_u_difference_to_batched"] < 1e-8
 
-    assert len(saved["targets"]) == 4
+    assert saved["peers"] == []  # --quick runs no peer
+    assert len(saved["targets"]) == 7
     for target in saved["targets"]:
-        assert target["value"] > 0 and target["status"] == "n/a"  # the quick setting is not the target's
+        assert target["status"] == "n/a"  # the quick setting is not the target's
+        assert target["value"] is None or target["value"] >= 0
+    assert saved["targets"][-1]["value"] < 1e-8  # riccati and dense plans agree
     printed = capsys.readouterr().out
-    assert "per prob." in printed and "riccati vs dense" in printed
+    assert "per prob." in printed and "riccati vs dense" in printed and "numpy reference" in printed

@@ -392,6 +392,7 @@ def ilqr(
     compute_gains: bool = True,
     early_stop: bool = True,
     timings: dict[str, float] | None = None,
+    threads: int | None = 1,
 ) -> ILQRResult:
     """Minimise the cost of B joint-velocity problems by Gauss-Newton iLQR (eq. 8).
 
@@ -446,6 +447,11 @@ def ilqr(
             linearisation and Riccati pass of ``compute_gains``) and ``"other"`` (the
             rest: validation, stopping tests, bookkeeping); their sum is the call's
             wall time. None (default) costs nothing.
+        threads: torch intra-op threads during the call (the caller's setting is restored
+            after it); None keeps the caller's. The default 1 is the fastest measured setting
+            for every batch size on a shared 2-core machine: the solver's many small batched
+            LAPACK calls stall by orders of magnitude at 2 threads when another process
+            holds a core (docs/solver.md).
 
     Returns:
         :class:`ILQRResult`.
@@ -453,6 +459,25 @@ def ilqr(
     Raises:
         ValueError / TypeError: on invalid inputs, naming the argument.
     """
+    if threads is None:
+        return _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
+                     u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps,
+                     ls_candidates, armijo, compute_gains, early_stop, timings)
+    threads = _integer("threads", threads, 1)
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
+                     u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps,
+                     ls_candidates, armijo, compute_gains, early_stop, timings)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight, u_init,
+          n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps, ls_candidates,
+          armijo, compute_gains, early_stop, timings) -> ILQRResult:
+    """:func:`ilqr` at the thread setting in force."""
     n_starts = _integer("n_starts", n_starts, 0)
     start_spread = checks.check_positive("start_spread", start_spread)
     options = dict(active=active, start=start, joint_limits=joint_limits, limit_weight=limit_weight,
