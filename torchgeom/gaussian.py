@@ -62,13 +62,13 @@ class ManifoldGaussian(nn.Module):
         manifold: Manifold,
         x: Tensor,
         weights: Tensor | None = None,
-        reg: float = DEFAULT_REG,
+        reg: float | Tensor = DEFAULT_REG,
         tol: float | None = None,
         max_iter: int = 100,
     ) -> "ManifoldGaussian":
         """Maximum-likelihood style fit: weighted Fréchet mean (eq. 5) and tangent covariance.
 
-        ``Sigma = sum_n w_n Log_mu(x_n) Log_mu(x_n)^T / sum_n w_n + reg * I``.
+        ``Sigma = sum_n w_n Log_mu(x_n) Log_mu(x_n)^T / sum_n w_n + reg * I`` (or ``+ reg`` for a matrix).
 
         Args:
             manifold: the manifold of the samples.
@@ -76,13 +76,15 @@ class ManifoldGaussian(nn.Module):
             weights: non-negative sample weights ``(..., N)``, default uniform; leading
                 dimensions broadcast against ``x``'s (K weightings of shared samples fit K Gaussians).
                 The last axis must hold all ``N`` weights: a column ``(N, 1)`` raises ``ValueError``.
-            reg: ridge ``>= 0`` added to the covariance diagonal.
+            reg: ridge ``>= 0`` added to the covariance diagonal, or symmetric positive
+                semi-definite matrices ``(..., dim, dim)`` added to the covariances (broadcast
+                against the batch; e.g. a floor stated per coordinate).
             tol, max_iter: passed to :meth:`Manifold.mean`.
         """
         x = manifold.check_point(x, "x")
         checks.check_linalg_dtype("x", x)
         checks.check_min_dim("x", x, 2, f"(..., N, {manifold.ambient_dim})")
-        reg = checks.check_nonnegative("reg", reg)
+        reg = _check_reg(reg, manifold.dim, x)
         if weights is not None:
             weights = checks.check_sample_weights(weights, x)
         mean = manifold.mean(x, weights, tol=tol, max_iter=max_iter)
@@ -91,8 +93,7 @@ class ManifoldGaussian(nn.Module):
         w = w / w.sum(-1, keepdim=True)
         cov = torch.einsum("...n,...ni,...nj->...ij", w, r, r)
         cov = 0.5 * (cov + cov.transpose(-1, -2))  # the einsum's rounding is not symmetric in float32
-        cov = cov + reg * torch.eye(manifold.dim, dtype=x.dtype, device=x.device)
-        return cls(manifold, mean, cov)
+        return cls(manifold, mean, cov + reg)
 
     @property
     def precision(self) -> Tensor:
@@ -115,3 +116,19 @@ class ManifoldGaussian(nn.Module):
 
     def extra_repr(self) -> str:
         return f"{self.manifold!r}, batch_shape={tuple(self.mean.shape[:-1])}"
+
+
+def _check_reg(reg: float | Tensor, dim: int, x: Tensor) -> Tensor:
+    """``reg`` as a ``(..., dim, dim)`` matrix in ``x``'s dtype and device (a scalar: ``reg * I``)."""
+    if isinstance(reg, Tensor) and reg.dim() > 0:
+        if reg.dim() < 2 or reg.shape[-2:] != (dim, dim):
+            raise ValueError(f"reg must be a number or a (..., {dim}, {dim}) matrix, got shape {tuple(reg.shape)}")
+        reg = reg.to(x)
+        checks.check_finite("reg", reg)
+        scale = reg.abs().amax().clamp_min(torch.finfo(x.dtype).tiny)
+        asymmetric = (reg - reg.transpose(-1, -2)).abs().amax() > 1e-6 * scale
+        if asymmetric or bool((torch.linalg.eigvalsh(reg) < -1e-9 * scale).any()):
+            raise ValueError("reg must be symmetric positive semi-definite")
+        return reg
+    reg = checks.check_nonnegative("reg", reg)
+    return reg * torch.eye(dim, dtype=x.dtype, device=x.device)
