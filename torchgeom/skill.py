@@ -451,6 +451,27 @@ class Skill:
         )
         return "\n".join(lines)
 
+    # -- persistence and devices (torchgeom.skill_io) ------------------------------------
+    def save(self, path, metadata: dict | None = None):
+        """Write the skill to ``path`` in the versioned skill file format (:mod:`torchgeom.skill_io`)."""
+        from torchgeom.skill_io import save_skill
+
+        return save_skill(self, path, metadata)
+
+    @classmethod
+    def load(cls, path, map_location=None) -> "Skill":
+        """The skill saved at ``path`` by :meth:`save` (:func:`torchgeom.skill_io.load_skill`)."""
+        from torchgeom.skill_io import load_skill
+
+        return load_skill(path, map_location)
+
+    def to(self, device=None, dtype: torch.dtype | None = None) -> "Skill":
+        """Move every tensor to ``device`` and floating ones to ``dtype``, in place, as
+        ``torch.nn.Module.to``; returns the skill (:func:`torchgeom.skill_io.move`)."""
+        from torchgeom.skill_io import move
+
+        return move(self, device, dtype)
+
 
 def _prepare_joint_states(joint_states: Tensor | Sequence[Tensor] | None, M: int, T: int) -> Tensor | None:
     """Joint states of ``M`` demonstrations resampled to ``T`` steps, ``(M, T, D)``, or None."""

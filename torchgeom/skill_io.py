@@ -1,0 +1,265 @@
+"""Skills on disk and on other devices: a versioned file format and the dtype/device move.
+
+A skill file is ``torch.save`` of one plain dictionary, readable with
+``torch.load(path, weights_only=True)`` (no pickled classes, so loading a file cannot run code)::
+
+    {"format": "torchgeom.skill", "schema_version": 1, "package_version": "0.1.0",
+     "state": {attribute: value, ...},      # everything the Skill holds, encoded below
+     "metadata": {...}}                     # the caller's own (e.g. the recordings it came from)
+
+Encoding of the state (each attribute of the :class:`~torchgeom.skill.Skill`): tensors,
+numbers, strings, ``None`` and lists stay as they are; every other value becomes a dictionary
+``{"__type__": NAME, ...}``: ``tuple`` and ``dict`` (``items``), the dataclasses ``References``
+and ``PhaseModel`` (``fields``), ``ManifoldGaussian`` (``manifold``, ``mean``, ``cov``), the
+manifolds ``Euclidean``, ``Sphere``, ``UnitQuaternion``, ``Product`` and the coordinate systems
+(their constructor's numbers, as Python floats). A value of any other type is refused at save
+time, naming the attribute. Tensors are stored exactly, so a loaded skill computes the same
+references, selection, residuals and plans as the one saved, bit for bit.
+
+:func:`move` applies ``Tensor.to(device, dtype)`` to every floating tensor of that encoding
+(integer tensors change device only) and decodes it again: the Gaussians are rebuilt and
+validated in the new dtype. Coordinate systems and manifolds hold float64 constants that they
+convert to their inputs' dtype and device when used, so they are not moved.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pickle
+import zipfile
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+from torch import Tensor
+
+from torchgeom import coordinates
+from torchgeom.gaussian import ManifoldGaussian
+from torchgeom.manifolds import Euclidean, Manifold, Product, Sphere, UnitQuaternion
+from torchgeom.phases import PhaseModel
+from torchgeom.skill import References, Skill
+
+__all__ = ["FORMAT", "SCHEMA_VERSION", "save_skill", "load_skill", "read_skill_file", "move", "encode", "decode"]
+
+FORMAT = "torchgeom.skill"
+#: Incremented whenever a file of the previous version would load into a different skill.
+SCHEMA_VERSION = 1
+
+_DATACLASSES: dict[str, type] = {"References": References, "PhaseModel": PhaseModel}
+_SYSTEMS: dict[str, type] = {
+    cls.__name__: cls
+    for cls in (coordinates.Cartesian3D, coordinates.Cylindrical, coordinates.Spherical, coordinates.Cartesian2D, coordinates.Polar)
+}
+
+
+def _package_version() -> str:
+    import torchgeom
+
+    return torchgeom.__version__
+
+
+# -- encoding --------------------------------------------------------------------------------
+def _system_params(system: coordinates.CoordinateSystem) -> dict[str, Any]:
+    params: dict[str, Any] = {}
+    if hasattr(system, "min_radius"):
+        params["min_radius"] = float(system.min_radius)
+    if isinstance(system, coordinates.Spherical):
+        params["origin"] = system.origin.tolist()
+    return params
+
+
+def _manifold(manifold: Manifold, where: str) -> dict[str, Any]:
+    if isinstance(manifold, Product):
+        return {"__type__": "Product", "factors": [_manifold(f, where) for f in manifold.factors]}
+    if isinstance(manifold, UnitQuaternion):
+        return {"__type__": "UnitQuaternion"}
+    if isinstance(manifold, Sphere):
+        return {"__type__": "Sphere", "d": manifold.dim, "origin": manifold.origin().tolist()}
+    if isinstance(manifold, Euclidean):
+        return {"__type__": "Euclidean", "d": manifold.dim}
+    raise TypeError(f"{where}: cannot save a manifold of type {type(manifold).__name__}")
+
+
+def encode(value: Any, where: str = "state") -> Any:
+    """``value`` as plain tensors, numbers, strings, lists and dicts (see the module docstring);
+    ``where`` names the value in errors."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, Tensor):
+        return value.detach()
+    if isinstance(value, list):
+        return [encode(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, tuple):
+        return {"__type__": "tuple", "items": [encode(v, f"{where}[{i}]") for i, v in enumerate(value)]}
+    if isinstance(value, dict):
+        if not all(isinstance(k, str) for k in value):
+            raise TypeError(f"{where}: only dicts with string keys can be saved")
+        return {"__type__": "dict", "items": {k: encode(v, f"{where}.{k}") for k, v in value.items()}}
+    if isinstance(value, ManifoldGaussian):
+        return {"__type__": "ManifoldGaussian", "manifold": _manifold(value.manifold, where),
+                "mean": value.mean.detach(), "cov": value.cov.detach()}  # fmt: skip
+    if isinstance(value, Manifold):
+        return _manifold(value, where)
+    name = type(value).__name__
+    if _SYSTEMS.get(name) is type(value):
+        return {"__type__": name, "params": _system_params(value)}
+    if _DATACLASSES.get(name) is type(value):
+        fields = {f.name: encode(getattr(value, f.name), f"{where}.{f.name}") for f in dataclasses.fields(value)}
+        return {"__type__": name, "fields": fields}
+    raise TypeError(f"{where}: cannot save a value of type {name} (not among the skill file's types)")
+
+
+# -- decoding --------------------------------------------------------------------------------
+def _decode_manifold(data: dict, where: str) -> Manifold:
+    kind = data.get("__type__")
+    if kind == "Product":
+        return Product([_decode_manifold(f, f"{where}.factors[{i}]") for i, f in enumerate(data["factors"])])
+    if kind == "UnitQuaternion":
+        return UnitQuaternion()
+    if kind == "Sphere":
+        return Sphere(int(data["d"]), origin=torch.tensor(data["origin"], dtype=torch.float64))
+    if kind == "Euclidean":
+        return Euclidean(int(data["d"]))
+    raise ValueError(f"{where}: unknown manifold type {kind!r}")
+
+
+def decode(data: Any, where: str = "state") -> Any:
+    """The inverse of :func:`encode`; ``ValueError`` naming ``where`` on a malformed entry."""
+    if data is None or isinstance(data, (bool, int, float, str, Tensor)):
+        return data
+    if isinstance(data, list):
+        return [decode(v, f"{where}[{i}]") for i, v in enumerate(data)]
+    if not isinstance(data, dict) or "__type__" not in data:
+        raise ValueError(f"{where}: expected an encoded value, got {type(data).__name__}")
+    kind = data["__type__"]
+    try:
+        if kind == "tuple":
+            return tuple(decode(v, f"{where}[{i}]") for i, v in enumerate(data["items"]))
+        if kind == "dict":
+            return {k: decode(v, f"{where}.{k}") for k, v in data["items"].items()}
+        if kind == "ManifoldGaussian":
+            gaussian = ManifoldGaussian(_decode_manifold(data["manifold"], f"{where}.manifold"), data["mean"], data["cov"])
+            # The constructor validates and re-projects the mean onto the manifold: keep the saved bits.
+            gaussian.mean, gaussian.cov = data["mean"], data["cov"]
+            return gaussian
+        if kind in ("Product", "UnitQuaternion", "Sphere", "Euclidean"):
+            return _decode_manifold(data, where)
+        if kind in _SYSTEMS:
+            params = dict(data["params"])
+            if "origin" in params:
+                params["origin"] = torch.tensor(params["origin"], dtype=torch.float64)
+            return _SYSTEMS[kind](**params)
+        if kind in _DATACLASSES:
+            return _DATACLASSES[kind](**{k: decode(v, f"{where}.{k}") for k, v in data["fields"].items()})
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{where}: malformed {kind} entry ({err})") from None
+    raise ValueError(f"{where}: unknown type {kind!r}")
+
+
+def _skill_from_state(state: dict[str, Any]) -> Skill:
+    skill = Skill.__new__(Skill)
+    skill.__dict__.update(state)
+    return skill
+
+
+def _check_finite(data: Any, where: str) -> None:
+    """Every floating tensor of an encoded tree is free of NaN (inf may be legitimate)."""
+    if isinstance(data, Tensor):
+        if data.is_floating_point() and bool(torch.isnan(data).any()):
+            raise ValueError(f"{where}: holds NaN")
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            _check_finite(v, f"{where}[{i}]")
+    elif isinstance(data, dict):
+        for k, v in data.items():
+            _check_finite(v, where if k in ("items", "fields") else f"{where}.{k}")
+
+
+# -- files -----------------------------------------------------------------------------------
+def save_skill(skill: Skill, path: str | os.PathLike, metadata: dict[str, Any] | None = None) -> Path:
+    """Write ``skill`` (and the caller's ``metadata``: plain tensors, numbers, strings, lists and
+    string-keyed dicts) to ``path``; returns the path."""
+    if not isinstance(skill, Skill):
+        raise TypeError(f"skill must be a Skill, got {type(skill).__name__}")
+    if metadata is not None and not isinstance(metadata, dict):
+        raise TypeError(f"metadata must be a dict or None, got {type(metadata).__name__}")
+    state = {name: encode(value, name) for name, value in vars(skill).items()}
+    payload = {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "package_version": _package_version(),
+        "state": state,
+        "metadata": encode(metadata or {}, "metadata"),
+    }
+    path = Path(path)
+    torch.save(payload, path)
+    return path
+
+
+def read_skill_file(path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple[Skill, dict[str, Any]]:
+    """The skill of ``path`` and the metadata saved with it.
+
+    Raises:
+        ValueError: naming the file (and the field) when it is not a readable skill file, is of
+            another schema version, or holds NaN.
+    """
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such skill file") from None
+    except (OSError, RuntimeError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as err:
+        raise ValueError(f"{path}: not a readable torchgeom skill file ({type(err).__name__}: {str(err).splitlines()[0]})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a torchgeom skill file (its 'format' field is not {FORMAT!r})")
+    version = payload.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ValueError(
+            f"{path}: schema_version is {version!r} (written by torchgeom {payload.get('package_version', '?')}); "
+            f"this torchgeom ({_package_version()}) reads schema version {SCHEMA_VERSION} only: refit the skill "
+            "from its demonstrations, or load it with the torchgeom version that wrote it"
+        )
+    state = payload.get("state")
+    if not isinstance(state, dict) or not state:
+        raise ValueError(f"{path}: field 'state' must be a non-empty dict of the skill's attributes")
+    try:
+        _check_finite(state, "state")
+        skill = _skill_from_state({name: decode(value, f"state.{name}") for name, value in state.items()})
+        metadata = decode(payload.get("metadata", {"__type__": "dict", "items": {}}), "metadata")
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+    return skill, metadata
+
+
+def load_skill(path: str | os.PathLike, map_location: str | torch.device | None = None) -> Skill:
+    """The skill saved at ``path`` (see :func:`read_skill_file`)."""
+    return read_skill_file(path, map_location)[0]
+
+
+# -- device and dtype ------------------------------------------------------------------------
+def _map_tensors(data: Any, fn: Callable[[Tensor], Tensor]) -> Any:
+    if isinstance(data, Tensor):
+        return fn(data)
+    if isinstance(data, list):
+        return [_map_tensors(v, fn) for v in data]
+    if isinstance(data, dict):
+        return {k: _map_tensors(v, fn) for k, v in data.items()}
+    return data
+
+
+def move(skill: Skill, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> Skill:
+    """Move every tensor of ``skill`` to ``device`` and (floating ones) to ``dtype``, in place
+    (as ``torch.nn.Module.to``); returns ``skill``."""
+    if dtype is not None and (not isinstance(dtype, torch.dtype) or not dtype.is_floating_point):
+        raise TypeError(f"dtype must be a floating torch.dtype or None, got {dtype!r}")
+    device = None if device is None else torch.device(device)
+
+    def to(t: Tensor) -> Tensor:
+        return t.to(device=device, dtype=dtype) if t.is_floating_point() else t.to(device=device)
+
+    state = {name: _map_tensors(encode(value, name), to) for name, value in vars(skill).items()}
+    decoded = {name: decode(value, name) for name, value in state.items()}
+    skill.__dict__.clear()
+    skill.__dict__.update(decoded)
+    return skill
