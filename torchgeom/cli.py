@@ -371,7 +371,8 @@ def execute(args: argparse.Namespace) -> None:
         wins += verdict.success
         shown = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k}: {v}"
                           for k, v in verdict.details.items() if isinstance(v, (float, str)))  # fmt: skip
-        print(f"plan {b} ({status}): {'success' if verdict.success else 'FAILED'}: {verdict.reason}" + (f" ({shown})" if shown else ""))
+        outcome = "success" if verdict.success else f"failed: {verdict.reason}"
+        print(f"plan {b} ({status}): {outcome}" + (f" ({shown})" if shown else ""))
     print(f"{wins}/{q.shape[0]} succeeded on {spec.name}")
 
 
