@@ -283,7 +283,16 @@ def plan(args: argparse.Namespace) -> None:
     recordings = [_decode_recording(r) for r in metadata["recordings"]]
     panda = Panda()
     position, quaternion = _object_pose(args.object_pose)
-    q0 = torch.from_numpy(_starts(args, recordings, panda))
+    dtype = {"float64": torch.float64, "float32": torch.float32}[args.dtype]
+    try:
+        device = torch.device(args.device)
+    except RuntimeError as err:
+        raise CommandError(f"--device: {err}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise CommandError(f"--device {args.device}: this torch has no CUDA device")
+    skill.to(device=device, dtype=dtype)
+    q0 = torch.from_numpy(_starts(args, recordings, panda)).to(device=device, dtype=dtype)
+    position, quaternion = position.to(q0), quaternion.to(q0)
     dt, T = float(metadata["dt"]), skill.n_steps
     if not 0 <= args.start_step < T:
         raise CommandError(f"--start-step: got {args.start_step}; give a step in [0, {T}) (the skill has {T} steps)")
@@ -295,13 +304,14 @@ def plan(args: argparse.Namespace) -> None:
     )  # fmt: skip
     gripper = np.zeros(T + 1)
     gripper[int(metadata["close_step"]) + 1 :] = 1.0  # joint_positions[t + 1] is the skill's step t
-    chosen = -np.ones(len(q0), dtype=np.int64) if warm is None else result.start.numpy()
+    chosen = -np.ones(len(q0), dtype=np.int64) if warm is None else result.start.cpu().numpy()
+    numpy = lambda t: t.detach().cpu().double().numpy()  # noqa: E731  (plan files are float64)
     np.savez(
         args.out, plan_version=PLAN_VERSION, time=np.arange(T + 1) * dt,
-        joint_positions=torch.cat((q0[:, None], result.q), 1).numpy(), gripper=gripper, commands=result.u.numpy(),
-        gains=result.gains.numpy(), status=np.array(result.reason), converged=result.converged.numpy(),
-        cost=result.cost.numpy(), warm_start=chosen, object_position=position.numpy(),
-        object_quaternion=quaternion.numpy(), object_name=np.array(metadata["object_name"]), strategy=np.array(args.strategy),
+        joint_positions=numpy(torch.cat((q0[:, None], result.q), 1)), gripper=gripper, commands=numpy(result.u),
+        gains=numpy(result.gains), status=np.array(result.reason), converged=result.converged.cpu().numpy(),
+        cost=numpy(result.cost), warm_start=chosen, object_position=numpy(position),
+        object_quaternion=numpy(quaternion), object_name=np.array(metadata["object_name"]), strategy=np.array(args.strategy),
     )  # fmt: skip
     source = f"from {args.start}" if args.start is not None else f"drawn from the demonstrations' start Gaussian (seed {args.seed})"
     print(f"{len(q0)} start(s) {source}; {T} steps of {dt:.3g} s, strategy {args.strategy}, "
@@ -383,8 +393,13 @@ def _command(sub, name: str, help: str, example: str) -> argparse.ArgumentParser
 
 
 def parser() -> argparse.ArgumentParser:
-    top = argparse.ArgumentParser(prog="python -m torchgeom", description=__doc__.split("\n")[0],
-                                  epilog="each command has --help with an example", formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    examples = "\n".join(line for line in __doc__.splitlines() if line.startswith("    python -m torchgeom"))
+    top = argparse.ArgumentParser(
+        prog="python -m torchgeom", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Fit a skill to demonstration recordings, report it, plan for new starts and object poses, "
+                    "and execute the plans in the simulator (docs/own-data.md).",
+        epilog=f"examples:\n{examples}\n\neach command has --help with an example",
+    )  # fmt: skip
     sub = top.add_subparsers(dest="command", required=True, metavar="{fit,report,plan,execute}")
 
     p = _command(sub, "fit", "fit a skill to recordings (.npz files or folders of them) and print its determinant table",
@@ -419,6 +434,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--control-weight", type=float, default=0.1, help="R = weight * I on the joint velocities (default 0.1)")
     p.add_argument("--start-step", type=int, default=20, help="the references count from this step on (default 20)")
     p.add_argument("--max-iter", type=int, default=100, help="Gauss-Newton iterations at most (default 100)")
+    p.add_argument("--device", default="cpu", help="torch device of the solve, e.g. cuda (default cpu)")
+    p.add_argument("--dtype", choices=("float64", "float32"), default="float64", help="dtype of the solve (default float64)")
     p.add_argument("--out", type=Path, required=True, metavar="PLAN.npz", help="the plan file to write")
     p.set_defaults(run=plan)
 
