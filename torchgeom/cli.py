@@ -400,6 +400,8 @@ def parser() -> argparse.ArgumentParser:
                     "and execute the plans in the simulator (docs/own-data.md).",
         epilog=f"examples:\n{examples}\n\neach command has --help with an example",
     )  # fmt: skip
+    top.add_argument("--threads", type=int, default=1,
+                     help="torch intra-op threads (default 1: the fastest for these small batched solves)")  # fmt: skip
     sub = top.add_subparsers(dest="command", required=True, metavar="{fit,report,plan,execute}")
 
     p = _command(sub, "fit", "fit a skill to recordings (.npz files or folders of them) and print its determinant table",
@@ -453,9 +455,16 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; returns the exit status (2 after a user error, printed without a traceback)."""
     args = parser().parse_args(argv)
+    if args.threads < 1:
+        print(f"torchgeom: error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
+        return 2
+    previous = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
     try:
         args.run(args)
     except (CommandError, ValueError) as err:
         print(f"torchgeom {args.command}: error: {err}", file=sys.stderr)
         return 2
+    finally:
+        torch.set_num_threads(previous)
     return 0

@@ -9,8 +9,10 @@ its residual and precisions for an object pose in the robot frame.
 
 from __future__ import annotations
 
+import os
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import torch
@@ -452,20 +454,20 @@ class Skill:
         return "\n".join(lines)
 
     # -- persistence and devices (torchgeom.skill_io) ------------------------------------
-    def save(self, path, metadata: dict | None = None):
+    def save(self, path: str | os.PathLike, metadata: dict | None = None) -> Path:
         """Write the skill to ``path`` in the versioned skill file format (:mod:`torchgeom.skill_io`)."""
         from torchgeom.skill_io import save_skill
 
         return save_skill(self, path, metadata)
 
     @classmethod
-    def load(cls, path, map_location=None) -> "Skill":
+    def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> "Skill":
         """The skill saved at ``path`` by :meth:`save` (:func:`torchgeom.skill_io.load_skill`)."""
         from torchgeom.skill_io import load_skill
 
         return load_skill(path, map_location)
 
-    def to(self, device=None, dtype: torch.dtype | None = None) -> "Skill":
+    def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> "Skill":
         """Move every tensor to ``device`` and floating ones to ``dtype``, in place, as
         ``torch.nn.Module.to``; returns the skill (:func:`torchgeom.skill_io.move`)."""
         from torchgeom.skill_io import move
