@@ -195,6 +195,7 @@ def _figures(skill: Skill, dt: float, out: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     names = [f"M{n + 1} {s.name}" for n, s in enumerate(skill.systems)]
     colours = plt.get_cmap("tab10").colors
@@ -214,7 +215,7 @@ def _figures(skill: Skill, dt: float, out: Path) -> list[Path]:
     ax.set_xticks(np.arange(C), stability.labels)
     label = "log10 |Sigma|" if skill.criterion == "logdet" else "(log|Sigma| + 2 E[log|det J|]) / ln 10"
     ax.set(ylabel=label, title=f"selection criterion per phase ({skill.criterion}; hatched: selected)")
-    ax.legend()
+    ax.legend(handles=[Patch(color=colours[n], label=names[n]) for n in range(N)])
     fig.tight_layout()
     paths = [out / "determinants.png"]
     fig.savefig(paths[0], dpi=110)
