@@ -9,8 +9,10 @@ its residual and precisions for an object pose in the robot frame.
 
 from __future__ import annotations
 
+import os
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import torch
@@ -213,12 +215,10 @@ class Skill:
             raise ValueError(f"criterion must be 'logdet' or 'likelihood', got {criterion!r}")
         if tie_margin is None:
             tie_margin = 0.0 if criterion == "logdet" else LIKELIHOOD_TIE_MARGIN
-        if not 0 <= tie_margin < float("inf"):
-            raise ValueError(f"tie_margin must be a finite number >= 0, got {tie_margin}")
+        tie_margin = checks.check_nonnegative("tie_margin", tie_margin)
+        reg = checks.check_nonnegative("reg", reg)
         if floor is not None and (len(floor) != 2 or not all(0 < float(f) < float("inf") for f in floor)):
             raise ValueError(f"floor must be None or a pair (length, angle) of positive numbers, got {floor!r}")
-        if not 0 <= reg < float("inf"):
-            raise ValueError(f"reg must be a finite number >= 0, got {reg}")
         positions, orientations = demonstrations.prepare(positions, orientations, n_steps)
         if positions.shape[-1] != systems[0].spatial_dim:
             raise ValueError(
@@ -226,7 +226,7 @@ class Skill:
                 f"got {tuple(positions.shape)}"
             )
         M, T, _ = positions.shape
-        if n_phases != "bic" and (not isinstance(n_phases, int) or not 1 <= n_phases <= T):
+        if n_phases != "bic" and (isinstance(n_phases, bool) or not isinstance(n_phases, int) or not 1 <= n_phases <= T):
             raise ValueError(f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}")
         if isinstance(terminal_steps, bool) or not isinstance(terminal_steps, int) or not 0 <= terminal_steps <= T:
             raise ValueError(f"terminal_steps must be an int in [0, T = {T}], got {terminal_steps!r}")
@@ -454,6 +454,27 @@ class Skill:
             "regularisation's standard deviations, searched in [1e-3, 1e3], at which the winner changes)"
         )
         return "\n".join(lines)
+
+    # -- persistence and devices (torchgeom.skill_io) ------------------------------------
+    def save(self, path: str | os.PathLike, metadata: dict | None = None) -> Path:
+        """Write the skill to ``path`` in the versioned skill file format (:mod:`torchgeom.skill_io`)."""
+        from torchgeom.skill_io import save_skill
+
+        return save_skill(self, path, metadata)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> "Skill":
+        """The skill saved at ``path`` by :meth:`save` (:func:`torchgeom.skill_io.load_skill`)."""
+        from torchgeom.skill_io import load_skill
+
+        return load_skill(path, map_location)
+
+    def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> "Skill":
+        """Move every tensor to ``device`` and floating ones to ``dtype``, in place, as
+        ``torch.nn.Module.to``; returns the skill (:func:`torchgeom.skill_io.move`)."""
+        from torchgeom.skill_io import move
+
+        return move(self, device, dtype)
 
 
 def _prepare_joint_states(joint_states: Tensor | Sequence[Tensor] | None, M: int, T: int) -> Tensor | None:
