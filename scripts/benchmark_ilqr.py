@@ -34,6 +34,7 @@ Targets, as ratios measured in the same run (Riccati solver): 50 problems of 20 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -114,8 +115,10 @@ def skill_problems(robot: Panda, horizon: int, device: torch.device) -> dict[str
 
 def numpy_reference(bench: Benchmark, n: int, iterations: int) -> dict:
     """Per-problem seconds and final costs of the RCFS-style numpy solver on the first n problems."""
-    from threadpoolctl import threadpool_limits
-
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # the bench extra is missing: numpy keeps its own thread setting
+        threadpool_limits = contextlib.nullcontext
     chain = rcfs_reference.NumpyChain(bench.robot._kernel)
     p_ref, R_ref = (x.cpu().numpy() for x in bench.reference_pose)
     limits = tuple(x.cpu().numpy() for x in bench.limits)

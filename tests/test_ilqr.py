@@ -388,3 +388,161 @@ def test_indefinite_precision_fails_only_its_problem_even_when_the_step_is_regul
     assert result.reason == ["converged", "indefinite precision"]
     alone = ilqr(Reach(TARGETS[:1]), q0_batch(2)[:1], T, DT, 1e-2, Q[:1])
     torch.testing.assert_close(result.u[:1], alone.u, atol=1e-10, rtol=0)
+
+
+# -- line search, damping, multi-start, threads ------------------------------------------
+class TakeReach(Reach):
+    """Reach with ``take``: the line search may evaluate several step sizes at once."""
+
+    def take(self, index):
+        return type(self)(self.targets[index])
+
+
+FAR = torch.tensor([[-1.5, -1.2], [0.2, 2.3], [-2.2, 0.4], [1.0, -1.9]], dtype=torch.float64)
+
+
+def test_backtracking_with_several_candidates_accepts_the_sequential_step():
+    # c(u) = (u - 1)^2 sin-modulated: the full step overshoots, 1/4 is the first accepted one.
+    from torchgeom.control.line_search import backtracking
+
+    def evaluate(trial_u, index):
+        x = trial_u[:, 0, 0]
+        return trial_u, (x - 1.0) ** 2 + 3.0 * torch.relu(x - 1.3)
+
+    u = torch.zeros(3, 1, 1, dtype=torch.float64)
+    du = torch.tensor([4.0, 1.0, -1.0], dtype=torch.float64).reshape(3, 1, 1)  # overshoot, exact, uphill
+    cost = torch.ones(3, dtype=torch.float64)
+    pred = torch.tensor([1.0, 1.0, 1.0], dtype=torch.float64)
+    pending = torch.ones(3, dtype=torch.bool)
+    results = [backtracking(evaluate, u, u, du, cost, pred, pending, factor=0.5, max_steps=6, armijo=1e-4,
+                            candidates=k) for k in (1, 2, 4, 6)]
+    for new_u, _, new_cost, alpha, left in results:
+        torch.testing.assert_close(alpha, torch.tensor([0.25, 1.0, 1.0], dtype=torch.float64))
+        torch.testing.assert_close(new_cost, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        assert left.tolist() == [False, False, True]  # uphill: no step, commands kept
+        assert new_u[2].item() == 0.0 and (new_cost <= cost).all()
+
+
+@pytest.mark.parametrize("solver", ["riccati", "dense"])
+def test_multi_candidate_line_search_follows_the_sequential_one(solver):
+    args = (TakeReach(FAR), q0_batch(4), T, DT, 1e-3, reach_precision())
+    sequential = ilqr(*args, solver=solver, ls_candidates=1, max_iter=40)
+    batched = ilqr(*args, solver=solver, ls_candidates=4, max_iter=40)
+    plain = ilqr(Reach(FAR), *args[1:], solver=solver, max_iter=40)  # no take: one step size at a time
+    # Some full steps are rejected: the sequential search then evaluates the halved steps of the
+    # problems still searching only, a batch of fewer than 4 (and the batched one 4 x those).
+    sizes = []
+    class Counting(TakeReach):
+        def __call__(self, q):
+            sizes.append(q.shape[0])
+            return super().__call__(q)
+    ilqr(Counting(FAR), *args[1:], solver=solver, ls_candidates=1, max_iter=40)
+    assert min(sizes) < 4
+    for other in (batched, plain):
+        assert other.reason == sequential.reason
+        torch.testing.assert_close(other.cost_history, sequential.cost_history, atol=1e-12, rtol=1e-10)
+        torch.testing.assert_close(other.u, sequential.u, atol=1e-10, rtol=0)
+        assert other.iterations.tolist() == sequential.iterations.tolist()
+
+
+@pytest.mark.parametrize("solver", ["riccati", "dense"])
+def test_damped_steps_agree_between_riccati_and_dense(gen, solver):
+    J, Q, f, R, u = random_model(gen)
+    H, g = gauss_newton_model(J, Q, f)
+    lam = torch.tensor([0.0, 0.5, 30.0], dtype=torch.float64)
+    du_dense, _ = dense_step(H, g, R, u, DT, lam)
+    du_ric, _, _ = riccati_step(H, g, R, u, DT, lam)
+    torch.testing.assert_close(du_ric, du_dense, atol=1e-8, rtol=0)
+    # lambda = 0 is the Gauss-Newton step; larger damping shortens the step.
+    torch.testing.assert_close(du_ric[0], riccati_step(H, g, R, u, DT)[0][0], atol=1e-12, rtol=0)
+    scale = riccati_step(H, g, R, u, DT)[0].flatten(1).norm(dim=1)
+    assert du_ric[2].norm() < scale[2]
+
+
+def test_damping_never_raises_the_cost_and_reaches_the_gauss_newton_optimum(gen):
+    # A linear residual: the cost is a convex quadratic with one minimiser.
+    C = torch.randn(T, 2, 3, generator=gen, dtype=torch.float64)
+    b = torch.randn(T, 2, generator=gen, dtype=torch.float64)
+    linear = lambda q: (C @ q.unsqueeze(-1)).squeeze(-1) - b  # noqa: E731
+    Q = torch.eye(2, dtype=torch.float64).expand(T, 2, 2) * 10.0
+    q0 = q0_batch(3)
+    newton = ilqr(linear, q0, T, DT, 1e-1, Q)
+    for damping in (1e-3, 1.0, 1e3):
+        damped = ilqr(linear, q0, T, DT, 1e-1, Q, damping=damping, max_iter=300)
+        assert damped.converged.all(), damped.reason
+        assert (damped.cost_history.diff(dim=0) <= 0).all()
+        torch.testing.assert_close(damped.cost, newton.cost, atol=0, rtol=1e-9)  # the stopping tolerance
+        tight = ilqr(linear, q0, T, DT, 1e-1, Q, damping=damping, max_iter=300, tol=1e-15)
+        torch.testing.assert_close(tight.u, newton.u, atol=1e-6, rtol=0)
+    assert damped.iterations.min() > 1  # heavy damping takes several shortened steps
+
+
+def test_damping_on_a_nonconvex_problem_never_accepts_a_worse_cost():
+    result = ilqr(TakeReach(FAR), q0_batch(4), T, DT, 1e-3, reach_precision(), damping=1e-3)
+    assert result.converged.all(), result.reason
+    assert (result.cost_history.diff(dim=0) <= 0).all()
+
+
+def test_multi_start_keeps_each_problems_best_start(gen):
+    B, S = 4, 3
+    starts = 2.0 * torch.randn(B, S, T, 3, generator=gen, dtype=torch.float64)
+    Q = reach_precision().expand(B, T, 2, 2) * torch.tensor([1.0, 2.0, 0.5, 1.0], dtype=torch.float64)[:, None, None, None]
+    best = ilqr(TakeReach(FAR), q0_batch(B), T, DT, 1e-2, Q, u_init=starts)
+    singles = [ilqr(TakeReach(FAR), q0_batch(B), T, DT, 1e-2, Q, u_init=starts[:, s]) for s in range(S)]
+    costs = torch.stack([r.cost for r in singles], 1)  # (B, S)
+    assert best.start.tolist() == costs.argmin(1).tolist()
+    assert len(set(best.start.tolist())) > 1  # the best start differs between problems
+    torch.testing.assert_close(best.cost, costs.min(1).values, atol=1e-12, rtol=1e-10)
+    for b in range(B):
+        chosen = singles[best.start[b]]
+        torch.testing.assert_close(best.u[b], chosen.u[b], atol=1e-10, rtol=0)
+        assert best.reason[b] == chosen.reason[b]
+        # The batch runs as long as its slowest start; a finished start repeats its final cost.
+        n = chosen.cost_history.shape[0]
+        torch.testing.assert_close(best.cost_history[:n, b], chosen.cost_history[:, b])
+        assert (best.cost_history[n:, b] == chosen.cost[b]).all()
+    assert best.gains.shape == (B, T, 3, 3)
+
+
+def test_generated_starts_are_zero_and_lines_inside_the_limits():
+    lower = torch.tensor([-0.5, -0.5, -0.5], dtype=torch.float64)
+    upper = torch.tensor([1.0, 1.0, 1.0], dtype=torch.float64)
+    q0 = q0_batch(4)
+    one = ilqr(TakeReach(FAR), q0, T, DT, 1e-2, reach_precision(), joint_limits=(lower, upper), max_iter=0)
+    many = ilqr(TakeReach(FAR), q0, T, DT, 1e-2, reach_precision(), joint_limits=(lower, upper), max_iter=0,
+                n_starts=5, start_spread=3.0)
+    # No iteration: each problem returns its best initial guess, never worse than the zero start.
+    assert (many.cost <= one.cost).all() and many.start.max() <= 5
+    from torchgeom.control.ilqr import _starts
+
+    starts = _starts(TakeReach(FAR), q0, T, DT, (lower, upper), None, 5, 3.0)
+    assert starts.shape == (4, 6, T, 3) and (starts[:, 0] == 0).all()
+    end = q0[:, None] + DT * starts.sum(2)  # q_T of each line
+    assert (end >= lower - 1e-12).all() and (end <= upper + 1e-12).all()
+    assert (starts[:, 1:].diff(dim=2) == 0).all()  # constant velocity: straight lines
+    given = _starts(TakeReach(FAR), q0, T, DT, None, torch.ones(4, T, 3, dtype=torch.float64), 2, 3.0)
+    assert (given[:, 0] == 1).all() and (given[:, 1] == 0).all() and given.shape[1] == 3
+
+
+def test_threads_are_restored_after_the_call():
+    before = torch.get_num_threads()
+    ilqr(Reach(TARGETS), q0_batch(4), T, DT, 1e-2, reach_precision(), max_iter=2, threads=1)
+    assert torch.get_num_threads() == before
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(u_init=torch.zeros(4, 2, T + 1, 3, dtype=torch.float64)), "u_init"),
+        (dict(u_init=torch.zeros(3, 2, T, 3, dtype=torch.float64)), "u_init"),
+        (dict(n_starts=-1), "n_starts"),
+        (dict(n_starts=2), "take"),  # Reach has no take: it cannot repeat its problems
+        (dict(start_spread=0.0), "start_spread"),
+        (dict(damping=-1.0), "damping"),
+        (dict(ls_candidates=0, residual=TakeReach(TARGETS)), "ls_candidates"),
+        (dict(threads=0), "threads"),
+    ],
+)
+def test_bad_robustness_options_raise(change, match):
+    with pytest.raises(ValueError, match=match):
+        _call(**change)

@@ -355,3 +355,69 @@ def test_planar_fk_jacobian_matches_fk_and_jacobian():
     p2, a2 = arm.fk(q)
     assert torch.allclose(p, p2, atol=1e-15) and torch.equal(a, a2)
     assert torch.allclose(J, arm.jacobian(q))
+
+
+# ----------------------------------------------------------------------------- fused kernel
+
+PRISMATIC_ARM_URDF = """<robot name="slider_arm">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tool"/>
+  <joint name="slide" type="prismatic">
+    <parent link="base"/><child link="a"/>
+    <origin xyz="0.1 0.0 0.2" rpy="0.2 0.1 -0.3"/>
+    <axis xyz="1 1 0"/>
+    <limit lower="-0.5" upper="0.5" effort="1" velocity="1"/>
+  </joint>
+  <joint name="turn" type="revolute">
+    <parent link="a"/><child link="b"/>
+    <origin xyz="0.0 0.3 0.0" rpy="0.0 0.7 0.0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2" upper="2" effort="1" velocity="1"/>
+  </joint>
+  <joint name="fixed_mid" type="fixed">
+    <parent link="b"/><child link="c"/>
+    <origin xyz="0.2 0.0 0.05" rpy="1.0 0.0 0.5"/>
+  </joint>
+  <joint name="lift" type="prismatic">
+    <parent link="c"/><child link="tool"/>
+    <origin xyz="0.0 0.0 0.1" rpy="0.0 0.0 0.0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="0" upper="0.3" effort="1" velocity="1"/>
+  </joint>
+</robot>
+"""
+
+
+@pytest.mark.parametrize("name", ["panda", "panda_grasptarget", "skew_arm", "prismatic"])
+def test_fused_kernel_matches_pytorch_kinematics(name):
+    """The fused kernel against pytorch-kinematics' own FK and Jacobian on the same parsed chain."""
+    if name == "prismatic":
+        robot = SerialChain(PRISMATIC_ARM_URDF, "tool")
+        lower, upper = robot.joint_limits
+        assert robot._kernel.kinds == ("prismatic", "revolute", "prismatic")
+    elif name == "panda_grasptarget":
+        robot = Panda("panda_grasptarget")
+        lower, upper = robot.joint_limits
+    else:
+        robot, lower, upper = chain_and_box(name)
+    q = random_q((300,), lower, upper, seed=21)
+    position, rotation, jac = robot.fk_jacobian(q)
+    ref_jac, ref_pose = robot.pk_chain.jacobian(q, ret_eef_pose=True)
+    torch.testing.assert_close(position, ref_pose[:, :3, 3], atol=1e-12, rtol=0)
+    torch.testing.assert_close(rotation, ref_pose[:, :3, :3], atol=1e-12, rtol=0)
+    torch.testing.assert_close(jac, ref_jac, atol=1e-12, rtol=0)
+    # float32 follows q and stays close.
+    p32, r32, j32 = robot.fk_jacobian(q.float())
+    assert p32.dtype == r32.dtype == j32.dtype == torch.float32
+    torch.testing.assert_close(j32.double(), jac, atol=2e-5, rtol=0)
+
+
+def test_fused_kernel_second_derivatives_match_finite_differences(panda):
+    """Plain torch operations: autograd differentiates the kernel twice (pytorch-kinematics' backward could not)."""
+    q = random_q((2,), *panda.joint_limits, seed=8).requires_grad_(True)
+    (hessian_row,) = torch.autograd.grad(panda.jacobian(q)[:, 0, 3].sum(), q)  # d J[0, 3] / dq
+    h = 1e-6
+    steps = h * torch.eye(7, dtype=torch.float64)
+    fd = (panda.jacobian(q.detach().unsqueeze(-2) + steps)[..., 0, 3]
+          - panda.jacobian(q.detach().unsqueeze(-2) - steps)[..., 0, 3]) / (2 * h)
+    torch.testing.assert_close(hessian_row, fd, atol=1e-7, rtol=0)
+    assert hessian_row.abs().max() > 1e-3
