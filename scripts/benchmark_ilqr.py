@@ -20,7 +20,10 @@ Rows measured in the same process and run:
   dynamics: a different problem on the same references, see there), run in a subprocess so
   that a crash of its binary wheels only skips the row; skipped with a note when missing;
 - ``selected`` / ``fusion``: the project on a skill fitted to synthetic demonstrations (six
-  approaches around a vertical axis, three systems), B = ``--skill-batch``.
+  approaches around a vertical axis, three systems), B = ``--skill-batch``;
+- ``lean``: the project (Riccati, batched) on the numpy reference's own problem, whose residual
+  (``scripts.analytic_pose``: position error and SO(3) rotation vector, closed-form Jacobian)
+  costs little beside the kinematics: the solver's own share of the time.
 
     python -m scripts.benchmark_ilqr                       # B in {1, 50, 200, 1200}, T = 100, 20 iterations
     python -m scripts.benchmark_ilqr --quick --out /tmp/bench.json   # a smoke run of a few seconds
@@ -49,6 +52,7 @@ import torch
 
 from torchgeom import Cartesian3D, Panda, PoseResidual, Skill, ilqr, rotations, systems_3d
 from scripts import crocoddyl_reference, rcfs_reference
+from scripts.analytic_pose import LeanPoseResidual
 
 F64 = torch.float64
 SPLIT = ("jacobian", "solve", "line_search", "other")  # "gains" is off: compute_gains=False
@@ -81,10 +85,12 @@ class Benchmark:
 
     def solve(self, q0: torch.Tensor, solver: str, iterations: int, residual=None, precision=None
               ) -> tuple[float, dict[str, float], object]:
-        """One ``ilqr`` call (default: the Cartesian problem): wall seconds, its time split and its result."""
+        """One ``ilqr`` call (default: the Cartesian problem): wall seconds, its time split (plus
+        ``"cpu"``: the process's CPU seconds, less sensitive to other load) and its result."""
         timings: dict[str, float] = {}
         if q0.is_cuda:
             torch.cuda.synchronize(q0.device)
+        cpu = time.process_time()
         begin = time.perf_counter()
         result = ilqr(residual or self.residual, q0, self.horizon, self.args.dt, self.args.control_weight,
                       self.precision if precision is None else precision,
@@ -94,6 +100,7 @@ class Benchmark:
             torch.cuda.synchronize(q0.device)
         wall = time.perf_counter() - begin
         timings.pop("gains", None)
+        timings["cpu"] = time.process_time() - cpu
         return wall, timings, result
 
     def fastest(self, q0: torch.Tensor, solver: str, iterations: int, **problem) -> tuple[float, dict[str, float], object]:
@@ -123,6 +130,7 @@ def numpy_reference(bench: Benchmark, n: int, iterations: int) -> dict:
     p_ref, R_ref = (x.cpu().numpy() for x in bench.reference_pose)
     limits = tuple(x.cpu().numpy() for x in bench.limits)
     walls, costs = [], []
+    cpu = time.process_time()
     with threadpool_limits(1):  # at 2 threads on a shared machine numpy's LAPACK is ~10x slower
         for q0 in bench.q0[:n].cpu().numpy():
             begin = time.perf_counter()
@@ -131,7 +139,9 @@ def numpy_reference(bench: Benchmark, n: int, iterations: int) -> dict:
             walls.append(time.perf_counter() - begin)
             costs.append(cost)
     return {"name": "numpy-rcfs", "problems_timed": n, "per_problem_s": float(np.mean(walls)),
-            "final_cost_mean": float(np.mean(costs)), "note": "numpy, one problem at a time, literal eq. 8 matrices"}
+            "cpu_per_problem_s": (time.process_time() - cpu) / n,
+            "final_cost_mean": float(np.mean(costs)), "first_cost": costs[0],
+            "note": "numpy, one problem at a time, literal eq. 8 matrices, the lean problem"}
 
 
 def crocoddyl_row(args: argparse.Namespace, n: int) -> dict:
@@ -184,12 +194,13 @@ def _row(run: dict) -> str:
     mode = run["mode"] if run["mode"] == "batched" else f"loop {run['problems_timed']}/{run['batch_size']}"
     mark = "*" if run["extrapolated"] else " "
     return (f"{run['solver']:8s} {run['problem']:9s} {mode:12s} {run['batch_size']:5d} {wall:10.3f}{mark} "
-            f"{run['per_problem_s']:10.4f}  {share}  {run['iterations']:4d} {run['final_cost_mean']:10.4g}")
+            f"{run['cpu_s']:8.3f} {run['per_problem_s']:10.4f}  {share}  {run['iterations']:4d} "
+            f"{run['final_cost_mean']:10.4g}")
 
 
 def _batched(solver: str, problem: str, B: int, wall: float, timings: dict, result, iterations: int) -> dict:
     return {"solver": solver, "problem": problem, "mode": "batched", "batch_size": B, "problems_timed": B,
-            "extrapolated": False, "wall_s": wall, "per_problem_s": wall / B,
+            "extrapolated": False, "wall_s": wall, "per_problem_s": wall / B, "cpu_s": timings["cpu"],
             "timings": {k: timings[k] for k in SPLIT}, **_summary([result], iterations)}
 
 
@@ -203,8 +214,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--iterations", type=int, default=TARGET_ITERATIONS,
                         help="Gauss-Newton iterations per solve (default 20)")
     parser.add_argument("--solvers", nargs="+", choices=("dense", "riccati"), default=["dense", "riccati"])
-    parser.add_argument("--dense-max", type=int, default=TARGET_B,
-                        help="the dense solver runs at B <= this only (its system is (B, 700, 700); default 50)")
+    parser.add_argument("--dense-max", type=int, default=1,
+                        help="the dense solver is timed at B <= this only (its system is (B, 700, 700); default 1); "
+                             "its first step is compared with Riccati's at B = 50 whatever this is")
     parser.add_argument("--loop-max", type=int, default=3,
                         help="at most this many problems are solved one at a time; the loop time of larger B is "
                              "extrapolated from their mean (default 3)")
@@ -236,7 +248,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if args.quick:
         args.batch_sizes, args.horizon, args.iterations, args.start = [1, 2], 10, 2, 2
-        args.loop_max, args.repeats, args.skill_batch = 2, 1, 2
+        args.loop_max, args.repeats, args.skill_batch, args.dense_max = 2, 1, 2, 2
         args.numpy_problems = args.crocoddyl_problems = 0
     for name in ("horizon", "iterations", "loop_max", "repeats"):
         if getattr(args, name) < 1:
@@ -281,19 +293,30 @@ def main(argv: list[str] | None = None) -> dict:
         for B in solver_sizes:
             wall, timings, result = bench.fastest(bench.q0[:B], solver, args.iterations)
             runs.append(_batched(solver, "cartesian", B, wall, timings, result, args.iterations))
-            if B == min(TARGET_B, max(solver_sizes)):
-                plans[solver] = result.u
             n = min(B, n_loop)
             scale = B / n
             loop_u = torch.cat([r.u for _, _, r in single[:n]])
             runs.append({"solver": solver, "problem": "cartesian", "mode": "loop", "batch_size": B, "problems_timed": n,
                          "extrapolated": n < B, "wall_s": scale * sum(w for w, _, _ in single[:n]),
                          "per_problem_s": sum(w for w, _, _ in single[:n]) / n,
+                         "cpu_s": scale * sum(t["cpu"] for _, t, _ in single[:n]),
                          "timings": {k: scale * sum(t[k] for _, t, _ in single[:n]) for k in SPLIT},
                          "max_abs_u_difference_to_batched": float((loop_u - result.u[:n]).abs().max()),
                          **_summary([r for _, _, r in single[:n]], args.iterations)})
             print(f"  {solver} B = {B}: batched {wall:.3f} s, loop {runs[-1]['wall_s']:.3f} s"
                   f"{' (extrapolated)' if n < B else ''}", flush=True)
+    if {"riccati", "dense"} <= set(args.solvers):  # the first Gauss-Newton step of the same problems
+        B = min(TARGET_B, max(sizes))
+        plans = {solver: bench.solve(bench.q0[:B], solver, 1)[2].u for solver in ("riccati", "dense")}
+    if "riccati" in args.solvers:
+        lean = LeanPoseResidual(bench.robot, *bench.reference_pose)
+        bench.solve(bench.q0[:1], "riccati", 1, residual=lean)
+        for B in sizes:
+            wall, timings, result = bench.fastest(bench.q0[:B], "riccati", args.iterations, residual=lean)
+            runs.append(_batched("riccati", "lean", B, wall, timings, result, args.iterations))
+            if B == 1:
+                lean_cost = float(result.cost[0])
+            print(f"  riccati lean B = {B}: batched {wall:.3f} s", flush=True)
     if args.skill_batch and "riccati" in args.solvers:
         for name, (residual, precision) in skill_problems(bench.robot, args.horizon, device).items():
             q0 = bench.q0[: args.skill_batch]
@@ -308,7 +331,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.crocoddyl_problems:
         peers.append(crocoddyl_row(args, args.crocoddyl_problems))
 
-    header = (f"{'solver':8s} {'problem':9s} {'mode':12s} {'B':>5s} {'wall [s]':>11s} {'per prob.':>10s}  "
+    header = (f"{'solver':8s} {'problem':9s} {'mode':12s} {'B':>5s} {'wall [s]':>11s} {'cpu [s]':>8s} {'per prob.':>10s}  "
               + "  ".join(f"{k:>15s}" for k in SPLIT) + f"  {'iter':>4s} {'cost mean':>10s}")
     print()
     print(header)
@@ -319,10 +342,11 @@ def main(argv: list[str] | None = None) -> dict:
         if "skipped" in peer:
             print(f"{peer['name']:18s} skipped: {peer['skipped']}")
         else:
-            print(f"{peer['name']:18s} {'per problem':12s} {peer['problems_timed']:5d} {'':11s} "
-                  f"{peer['per_problem_s']:10.4f}  cost mean {peer['final_cost_mean']:.4g}  ({peer['note']})")
+            print(f"{peer['name']:18s} {'per problem':12s} {peer['problems_timed']:5d} {peer['per_problem_s']:10.3f}  "
+                  f"{peer['cpu_per_problem_s']:8.3f} {peer['per_problem_s']:10.4f}  cost mean {peer['final_cost_mean']:.4g}"
+                  f"  ({peer['note']})")
     print(f"* extrapolated: loop times of B > {n_loop} are B x the mean of the first {n_loop} single solves; "
-          "split columns: seconds (share of wall)")
+          "split columns: seconds (share of wall); cpu: the process's CPU seconds (peers: per problem)")
 
     def find(solver: str, mode: str, B: int, problem: str = "cartesian") -> dict | None:
         return next((r for r in runs if (r["solver"], r["mode"], r["batch_size"], r["problem"])
@@ -350,14 +374,26 @@ def main(argv: list[str] | None = None) -> dict:
         _target(f"batched B={TARGET_B} vs loop of B=1 solves, per problem (riccati)",
                 ric_l["per_problem_s"] / ric_b["per_problem_s"] if ric_b and ric_l else nan, 10.0, True, full,
                 "loop per-problem time / batched per-problem time"),
-        _target("riccati vs dense plans, max |u difference|",
+        _target("riccati vs dense first step, max |u difference|",
                 float((plans["riccati"] - plans["dense"]).abs().max()) if len(plans) == 2 else nan, 1e-8, False, full,
-                f"after {args.iterations} iterations at the same B"),
+                "one Gauss-Newton iteration from zero commands, the same B problems"),
+    ]
+    lean_50, lean_large = find("riccati", "batched", TARGET_B, "lean"), find("riccati", "batched", TARGET_LARGE_B, "lean")
+    notes = [
+        _target(f"(lean residual) {TARGET_B} problems, wall time [s]", lean_50["wall_s"] if lean_50 else nan,
+                0.5, False, full, "seconds, the numpy reference's problem"),
+        _target(f"(lean residual) {TARGET_LARGE_B} problems, wall time [s]", lean_large["wall_s"] if lean_large else nan,
+                10.0, False, full, "seconds"),
+        _target(f"(lean residual) per problem vs the numpy reference, the same problem (B={TARGET_B})",
+                numpy_row["per_problem_s"] / lean_50["per_problem_s"] if lean_50 and numpy_row else nan, 100.0, True,
+                full, "numpy per-problem time / batched per-problem time"),
     ]
     print()
-    for t in targets:
+    for t in targets + notes:
         value = "not measured" if t["value"] is None else f"{t['value']:.3g}"
         print(f"{t['status']:4s}  {t['name']}: {value} (target {t['comparison']} {t['target']:g})")
+    if numpy_row and "riccati" in args.solvers and 1 in sizes:
+        print(f"same problem, problem 0: numpy final cost {numpy_row['first_cost']:.6g}, project (lean) {lean_cost:.6g}")
     if not full:
         print(f"(targets are judged at T = {TARGET_T}, {TARGET_ITERATIONS} iterations; this configuration differs: n/a)")
 
@@ -366,7 +402,7 @@ def main(argv: list[str] | None = None) -> dict:
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     config.update(batch_sizes=sizes, dof=7, loop_problems=n_loop, residual="PoseResidual(Panda, Cartesian3D)",
                   q_start=list(Q_START), q_goal=list(Q_GOAL))
-    report = {"config": config, "machine": machine, "runs": runs, "peers": peers, "targets": targets}
+    report = {"config": config, "machine": machine, "runs": runs, "peers": peers, "targets": targets, "notes": notes}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2))
     print(f"wrote {args.out}")

@@ -110,15 +110,17 @@ def main(argv: list[str] | None = None) -> dict:
     reach = FDDPReach(panda_urdf_path(), bench.robot.end_link, positions, rotations, bench.weights.numpy(),
                       args.control_weight, args.dt, args.start)
     walls, costs, iterations = [], [], []
+    cpu = 0.0
     with threadpool_limits(1):
         for q0 in bench.q0.numpy():
             problem = reach.problem(q0)  # building the problem is not timed
-            begin = time.perf_counter()
+            begin, begin_cpu = time.perf_counter(), time.process_time()
             cost, n = reach.solve(problem, args.iterations)
             walls.append(time.perf_counter() - begin)
+            cpu += time.process_time() - begin_cpu
             costs.append(cost)
             iterations.append(n)
-    row = {"problems_timed": args.problems, "per_problem_s": float(np.mean(walls)),
+    row = {"problems_timed": args.problems, "per_problem_s": float(np.mean(walls)), "cpu_per_problem_s": cpu / args.problems,
            "final_cost_mean": float(np.mean(costs)), "iterations_mean": float(np.mean(iterations)),
            "note": "FDDP, torques of the rigid-body dynamics (a different problem), problem building not timed"}
     print(json.dumps(row))

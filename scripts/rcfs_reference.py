@@ -6,8 +6,8 @@ block-diagonal Jacobian ``J`` and precision ``Q`` of all steps, and
 ``du = (Su^T J^T Q J Su + R)^-1 (-Su^T J^T Q f - R u)`` by ``np.linalg.solve``, then a
 backtracking line search. This module does exactly that for the Panda pose-tracking problem
 of ``scripts.benchmark_ilqr``: the residual of step t is the position error and the rotation
-error ``Log(R_ref^T R)`` (SO(3) logarithm; its Jacobian approximated by the rotated angular
-Jacobian, as RCFS does), plus the joint-limit residuals. Forward kinematics and the
+error ``phi = Log(R_ref^T R)`` (SO(3) logarithm, Jacobian ``Jr^-1(phi) R^T J_w``), plus the
+joint-limit residuals: the problem of ``scripts.analytic_pose.LeanPoseResidual``. Forward kinematics and the
 geometric Jacobian are a numpy port of the constants of
 :class:`torchgeom.robots.kinematics.ChainKernel`, one configuration per call.
 """
@@ -59,6 +59,14 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     return 0.5 * w if angle < 1e-8 else angle / (2 * np.sin(angle)) * w
 
 
+def inverse_right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """``Jr^-1(phi)`` of SO(3), ``(3, 3)``."""
+    theta = np.linalg.norm(phi)
+    K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+    c = 1 / 12 if theta < 1e-6 else 1 / theta**2 - (1 + np.cos(theta)) / (2 * theta * np.sin(theta))
+    return np.eye(3) + 0.5 * K + c * K @ K
+
+
 def solve(chain: NumpyChain, q0: np.ndarray, p_ref: np.ndarray, R_ref: np.ndarray, weights: np.ndarray,
           control_weight: float, dt: float, start: int, limits: tuple[np.ndarray, np.ndarray],
           limit_weight: float, iterations: int) -> tuple[np.ndarray, float]:
@@ -83,10 +91,11 @@ def solve(chain: NumpyChain, q0: np.ndarray, p_ref: np.ndarray, R_ref: np.ndarra
         for t in range(T):
             p, R, Jt = chain.fk_jacobian(x[t * D:(t + 1) * D])
             f[6 * t:6 * t + 3] = p - p_ref[t]
-            f[6 * t + 3:6 * t + 6] = so3_log(R_ref[t].T @ R)
+            phi = so3_log(R_ref[t].T @ R)
+            f[6 * t + 3:6 * t + 6] = phi
             if with_jacobian:
                 J[6 * t:6 * t + 3, t * D:(t + 1) * D] = Jt[:3]
-                J[6 * t + 3:6 * t + 6, t * D:(t + 1) * D] = R_ref[t].T @ Jt[3:]
+                J[6 * t + 3:6 * t + 6, t * D:(t + 1) * D] = inverse_right_jacobian(phi) @ R.T @ Jt[3:]
         over, under = x > np.tile(upper, T), x < np.tile(lower, T)
         fl = np.where(over, x - np.tile(upper, T), 0.0) + np.where(under, np.tile(lower, T) - x, 0.0)
         return f, J, fl, over.astype(float) - under.astype(float)  # limit Jacobian: its diagonal

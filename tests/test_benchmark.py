@@ -14,7 +14,7 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
     report = benchmark_ilqr.main(["--quick", "--out", str(out)])
     saved = json.loads(out.read_text())
     assert saved == json.loads(json.dumps(report))
-    assert set(saved) == {"config", "machine", "runs", "peers", "targets"}
+    assert set(saved) == {"config", "machine", "runs", "peers", "targets", "notes"}
     assert {"torch", "threads", "cpu_count"} <= set(saved["machine"])
     assert saved["machine"]["threads"] >= 1
 
@@ -22,7 +22,9 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
     sizes = saved["config"]["batch_sizes"]
     assert {(r["solver"], r["problem"], r["mode"], r["batch_size"]) for r in runs} == {
         (s, "cartesian", m, b) for s in ("dense", "riccati") for m in ("batched", "loop") for b in sizes
-    } | {("riccati", name, "batched", 2) for name in ("selected", "fusion")}
+    } | {("riccati", name, "batched", 2) for name in ("selected", "fusion")} | {
+        ("riccati", "lean", "batched", b) for b in sizes
+    }
     for run in runs:
         assert run["wall_s"] > 0 and run["per_problem_s"] > 0
         assert set(run["timings"]) == set(SPLIT)

@@ -2,9 +2,10 @@
 
 Each problem still searching tries the step sizes ``factor^j`` in decreasing order and
 accepts the first that satisfies the Armijo test ``c(u + a du) <= c(u) - armijo a pred``,
-exactly as a one-by-one backtracking search does; but ``candidates`` consecutive step
-sizes are evaluated at once, as one batch of ``candidates x searching`` problems
-(batched kinematics cost little per configuration, each call costs its overhead).
+exactly as a one-by-one backtracking search does. The full step comes first and alone (a
+Gauss-Newton step is accepted most of the time); after it, ``candidates`` consecutive step
+sizes are evaluated at once, as one batch of ``candidates x searching`` problems (batched
+kinematics cost little per configuration, each call costs its overhead).
 A cost increase is never accepted: a problem that finds no step keeps its commands.
 """
 
@@ -46,7 +47,7 @@ def backtracking(
         pending: ``(B,)`` bool, the problems to search for.
         factor, max_steps, armijo: step sizes ``factor^j`` for ``j < max_steps``, and the
             sufficient-decrease constant.
-        candidates: step sizes evaluated per round.
+        candidates: step sizes evaluated per round after the first (the full step alone).
 
     Returns:
         ``(u, q, cost, alpha, pending)``: the accepted commands, states and costs (the
@@ -60,7 +61,7 @@ def backtracking(
     pending = pending.clone()
     j = 0
     while j < max_steps and bool(pending.any()):
-        k = min(candidates, max_steps - j)
+        k = 1 if j == 0 else min(candidates, max_steps - j)
         steps = factor ** torch.arange(j, j + k, **like)  # (k,)
         j += k
         if k == 1 and bool(pending.all()):  # one full batch: no indexing
