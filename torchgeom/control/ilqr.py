@@ -241,7 +241,9 @@ def _integer(name: str, value: object, minimum: int) -> int:
 
 def _validate(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits,
               limit_weight, u_init, max_iter, solver):
-    """Check the user inputs of :func:`ilqr`; return the tensors in q0's dtype and device."""
+    """Check the user inputs of :func:`ilqr`; return the problem (tensors in q0's dtype and
+    device), the initial commands, their states and costs (from the residual evaluated for the
+    check), and ``max_iter``."""
     if not callable(residual):
         raise TypeError(f"residual must be callable, got {type(residual).__name__}")
     q0 = checks.as_float_tensor("q0", q0).detach()
@@ -314,15 +316,17 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
             raise ValueError(f"u_init must have shape (B, T, D) = {(B, T, D)}, got {tuple(u.shape)}")
         checks.check_finite("u_init", u)
         u = u.clone()
+    q = rollout(q0, u, dt)
     with torch.no_grad():
-        f = residual(rollout(q0, u, dt))
+        f = residual(q)
     if not isinstance(f, Tensor) or f.shape != (B, T, Q.shape[-1]):
         given = tuple(f.shape) if isinstance(f, Tensor) else type(f).__name__
         raise ValueError(f"residual must map q (B, T, D) = {(B, T, D)} to (B, T, r) = {(B, T, Q.shape[-1])} "
                          f"(r from precision), got {given}")
     if f.dtype != q0.dtype:
         raise TypeError(f"residual must return dtype {q0.dtype} (that of q0), got {f.dtype}")
-    return _Problem(residual, q0, dt, R, Q, mask, limits, limit_weight), u, max_iter
+    problem = _Problem(residual, q0, dt, R, Q, mask, limits, limit_weight)
+    return problem, u, q, problem.cost(q, u, f), max_iter
 
 
 def _starts(residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_init, n_starts: int,
@@ -517,7 +521,7 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
            compute_gains, early_stop, timings) -> ILQRResult:
     """:func:`ilqr` for one start per problem."""
     clock = _Clock(timings)
-    problem, u, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
+    problem, u, q, cost, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
                                      joint_limits, limit_weight, u_init, max_iter, solver)
     q0, dt = problem.q0, problem.dt
     clock.cuda = q0.device if q0.is_cuda else None
@@ -542,7 +546,6 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
         trial_q, trial_cost = problem.evaluate(u.index_copy(0, index, trial_u))
         return trial_q[index], trial_cost[index]
 
-    q, cost = problem.evaluate(u)
     running = torch.isfinite(cost)
     reason = ["max_iter" if bool(ok) else "non-finite cost" for ok in running]
     converged = torch.zeros(B, dtype=torch.bool, device=q0.device)
