@@ -1,6 +1,7 @@
 """Optimal control: batched Gauss-Newton iLQR for joint-velocity commands (paper eq. 8).
 
-- :mod:`~torchgeom.control.ilqr`: the solver loop, cost, line search and result.
+- :mod:`~torchgeom.control.ilqr`: the solver loop, cost, damping, multi-start and result.
+- :mod:`~torchgeom.control.line_search`: backtracking with several step sizes per round.
 - :mod:`~torchgeom.control.dense`: the step as a dense ``(DT x DT)`` Cholesky solve.
 - :mod:`~torchgeom.control.riccati`: the same step by an ``O(T D^3)`` Riccati pass.
 - :mod:`~torchgeom.control.residuals`: pose residuals in coordinate systems, per-step

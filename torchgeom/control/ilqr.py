@@ -9,9 +9,11 @@ summed over time, plus optional joint-limit residuals)::
 with ``a_t`` the mask of active time steps and ``l(q) = relu(q - upper) + relu(lower - q)``.
 Every iteration linearises the residuals, computes the Gauss-Newton step of eq. 8
 (dense Cholesky solve or Riccati recursion: the same step) and runs a backtracking
-line search on the true cost, with a step size, a stopping test and a failure flag
-per problem. A problem that fails is frozen with its reason; the others go on, and
-nothing of the failed problem (NaN included) reaches them.
+line search on the true cost (:mod:`~torchgeom.control.line_search`), with a step size,
+a stopping test and a failure flag per problem. A problem that fails is frozen with its
+reason; the others go on, and nothing of the failed problem (NaN included) reaches them.
+Options: Levenberg-Marquardt damping per problem, several starts per problem solved in
+one batch (the best kept), the thread setting of the call (docs/solver.md).
 """
 
 from __future__ import annotations

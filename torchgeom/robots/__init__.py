@@ -1,4 +1,5 @@
-"""Robot kinematics: an analytic planar arm and URDF serial chains (pytorch-kinematics)."""
+"""Robot kinematics: an analytic planar arm and URDF serial chains (parsed by pytorch-kinematics,
+evaluated by the fused kernel of :mod:`torchgeom.robots.kinematics`)."""
 
 from torchgeom.robots.planar import PlanarArm
 from torchgeom.robots.urdf_chain import (
