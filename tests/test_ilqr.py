@@ -311,8 +311,8 @@ def test_gains_are_the_feedback_of_the_optimal_policy(gen):
     Q = torch.eye(2, dtype=torch.float64).expand(T, 2, 2) * 10.0
     q0 = torch.zeros(1, 3, dtype=torch.float64)
     delta = torch.tensor([[0.05, -0.02, 0.03]], dtype=torch.float64)
-    plan = ilqr(linear, q0, T, DT, 1e-1, Q)
-    moved = ilqr(linear, q0 + delta, T, DT, 1e-1, Q)
+    plan = ilqr(linear, q0, T, DT, 1e-1, Q, damping=None)
+    moved = ilqr(linear, q0 + delta, T, DT, 1e-1, Q, damping=None)
     assert plan.iterations.item() == 1  # Gauss-Newton solves an LQ problem in one step
     states = torch.cat((q0[:, None], plan.q[:, :-1]), 1)
     moved_states = torch.cat((q0[:, None] + delta[:, None], moved.q[:, :-1]), 1)
@@ -466,7 +466,8 @@ def test_damping_never_raises_the_cost_and_reaches_the_gauss_newton_optimum(gen)
     linear = lambda q: (C @ q.unsqueeze(-1)).squeeze(-1) - b  # noqa: E731
     Q = torch.eye(2, dtype=torch.float64).expand(T, 2, 2) * 10.0
     q0 = q0_batch(3)
-    newton = ilqr(linear, q0, T, DT, 1e-1, Q)
+    newton = ilqr(linear, q0, T, DT, 1e-1, Q, damping=None)
+    assert newton.iterations.tolist() == [1, 1, 1]
     for damping in (1e-3, 1.0, 1e3):
         damped = ilqr(linear, q0, T, DT, 1e-1, Q, damping=damping, max_iter=300)
         assert damped.converged.all(), damped.reason

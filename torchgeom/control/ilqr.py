@@ -390,7 +390,7 @@ def ilqr(
     tol: float | None = None,
     step_tol: float | None = None,
     solver: str = "riccati",
-    damping: float | None = None,
+    damping: float | None = 1e-3,
     ls_factor: float = 0.5,
     ls_max_steps: int = 30,
     ls_candidates: int = 4,
@@ -430,12 +430,13 @@ def ilqr(
             (default 1e-9 in float64, ``100 eps`` otherwise).
         step_tol: stop when ``||du|| <= step_tol (1 + ||u||)`` (default: ``tol``).
         solver: ``"riccati"`` (O(T D^3)) or ``"dense"`` (the ``(DT x DT)`` system of eq. 8).
-        damping: None (default) for plain Gauss-Newton steps; a number ``lambda_0 > 0`` for
-            Levenberg-Marquardt steps, whose command weight in the step is
-            ``(1 + lambda) R``, ``lambda`` per problem starting at ``lambda_0`` and adapted
-            by the ratio of actual to predicted decrease (Nielsen's rule; raised when the
-            full step was not accepted). The stopping tests then scale the step and its
-            predicted decrease by ``1 + lambda``.
+        damping: ``lambda_0 > 0`` (default 1e-3) for Levenberg-Marquardt steps, whose
+            command weight in the step is ``(1 + lambda) R``, ``lambda`` per problem starting
+            at ``lambda_0`` and adapted by the ratio of actual to predicted decrease (Nielsen's
+            rule; raised when the full step was not accepted); the stopping tests then scale
+            the step and its predicted decrease by ``1 + lambda``. None for plain Gauss-Newton
+            steps. The default is never worse and sometimes better than Gauss-Newton in the
+            measurements of docs/solver.md, at the same cost per iteration.
         ls_factor, ls_max_steps, armijo: backtracking line search: step sizes
             ``ls_factor^j``, accepted when ``c(u + a du) <= c(u) - armijo a pred``.
         ls_candidates: step sizes evaluated at once per round of the line search (one
