@@ -495,6 +495,7 @@ def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, j
     if q0.dim() != 2:
         raise ValueError(f"q0 must have shape (B, D), got {tuple(q0.shape)}")
     T = _integer("horizon", horizon, 1)
+    dt = checks.check_positive("dt", dt)
     starts = _starts(residual, q0, T, dt, joint_limits, u_init, n_starts, start_spread)
     if starts is None or starts.shape[1] == 1:
         u_init = u_init if starts is None else starts[:, 0]
