@@ -173,8 +173,7 @@ class SerialChain:
     def fk(self, q: Tensor, *, check: bool = True) -> tuple[Tensor, Tensor]:
         """Pose of the end link in the base frame.
 
-        Made of plain torch operations: differentiable by autograd to any order, and
-        usable under ``torch.func`` transforms.
+        Made of plain torch operations: differentiable by autograd to any order.
 
         Args:
             q: ``(..., dof)`` joint positions (radians for revolute joints).
