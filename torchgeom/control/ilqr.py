@@ -9,9 +9,11 @@ summed over time, plus optional joint-limit residuals)::
 with ``a_t`` the mask of active time steps and ``l(q) = relu(q - upper) + relu(lower - q)``.
 Every iteration linearises the residuals, computes the Gauss-Newton step of eq. 8
 (dense Cholesky solve or Riccati recursion: the same step) and runs a backtracking
-line search on the true cost, with a step size, a stopping test and a failure flag
-per problem. A problem that fails is frozen with its reason; the others go on, and
-nothing of the failed problem (NaN included) reaches them.
+line search on the true cost (:mod:`~torchgeom.control.line_search`), with a step size,
+a stopping test and a failure flag per problem. A problem that fails is frozen with its
+reason; the others go on, and nothing of the failed problem (NaN included) reaches them.
+Options: Levenberg-Marquardt damping per problem, several starts per problem solved in
+one batch (the best kept), the thread setting of the call (docs/solver.md).
 """
 
 from __future__ import annotations
@@ -243,7 +245,9 @@ def _integer(name: str, value: object, minimum: int) -> int:
 
 def _validate(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits,
               limit_weight, u_init, max_iter, solver):
-    """Check the user inputs of :func:`ilqr`; return the tensors in q0's dtype and device."""
+    """Check the user inputs of :func:`ilqr`; return the problem (tensors in q0's dtype and
+    device), the initial commands, their states and costs (from the residual evaluated for the
+    check), and ``max_iter``."""
     if not callable(residual):
         raise TypeError(f"residual must be callable, got {type(residual).__name__}")
     q0 = checks.as_float_tensor("q0", q0).detach()
@@ -316,9 +320,10 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
             raise ValueError(f"u_init must have shape (B, T, D) = {(B, T, D)}, got {tuple(u.shape)}")
         checks.check_finite("u_init", u)
         u = u.clone()
+    q = rollout(q0, u, dt)
     with torch.no_grad():
         try:
-            f = residual(rollout(q0, u, dt))
+            f = residual(q)
         except RuntimeError as err:  # e.g. a PoseResidual's per-problem object pose of another batch size
             raise ValueError(f"residual failed on states q of shape (B, T, D) = {(B, T, D)} ({err}); its per-problem "
                              f"inputs (a PoseResidual's object_position, object_rotation, means) must have B = {B}") from err
@@ -328,7 +333,8 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
                          f"(r from precision), got {given}")
     if f.dtype != q0.dtype:
         raise TypeError(f"residual must return dtype {q0.dtype} (that of q0), got {f.dtype}")
-    return _Problem(residual, q0, dt, R, Q, mask, limits, limit_weight), u, max_iter
+    problem = _Problem(residual, q0, dt, R, Q, mask, limits, limit_weight)
+    return problem, u, q, problem.cost(q, u, f), max_iter
 
 
 def _starts(residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_init, n_starts: int,
@@ -390,7 +396,7 @@ def ilqr(
     tol: float | None = None,
     step_tol: float | None = None,
     solver: str = "riccati",
-    damping: float | None = None,
+    damping: float | None = 1e-3,
     ls_factor: float = 0.5,
     ls_max_steps: int = 30,
     ls_candidates: int = 4,
@@ -430,12 +436,13 @@ def ilqr(
             (default 1e-9 in float64, ``100 eps`` otherwise).
         step_tol: stop when ``||du|| <= step_tol (1 + ||u||)`` (default: ``tol``).
         solver: ``"riccati"`` (O(T D^3)) or ``"dense"`` (the ``(DT x DT)`` system of eq. 8).
-        damping: None (default) for plain Gauss-Newton steps; a number ``lambda_0 > 0`` for
-            Levenberg-Marquardt steps, whose command weight in the step is
-            ``(1 + lambda) R``, ``lambda`` per problem starting at ``lambda_0`` and adapted
-            by the ratio of actual to predicted decrease (Nielsen's rule; raised when the
-            full step was not accepted). The stopping tests then scale the step and its
-            predicted decrease by ``1 + lambda``.
+        damping: ``lambda_0 > 0`` (default 1e-3) for Levenberg-Marquardt steps, whose
+            command weight in the step is ``(1 + lambda) R``, ``lambda`` per problem starting
+            at ``lambda_0`` and adapted by the ratio of actual to predicted decrease (Nielsen's
+            rule; raised when the full step was not accepted); the stopping tests then scale
+            the step and its predicted decrease by ``1 + lambda``. None for plain Gauss-Newton
+            steps. The default is never worse and sometimes better than Gauss-Newton in the
+            measurements of docs/solver.md, at the same cost per iteration.
         ls_factor, ls_max_steps, armijo: backtracking line search: step sizes
             ``ls_factor^j``, accepted when ``c(u + a du) <= c(u) - armijo a pred``.
         ls_candidates: step sizes evaluated at once per round of the line search (one
@@ -494,6 +501,7 @@ def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, j
     if q0.dim() != 2:
         raise ValueError(f"q0 must have shape (B, D), got {tuple(q0.shape)}")
     T = _integer("horizon", horizon, 1)
+    dt = checks.check_positive("dt", dt)
     starts = _starts(residual, q0, T, dt, joint_limits, u_init, n_starts, start_spread)
     if starts is None or starts.shape[1] == 1:
         u_init = u_init if starts is None else starts[:, 0]
@@ -523,7 +531,7 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
            compute_gains, early_stop, timings) -> ILQRResult:
     """:func:`ilqr` for one start per problem."""
     clock = _Clock(timings)
-    problem, u, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
+    problem, u, q, cost, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
                                      joint_limits, limit_weight, u_init, max_iter, solver)
     q0, dt = problem.q0, problem.dt
     clock.cuda = q0.device if q0.is_cuda else None
@@ -548,7 +556,6 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
         trial_q, trial_cost = problem.evaluate(u.index_copy(0, index, trial_u))
         return trial_q[index], trial_cost[index]
 
-    q, cost = problem.evaluate(u)
     running = torch.isfinite(cost)
     reason = ["max_iter" if bool(ok) else "non-finite cost" for ok in running]
     converged = torch.zeros(B, dtype=torch.bool, device=q0.device)
