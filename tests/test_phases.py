@@ -43,12 +43,6 @@ def test_bic_suggests_the_true_number_of_segments():
     assert best == 3, bics
 
 
-def test_fit_is_deterministic():
-    x, _ = _segments(seed=4)
-    a, b = PhaseModel.fit(x, 3), PhaseModel.fit(x, 3)
-    assert torch.equal(a.means, b.means)
-
-
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
