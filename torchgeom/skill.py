@@ -251,7 +251,7 @@ def _step_references(system: CoordinateSystem, gaussian: ManifoldGaussian, h: Te
     K, T = h.shape
     means = manifold.mean(gaussian.mean.expand(T, *gaussian.mean.shape), h.T)  # (T, ambient)
     # Moment matching in the tangent space of the blended mean (bases of nearby means are
-    # taken as aligned: the error is second order in their distance).
+    # taken as aligned: on S^2, S^3 a first-order error, about tan(L/2) times their distance).
     r = manifold.log(gaussian.mean[None], means[:, None], check=False)  # (T, K, dim)
     covs = torch.einsum("kt,kij->tij", h, gaussian.cov) + torch.einsum("kt,tki,tkj->tij", h, r, r)
     return References(means, covs)
