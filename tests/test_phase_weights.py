@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -194,3 +195,37 @@ def test_fit_is_deterministic_across_processes():
     digests = [run.communicate(timeout=120)[0].strip() for run in runs]
     assert [run.returncode for run in runs] == [0, 0]
     assert len(digests[0]) == 64 and digests[0] == digests[1]
+
+
+def test_em_stops_when_converged_and_warns_when_not():
+    x = _unequal_segments(seed=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        model = PhaseModel.fit(x, 2)
+    assert 2 <= len(model.log_likelihood) < 100
+    with pytest.warns(RuntimeWarning, match="EM did not converge in max_iter=1") as caught:
+        PhaseModel.fit(x, 2, max_iter=1)
+    assert caught[0].filename == __file__  # the warning points at the caller
+
+
+def test_two_time_steps_and_as_many_phases_as_steps():
+    x = _unequal_segments()[:, [0, -1]]  # (M, 2, 2)
+    assert PhaseModel.fit(x, 2).temporal_weights(2).argmax(0).tolist() == [0, 1]
+    _, bics = suggest_n_phases(x, range(1, 4))
+    assert sorted(bics) == [1, 2]  # candidates up to T
+
+
+def test_time_is_sampled_in_the_data_dtype():
+    """The time column is ``i / (T - 1)`` in float64, not a float32 linspace promoted."""
+    x = _unequal_segments()
+    model = PhaseModel.fit(x, 1)  # one component: its mean time is the mean of the times
+    assert model.means[0, 0].item() == pytest.approx(np.linspace(0, 1, T).mean(), abs=1e-15)
+    h = PhaseModel(model.priors, model.means, model.covs).temporal_weights(3)
+    assert h.dtype == F64
+
+
+def test_suggest_n_phases_passes_its_fit_options():
+    x = _unequal_segments()
+    _, bics = suggest_n_phases(x, range(1, 3), reg=0.05)
+    for k in (1, 2):
+        assert bics[k] == pytest.approx(PhaseModel.fit(x, k, reg=0.05).bic(), rel=1e-12)
