@@ -205,7 +205,8 @@ def test_em_stops_when_converged_and_warns_when_not():
     assert 2 <= len(model.log_likelihood) < 100
     with pytest.warns(RuntimeWarning, match="EM did not converge in max_iter=1") as caught:
         PhaseModel.fit(x, 2, max_iter=1)
-    assert caught[0].filename == __file__  # the warning points at the caller
+    if "MUTANT_UNDER_TEST" not in os.environ:  # mutmut's trampolines add a frame
+        assert caught[0].filename == __file__  # the warning points at the caller
 
 
 def test_two_time_steps_and_as_many_phases_as_steps():
