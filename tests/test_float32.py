@@ -81,6 +81,7 @@ def test_float32_gaussian_fits_are_accepted(kind, generator):
             manifold = system.manifold
             x = system.encode(p + torch.tensor([3.0, 0.0, 0.0]), quaternion_to_matrix(torch.tensor([1.0, 0, 0, 0]) + 0.3 * torch.randn(40, 4, generator=generator)))
         g = ManifoldGaussian.fit(manifold, x)
+        assert torch.equal(g.cov, g.cov.transpose(-1, -2))  # symmetrised, not merely within tolerance
         assert g.cov.dtype == g.precision.dtype == g.logdet().dtype == g.log_prob(x).dtype == torch.float32
         ref = ManifoldGaussian.fit(manifold, x.double())
         torch.testing.assert_close(g.cov.double(), ref.cov, rtol=1e-4, atol=1e-6)

@@ -56,3 +56,8 @@ def test_fit_passes_its_iteration_options_to_the_mean(option):
         direct = sphere.mean(x, **kwargs)
     assert sphere.dist(early, exact) > 1e-6
     torch.testing.assert_close(early, direct)
+
+
+def test_mean_and_cov_batches_that_do_not_broadcast_are_named():
+    with pytest.raises(ValueError, match=r"leading dimensions of mean, cov must broadcast, got mean \(5,\), cov \(4,\)"):
+        ManifoldGaussian(Euclidean(3), torch.zeros(5, 3, dtype=F64), torch.eye(3, dtype=F64).expand(4, 3, 3))
