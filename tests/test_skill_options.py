@@ -47,6 +47,12 @@ def test_one_phase_and_bic_choosing_one():
     assert Skill.fit(pos, ang, systems_2d(), "bic").phases.n_phases == 1
 
 
+def test_as_many_phases_as_steps():
+    pos, ang = _demos()
+    skill = Skill.fit(pos[:, :4], ang[:, :4], systems_2d(), 4, phase_reg=1e-3)
+    assert skill.h.argmax(0).tolist() == [0, 1, 2, 3]
+
+
 def test_well_separated_phases_do_not_warn():
     pos, ang = _demos()
     with warnings.catch_warnings():
