@@ -96,6 +96,7 @@ def test_fusion_of_top_grasps_on_the_panda_converges(generator):
     home = torch.tensor([0.0, -0.4, 0.0, -2.2, 0.0, 1.9, 0.785], dtype=F64)
     q0 = home + 0.1 * torch.randn(2, 7, dtype=F64, generator=generator)
     residual, precision = skill.residual(panda, "fusion", torch.tensor([0.5, 0.0, 0.0], dtype=F64))
-    result = ilqr(residual, q0, 20, 0.1, 0.1, precision, start=5, joint_limits=panda.joint_limits, max_iter=30, compute_gains=False)
+    # The default Levenberg-Marquardt damping needs about 33 iterations here (Gauss-Newton 18).
+    result = ilqr(residual, q0, 20, 0.1, 0.1, precision, start=5, joint_limits=panda.joint_limits, max_iter=60, compute_gains=False)
     assert result.reason == ["converged", "converged"], result.reason
     assert (result.cost < 10).all(), result.cost

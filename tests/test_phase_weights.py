@@ -116,7 +116,7 @@ def demos():
 @pytest.mark.parametrize("system", systems_2d(), ids=lambda s: s.name)
 def test_per_phase_gaussians_and_stepwise_references_are_the_weighted_moments(system, demos):
     pos, ang = demos
-    skill = Skill.fit(pos, ang, [system], 3, reg=1e-6)
+    skill = Skill.fit(pos, ang, [system], 3, floor=None, reg=1e-6)  # the ridge alone: moments + reg I
     values, angles = _coordinates(system, pos.numpy(), ang.numpy())
     weights = skill.h.repeat(1, M).numpy()  # sample (m, t) at m * T + t
     gaussian = skill.gaussians[0]
@@ -152,14 +152,15 @@ def test_default_tie_margin_of_the_likelihood_criterion():
     """Polar scores slightly better than Cartesian (by ~0.05) on near-straight approaches: within
     the default margin of 1 the simpler system (first in the list) wins; with no margin polar does."""
     pos, ang = _demos(torch.Generator().manual_seed(0))
-    default = Skill.fit(pos, ang, systems_2d(), 3, criterion="likelihood")
+    old_ridge = dict(floor=None, reg=1e-6)  # the data's own near-tie, not the physical floor's
+    default = Skill.fit(pos, ang, systems_2d(), 3, criterion="likelihood", **old_ridge)
     assert default.tie_margin == LIKELIHOOD_TIE_MARGIN == 1.0
     gap = default.scores[0] - default.scores[1]
     assert ((gap > 0) & (gap < 1.0)).all(), gap
     assert (default.selected == 0).all()
-    strict = Skill.fit(pos, ang, systems_2d(), 3, criterion="likelihood", tie_margin=0.0)
+    strict = Skill.fit(pos, ang, systems_2d(), 3, criterion="likelihood", tie_margin=0.0, **old_ridge)
     assert (strict.selected == 1).all()
-    logdet = Skill.fit(pos, ang, systems_2d(), 3)
+    logdet = Skill.fit(pos, ang, systems_2d(), 3, **old_ridge)
     assert logdet.tie_margin == 0.0
     torch.testing.assert_close(logdet.selected, logdet.scores.argmin(0))
 

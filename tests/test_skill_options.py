@@ -77,7 +77,9 @@ def test_likelihood_scores_are_logdet_plus_the_volume_term(references):
     assert not torch.allclose(volume[1][phase], volume[1] @ skill.h)  # the two differ here
     report = skill.report()
     assert "likelihood criterion" in report and "criterion log|Sigma| + 2 E[log|det J|] per phase:" in report
-    assert f"{skill.phase_scores[1, 0].item():.2f}" in report.splitlines()[-1]
+    lines = report.splitlines()
+    polar_scores = lines[lines.index("criterion log|Sigma| + 2 E[log|det J|] per phase:") + 2]
+    assert polar_scores.startswith("M2 polar") and f"{skill.phase_scores[1, 0].item():.2f}" in polar_scores
 
 
 def test_bad_systems_strategies_and_sizes():
