@@ -577,7 +577,7 @@ def test_sphere_log_dist_and_basis_match_geomstats(sphere, geomstats_hypersphere
     v = random_tangent(sphere, (10,), F64, generator)
     ambient = (v[..., None, :] @ sphere.basis(base))[..., 0, :]
     np.testing.assert_allclose(space.metric.exp(ambient.numpy(), base.numpy()), sphere.exp(v, base).numpy(), atol=1e-12)
-    # The basis is e_1 .. e_d transported from e_0 to the origin, then to the base (DESIGN.md).
+    # The basis is e_1 .. e_d transported from e_0 to the origin, then to the base (docs/conventions.md, "Tangent bases").
     e = np.eye(sphere.ambient_dim)
     o = sphere.origin().numpy()
     at_origin = e[1:] if np.allclose(o, e[0]) else space.metric.parallel_transport(e[1:], e[0], end_point=o)

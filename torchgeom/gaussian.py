@@ -30,7 +30,7 @@ class ManifoldGaussian(nn.Module):
         manifold: the manifold of the points.
         mean: means ``(..., ambient_dim)``, on the manifold.
         cov: symmetric positive-definite covariances ``(..., dim, dim)`` in the tangent
-            basis at ``mean`` (see DESIGN.md).
+            basis at ``mean`` (see docs/conventions.md, "Tangent bases").
     """
 
     mean: Tensor

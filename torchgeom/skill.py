@@ -1,6 +1,6 @@
 """A skill learned from demonstrations in several geometries (paper, sec. III).
 
-Pipeline (DESIGN.md): demonstrations in the object frame -> each coordinate system's manifold
+Pipeline (docs/conventions.md, "The data flow"): demonstrations in the object frame -> each coordinate system's manifold
 points -> phases from a GMM over ``[t, position]`` -> per phase and system a manifold Gaussian
 weighted by the phase's temporal weights -> per-step references -> per-step selection of the
 system with the smallest covariance (eq. 6; or the likelihood criterion) or fusion of all systems. The skill hands the iLQR

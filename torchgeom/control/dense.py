@@ -19,8 +19,9 @@ lower-triangular with ``dt I`` blocks, so ``dq_t = dt sum_{s <= t} du_s`` and
 
 The system is assembled from these sums without forming ``S_u`` and solved with a
 batched Cholesky factorisation (``cholesky_ex``: a problem whose matrix is not
-positive definite is flagged, not raised; DESIGN.md records that batched
-``torch.linalg.solve`` is unreliable at this size on the target machines).
+positive definite is flagged, not raised; batched ``torch.linalg.solve`` on matrices of a
+few hundred rows printed oneMKL errors and hung with torch 2.13 on 2 CPU threads, see
+docs/conventions.md, "Numerics").
 """
 
 from __future__ import annotations

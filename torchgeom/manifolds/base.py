@@ -1,6 +1,6 @@
 """The abstract manifold: Log/Exp maps in intrinsic tangent coordinates and the Fréchet mean.
 
-Conventions (DESIGN.md): points are stored in ambient coordinates ``(..., ambient_dim)``;
+Conventions (docs/conventions.md): points are stored in ambient coordinates ``(..., ambient_dim)``;
 tangent vectors in intrinsic coordinates ``(..., dim)`` of the orthonormal basis obtained
 by parallel transport of a canonical basis at the manifold's origin. Leading dimensions
 broadcast. The base point comes last: ``log(x, base)``, ``exp(v, base)``.
