@@ -144,15 +144,34 @@ def test_phase_model_in_float32(generator):
 
 @pytest.mark.parametrize("references", ["stepwise", "blended"])
 @pytest.mark.parametrize("demos", ["planar", "ring"])
-def test_skill_fit_and_residual_in_float32(demos, references, generator):
-    """The review's reproduction: Skill.fit on float32 planar data raised "cov must be symmetric"."""
+def test_skill_fit_and_residual_in_float32(demos, references, generator, monkeypatch):
+    """The review's reproduction: Skill.fit on float32 planar data raised "cov must be symmetric".
+
+    The scores' float32 error has two sources. (1) The phase model's EM, which stops where
+    float32 no longer resolves its improvement (test_phase_model_in_float32): its weights ``h``
+    move by up to 0.2 on ring demonstrations (seeds 1-3), and a step crossing a phase boundary
+    takes the other phase's score, nats away; only the selection is compared end to end.
+    (2) The covariances themselves, with ``h`` held fixed: the float64 reference is fitted with
+    the float32 fit's phases. To first order ``|d log|S|| = |tr(S^-1 dS)| <= d ||S^-1|| ||dS||``,
+    and a float32 ``S`` carries ``||dS|| ~ eps32 ||S||``: the bound ``d * eps32 * cond(S)``
+    per step (plus the score's own rounding). Measured: the error is at most 0.3 of this bound
+    here and at most ``1.0 * eps32 * cond`` on ring seeds 1-3 (``cond`` 4e6-1e7: the floor
+    holds the directions the demonstrations do not vary in).
+    """
     pos, ori = (_planar_demos if demos == "planar" else _ring_demos)(generator)
     systems = systems_2d() if demos == "planar" else systems_3d()
     ref = Skill.fit(pos, ori, systems, 3, references=references, criterion="likelihood")
     low = Skill.fit(pos.float(), ori.float(), systems, 3, references=references, criterion="likelihood")
     assert low.h.dtype == low.scores.dtype == torch.float32
     assert torch.equal(low.selected, ref.selected)
-    torch.testing.assert_close(low.scores.double(), ref.scores, rtol=1e-3, atol=1e-3)
+    phases = PhaseModel(low.phases.priors.double(), low.phases.means.double(), low.phases.covs.double())
+    monkeypatch.setattr(PhaseModel, "fit", classmethod(lambda cls, *args, **kwargs: phases))
+    same_phases = Skill.fit(pos, ori, systems, 3, references=references, criterion="likelihood")
+    eps = torch.finfo(torch.float32).eps
+    cond = torch.stack([torch.linalg.cond(r.covs) for r in same_phases.references])  # (n_systems, T)
+    bound = systems[0].manifold.dim * eps * (cond + same_phases.scores.abs())
+    error = (low.scores.double() - same_phases.scores).abs()
+    assert (error <= bound).all(), (error / bound).max()
     if demos == "planar":
         for strategy in ("selected", "fusion", "system:1"):
             residual, precision = low.residual(ARM, strategy, torch.tensor([0.1, 0.0]), torch.tensor(0.2))
