@@ -1,0 +1,47 @@
+"""The Panda box opening (paper sec. IV-D, Fig. 20): open a hinged lid, scored by physics.
+
+    python -m experiments.box_opening [--trials 50] [--methods M1,selected,fusion] [--workers 2]
+                                      [--nominal-pose] [--out results/box_opening]
+
+Six demonstrations of the lid_box (grasp the tab, pull it open along the arc about the hinge),
+the skill of Table I's settings, and trials of every method from the demonstrations' start
+Gaussian with the box's pose varied too (position within 3 cm, yaw within 15 degrees; the paper
+generalises over both; ``--nominal-pose`` keeps the box in place). A trial succeeds when the
+lid opens past the object file's angle with the fingers on it and no excess force. The same
+files, resume and replay as ``experiments.table1``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from experiments import panda
+
+#: The box's pose variation: position within this radius (m), yaw within this many degrees.
+BOX_POSE = (0.03, 15.0)
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = panda.arguments(__doc__.split("\n")[0], "results/box_opening", ["lid_box"], "(the default here)")
+    parser.add_argument("--nominal-pose", dest="object_noise", action="store_false",
+                        help="keep the box at its nominal pose (default: varied)")  # fmt: skip
+    parser.set_defaults(object_noise=True)
+    args = parser.parse_args(argv)
+    result = panda.run(args, "box_opening", BOX_POSE)
+    pose = "box pose varied" if args.object_noise else "box at its nominal pose"
+    table = panda.markdown_table(result, f"Box opening by physics ({pose}, seed {args.seed})")
+    (args.out / "box_opening.md").write_text(table)
+    print(table)
+    t = result["timing"]
+    print(f"wall {t.total:.0f} s: teaching {t.teaching:.0f}, fitting {t.fitting:.0f}, planning {t.planning:.0f}, "
+          f"simulation {t.simulation:.0f} (summed over workers)")  # fmt: skip
+    if not args.no_figures:
+        from experiments import panda_figures
+
+        for path in panda_figures.draw_all(result, args.out):
+            print(f"figure: {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,432 @@
+"""Shared machinery of the Panda experiments (Table I and the box opening), scored by physics.
+
+Per object: teach (or load) the demonstrations, fit the skill, draw the trials' set-ups,
+plan every trial of a method in one batched iLQR solve, execute each plan in PyBullet and
+log each verdict as it comes (:class:`experiments.common.TrialLog`), so a killed sweep resumes
+where it stopped and a sweep of another configuration is refused.
+
+Trial ``i`` of seed ``s`` of an object draws its start from the Gaussian of the demonstrations'
+start configurations (:func:`torchgeom.recordings.sample_starts`, never a demonstration's own
+start) and, with ``--object-noise``, the object's pose, from a generator of its own: the set-up
+does not depend on ``--trials`` or on the method, so every method sees the same trials.
+
+Outputs in ``--out``: ``demos/NAME/`` (the recordings and the teacher's report), ``trials.jsonl``,
+``config.json``, ``summary.json``, ``plans/NAME__METHOD.npz`` (per trial: id, start, object pose,
+seed, plan, close step), ``determinants.txt``, ``timing.json`` and the table and figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from collections import Counter
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from experiments.common import TrialLog, fingerprint, versions
+from torchgeom import Panda, Skill, demonstrations, ilqr, systems_3d
+from torchgeom.recordings import Recording, load_recordings, object_frame_poses, sample_starts
+from torchgeom.sim import ObjectSpec, load_object, run_trial
+from torchgeom.sim.execute import CLOSE_TIME, LIFT, LIFT_TIME, SETTLE_TIME
+from torchgeom.sim.teacher import DT
+
+#: Table I's methods: one system each (the paper's baselines), the paper's selection, fusion.
+STRATEGIES = {"M1": "system:0", "M2": "system:1", "M3": "system:2", "selected": "selected", "fusion": "fusion"}
+#: ``selected`` under the likelihood criterion, run where it selects otherwise than ``logdet``.
+LIKELIHOOD = "selected:likelihood"
+SYSTEM_LABELS = ("M1", "M2", "M3")
+
+#: The solver and skill settings, the same for every method and object. Chosen before the
+#: final runs from a pilot on the cracker box (docs: README's Table I section) and from the
+#: settings that worked in the first end-to-end trial: blended references (stepwise ones jump
+#: between phase means and knock objects over), R = 0.1 I, references from step 20 (the
+#: paper's), 100 Gauss-Newton iterations, the demonstrations' joint motions as the starts.
+SETTINGS = {
+    "demonstrations": 6,
+    "phases": 4,
+    "references": "blended",
+    "floor": "default",
+    "reg": 0.0,
+    "terminal_steps": 0,
+    "control_weight": 0.1,
+    "start_step": 20,
+    "max_iter": 100,
+    "warm_start": "demonstrations (fade)",
+    "dt": DT,
+}
+#: ``--object-noise``: the object's position uniform in a disc of this radius (m) about its
+#: nominal place, its yaw uniform within this many degrees of its nominal yaw.
+OBJECT_NOISE = (0.05, 30.0)
+#: Solver outcomes that leave no plan to execute (the trial is a ``solver`` failure).
+NO_PLAN = ("non-finite cost", "non-finite jacobian", "indefinite precision", "singular step")
+
+
+# -- set-up ------------------------------------------------------------------------------
+def arguments(description: str, default_out: str, default_objects: Sequence[str], noise_help: str) -> argparse.ArgumentParser:
+    """The shared command line of the Panda experiments."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--objects", default=",".join(default_objects), help=f"comma-separated (default {','.join(default_objects)})")
+    parser.add_argument("--object-spec", type=Path, action="append", default=[], help="an object file (TOML) of your own; repeatable")
+    parser.add_argument("--methods", default=",".join(STRATEGIES), help=f"comma-separated from {','.join(STRATEGIES)} (default all)")
+    parser.add_argument("--trials", type=int, default=50, help="trials per object and method (default 50)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the demonstrations and the trials (default 0)")
+    parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
+    parser.add_argument("--workers", type=int, default=1, help="parallel simulator processes (default 1)")
+    parser.add_argument("--object-noise", action="store_true", help=noise_help)
+    parser.add_argument("--phases", type=int, default=SETTINGS["phases"], help=f"phases of the skill (default {SETTINGS['phases']}, the paper's)")
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    return parser
+
+
+def parse_lists(args: argparse.Namespace) -> tuple[list[ObjectSpec], list[str]]:
+    """The object specs and methods named on the command line (errors name the option)."""
+    names = [n for n in args.objects.split(",") if n]
+    specs = [load_object(n) for n in names] + [load_object(p) for p in args.object_spec]
+    if not specs:
+        raise SystemExit("--objects / --object-spec: no object given")
+    methods = [m for m in args.methods.split(",") if m]
+    unknown = [m for m in methods if m not in STRATEGIES]
+    if unknown or not methods:
+        raise SystemExit(f"--methods: unknown {unknown or 'empty list'}; choose from {','.join(STRATEGIES)}")
+    if args.trials < 1 or args.workers < 1:
+        raise SystemExit(f"--trials and --workers must be >= 1, got {args.trials} and {args.workers}")
+    return specs, list(dict.fromkeys(methods))
+
+
+def teach_or_load(spec: ObjectSpec, out: Path, seed: int) -> tuple[list[Recording], float]:
+    """The object's demonstrations from ``out/demos/NAME`` (taught there first if missing) and
+    the teaching time spent now (s; 0 when loaded)."""
+    from experiments.teach import teach_object
+
+    folder = out / "demos" / spec.name
+    report = folder / "teacher.json"
+    if report.exists() and json.loads(report.read_text()).get("seed") == seed:
+        return load_recordings(folder, spec.name), 0.0
+    started = time.perf_counter()
+    teach_object(spec, out / "demos", SETTINGS["demonstrations"], seed)
+    return load_recordings(folder, spec.name), time.perf_counter() - started
+
+
+def aligned(recordings: Sequence[Recording]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """The recordings' object-frame poses and joint states, aligned in time at the gripper's
+    closing: each recording's steps up to its close step are resampled to a common number of
+    steps, and so are its steps after it, so that every demonstration closes at the same step.
+
+    Returns positions ``(M, T, 3)``, rotations ``(M, T, 3, 3)``, joint states ``(M, T, 7)`` and
+    the common close step. (A grasp closes at its last step: the plain resampling.)
+    """
+    positions, rotations = object_frame_poses(recordings)
+    joints = [torch.from_numpy(r.joint_positions) for r in recordings]
+    closes = [r.close_step for r in recordings]
+    before = max(closes) + 1
+    after = max(r.n_steps - c for r, c in zip(recordings, closes))  # steps from the close step on
+    parts = [(slice(None, c + 1), before) for c in closes], [(slice(c, None), after) for c in closes]
+    out = []
+    for segments in parts[: 1 if after == 1 else 2]:
+        p, R = demonstrations.prepare([x[s] for x, (s, _) in zip(positions, segments)],
+                                      [x[s] for x, (s, _) in zip(rotations, segments)], segments[0][1])  # fmt: skip
+        q = torch.stack([demonstrations._resample(x[s], n) for x, (s, n) in zip(joints, segments)])
+        out.append((p, R, q))
+    if len(out) == 2:  # the close step is shared by both parts: keep it once
+        out[1] = tuple(x[:, 1:] for x in out[1])
+    p, R, q = (torch.cat(xs, 1) for xs in zip(*out))
+    return p, R, q, before - 1
+
+
+def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int = SETTINGS["phases"]) -> Skill:
+    """The skill of :data:`SETTINGS` fitted to the recordings' object-frame poses, aligned at
+    the gripper's closing (:func:`aligned`); its close step is ``skill.close_step``."""
+    positions, rotations, joints, close = aligned(recordings)
+    skill = Skill.fit(
+        positions, rotations, systems_3d(), phases, references=SETTINGS["references"],
+        reg=SETTINGS["reg"], terminal_steps=SETTINGS["terminal_steps"], criterion=criterion, joint_states=joints,
+    )  # fmt: skip
+    skill.close_step = close
+    return skill
+
+
+def _generator(name: str, seed: int, trial: int) -> np.random.Generator:
+    digest = hashlib.sha256(f"panda trial {name} {seed} {trial}".encode()).digest()
+    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+
+
+def trial_setups(spec: ObjectSpec, recordings: Sequence[Recording], seed: int, trials: Sequence[int],
+                 noise: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Starts ``(n, 7)``, object positions ``(n, 3)`` and yaws ``(n,)`` of the given trials."""
+    lower, upper = (x.numpy() for x in Panda().joint_limits)
+    starts, positions, yaws = [], [], []
+    for i in trials:
+        rng = _generator(spec.name, seed, i)
+        starts.append(sample_starts(recordings, 1, rng, joint_limits=(lower, upper))[0])
+        position, yaw = np.array(spec.position, dtype=np.float64), float(spec.yaw)
+        if noise is not None:
+            radius, angle = noise[0] * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+            position = position + radius * np.array([math.cos(angle), math.sin(angle), 0.0])
+            yaw += math.radians(rng.uniform(-noise[1], noise[1]))
+        positions.append(position)
+        yaws.append(yaw)
+    return np.stack(starts), np.stack(positions), np.array(yaws)
+
+
+def yaw_matrix(yaw: np.ndarray) -> torch.Tensor:
+    """Rotations ``(n, 3, 3)`` about z by ``yaw (n,)``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    zero, one = np.zeros_like(yaw), np.ones_like(yaw)
+    return torch.from_numpy(np.stack([c, -s, zero, s, c, zero, zero, zero, one], -1).reshape(-1, 3, 3))
+
+
+# -- planning ------------------------------------------------------------------------------
+def plan(skill: Skill, strategy: str, starts: np.ndarray, positions: np.ndarray, yaws: np.ndarray):
+    """One batched iLQR solve of every trial: ``ILQRResult`` with ``q (n, T, 7)``."""
+    panda = Panda()
+    q0 = torch.from_numpy(starts)
+    residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions), yaw_matrix(yaws))
+    return ilqr(
+        residual, q0, skill.n_steps, SETTINGS["dt"], SETTINGS["control_weight"], precision,
+        start=SETTINGS["start_step"], joint_limits=panda.joint_limits, u_init=skill.warm_start(q0, SETTINGS["dt"]),
+        max_iter=SETTINGS["max_iter"], compute_gains=False,
+    )  # fmt: skip
+
+
+def plan_file(out: Path, name: str, method: str) -> Path:
+    return out / "plans" / f"{name}__{method.replace(':', '-')}.npz"
+
+
+def save_plans(path: Path, new: dict[str, np.ndarray]) -> None:
+    """Add trials to a plan file (atomically: written before their trials are logged)."""
+    if path.exists():
+        with np.load(path) as old:
+            keep = ~np.isin(old["trial"], new["trial"])
+            new = {k: np.concatenate((old[k][keep], v)) for k, v in new.items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, **new)
+    os.replace(tmp, path)
+
+
+def load_plan(path: Path, trial: int) -> dict[str, np.ndarray]:
+    """One trial's entry of a plan file."""
+    with np.load(path) as data:
+        hit = np.nonzero(data["trial"] == trial)[0]
+        if not len(hit):
+            raise ValueError(f"{path}: no trial {trial}")
+        return {k: data[k][hit[0]] for k in data.files}
+
+
+# -- execution -------------------------------------------------------------------------------
+def _worker_init() -> None:
+    torch.set_num_threads(1)
+
+
+def execute(spec: ObjectSpec, entry: dict, solver_reason: str | None, record_frames: bool = False):
+    """Run one planned trial (an entry of a plan file) in the simulator; returns the Verdict and its seconds."""
+    started = time.perf_counter()
+    verdict = run_trial(
+        spec, entry["plan"], SETTINGS["dt"], q_start=entry["start"], close_step=int(entry["close_step"]),
+        object_position=entry["object_position"], object_yaw=float(entry["object_yaw"]), seed=int(entry["seed"]),
+        solver_reason=solver_reason, record_frames=record_frames,
+    )  # fmt: skip
+    return verdict, time.perf_counter() - started
+
+
+def _execute_job(job):
+    spec, entry, solver_reason = job
+    verdict, seconds = execute(spec, entry, solver_reason)
+    details = {k: v for k, v in verdict.details.items() if isinstance(v, (int, float, str, bool, list))}
+    return verdict.success, verdict.reason, details, seconds
+
+
+@dataclasses.dataclass
+class Timing:
+    """Wall time (s) of a run by stage."""
+
+    teaching: float = 0.0
+    fitting: float = 0.0
+    planning: float = 0.0
+    simulation: float = 0.0
+    total: float = 0.0
+
+
+@dataclasses.dataclass
+class Cell:
+    """One object and method to run: its skill, strategy and trials still to do."""
+
+    spec: ObjectSpec
+    method: str
+    skill: Skill
+    strategy: str
+    recordings: list[Recording]
+    todo: list[int]
+
+
+def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, timing: Timing) -> None:
+    """Plan each cell in one batched solve, then execute all its trials (in ``--workers``
+    processes), logging each verdict as it finishes; a progress bar shows the running success."""
+    total = sum(len(c.todo) for c in cells)
+    bar = tqdm(total=total, desc="trials", unit="trial")
+    wins = done = 0
+    pool = ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"), initializer=_worker_init) if args.workers > 1 else None
+    try:
+        for cell in cells:
+            if not cell.todo:
+                continue
+            name = cell.spec.name
+            bar.set_description(f"{name} {cell.method}: planning {len(cell.todo)}")
+            starts, positions, yaws = trial_setups(cell.spec, cell.recordings, args.seed, cell.todo, noise)
+            started = time.perf_counter()
+            result = plan(cell.skill, cell.strategy, starts, positions, yaws)
+            seconds = time.perf_counter() - started
+            timing.planning += seconds
+            close = cell.skill.close_step
+            path = plan_file(args.out, name, cell.method)
+            save_plans(path, {
+                "trial": np.array(cell.todo), "start": starts, "object_position": positions, "object_yaw": yaws,
+                "seed": np.array([args.seed * 1_000_003 + i for i in cell.todo]), "plan": result.q.numpy(),
+                "close_step": np.full(len(cell.todo), close),
+            })  # fmt: skip
+            bar.set_description(f"{name} {cell.method}")
+            jobs = {}
+            for j, i in enumerate(cell.todo):
+                entry = load_plan(path, i)
+                reason = result.reason[j] if result.reason[j] in NO_PLAN else None
+                jobs[i] = ((cell.spec, entry, reason), {"solver": result.reason[j], "cost": float(result.cost[j])})
+            for i, (success, reason, details, sim_seconds) in _results(jobs, pool):
+                timing.simulation += sim_seconds
+                log.append({
+                    "task": name, "method": cell.method, "seed": args.seed, "trial": i, "id": f"{name}/{cell.method}/{i}",
+                    "success": success, "reason": reason, **jobs[i][1], "plan_file": str(path.relative_to(args.out)),
+                    "plan_seconds": seconds / len(cell.todo), "sim_seconds": sim_seconds,
+                    "object_noise": noise is not None, "details": details,
+                })  # fmt: skip
+                wins += success
+                done += 1
+                bar.set_postfix_str(f"success {wins}/{done} ({100 * wins / done:.0f}%)")
+                bar.update()
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+
+def _results(jobs: dict, pool):
+    """``(trial, result)`` of each job as it finishes (in order without a pool)."""
+    if pool is None:
+        for i, (job, _) in jobs.items():
+            yield i, _execute_job(job)
+        return
+    pending = {pool.submit(_execute_job, job): i for i, (job, _) in jobs.items()}
+    while pending:
+        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+        for future in finished:
+            yield pending.pop(future), future.result()
+
+
+# -- a whole experiment ---------------------------------------------------------------------
+def scorer_constants(spec: ObjectSpec) -> dict:
+    """What the simulator's verdict depends on besides the plan: the object file and the trial's timing."""
+    return {
+        "object": {k: v for k, v in dataclasses.asdict(spec).items() if k not in ("teacher", "notes")},
+        "success": dict(spec.success.values), "settle": SETTLE_TIME, "close": CLOSE_TIME, "lift": LIFT, "lift_time": LIFT_TIME,
+    }  # fmt: skip
+
+
+def selection(skill: Skill) -> list[str]:
+    """The system selected per phase, as ``M1``.. labels."""
+    return [SYSTEM_LABELS[int(i)] for i in skill.selected_per_phase]
+
+
+def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) -> dict:
+    """Teach, fit, plan, execute and log every object and method of the command line; returns
+    ``{"summary", "skills", "selection", "timing", "methods"}`` for the caller's table and figures."""
+    torch.set_num_threads(1)
+    specs, methods = parse_lists(args)
+    noise = noise_levels if args.object_noise else None
+    log = TrialLog(args.out)
+    timing, wall = Timing(), time.perf_counter()
+    cells, skills, selections, reports, columns = [], {}, {}, [], {}
+    for spec in specs:
+        recordings, seconds = teach_or_load(spec, args.out, args.seed)
+        timing.teaching += seconds
+        started = time.perf_counter()
+        skill = fit(recordings, phases=args.phases)
+        skills[spec.name] = {"logdet": skill, "recordings": recordings}
+        chosen = {"selected": selection(skill)}
+        object_methods = [(m, skill, STRATEGIES[m]) for m in methods]
+        if "selected" in methods:
+            other = fit(recordings, "likelihood", args.phases)
+            skills[spec.name]["likelihood"] = other
+            chosen[LIKELIHOOD] = selection(other)
+            if chosen[LIKELIHOOD] != chosen["selected"]:
+                object_methods.append((LIKELIHOOD, other, "selected"))
+        timing.fitting += time.perf_counter() - started
+        selections[spec.name] = chosen
+        reports.append(f"{spec.name}\n{skill.report()}\n(likelihood criterion selects {chosen.get(LIKELIHOOD)})")
+        config = {"task": task, **SETTINGS, "phases": args.phases, "seed": args.seed, "object_noise": noise, "source": spec.source}
+        demos = [torch.from_numpy(r.joint_positions) for r in recordings]
+        log.register(f"{spec.name} seed {args.seed}", config, fingerprint(config, demos, scorer_constants(spec), versions()))
+        for method, fitted, strategy in object_methods:
+            columns.setdefault(method, None)
+            todo = sorted(set(range(args.trials)) - log.done(task=spec.name, method=method, seed=args.seed))
+            cells.append(Cell(spec, method, fitted, strategy, recordings, todo))
+    sweep(cells, log, args, noise, timing)
+    timing.total = time.perf_counter() - wall
+    (args.out / "determinants.txt").write_text("\n\n".join(reports) + "\n")
+    summary = {t: {m: {"successes": c["successes"], "trials": c["trials"]} for m, c in ms.items()}
+               for t, ms in log.summary().items() if t in skills}  # fmt: skip
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    (args.out / "timing.json").write_text(json.dumps({
+        "this_run": dataclasses.asdict(timing),
+        "logged_trials": logged_timing(log.records),
+    }, indent=2))  # fmt: skip
+    return {"summary": summary, "skills": skills, "selection": selections, "timing": timing, "methods": list(columns),
+            "records": log.records, "specs": specs}  # fmt: skip
+
+
+def logged_timing(records: Sequence[dict]) -> dict:
+    """Planning and simulation seconds summed over every logged trial (across resumed runs)."""
+    return {"planning": sum(r.get("plan_seconds", 0.0) for r in records),
+            "simulation": sum(r.get("sim_seconds", 0.0) for r in records), "trials": len(records)}  # fmt: skip
+
+
+# -- the table -------------------------------------------------------------------------------
+def markdown_table(result: dict, title: str) -> str:
+    """Table I as Markdown: objects as rows, methods as columns; ``selected`` cells carry the
+    system chosen per phase in brackets; counts under 80% in bold; failure reasons per cell."""
+    methods = result["methods"]
+    reasons: dict[tuple[str, str], Counter] = {}
+    for r in result["records"]:
+        if not r["success"]:
+            reasons.setdefault((r["task"], r["method"]), Counter())[r["reason"]] += 1
+    lines = [f"# {title}", "", "| object | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    for name, cells in result["summary"].items():
+        row = [name]
+        for m in methods:
+            c = cells.get(m)
+            if c is None:
+                row.append("=" if m == LIKELIHOOD else "")
+                continue
+            count = f"{c['successes']}/{c['trials']}"
+            if c["successes"] < 0.8 * c["trials"]:
+                count = f"**{count}**"
+            if m in result["selection"][name]:
+                count += " [" + " ".join(result["selection"][name][m]) + "]"
+            why = reasons.get((name, m))
+            if why:
+                count += "<br>" + ", ".join(f"{k} {v}" for k, v in why.most_common())
+            row.append(count)
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", f"{LIKELIHOOD}: `selected` under the likelihood criterion, run only where it selects otherwise "
+              "(`=`: the same systems as `selected`). Brackets: the system selected per phase (M1 Cartesian, "
+              "M2 cylindrical, M3 spherical). Bold: under 80%. Below each count: the failure reasons."]  # fmt: skip
+    return "\n".join(lines) + "\n"

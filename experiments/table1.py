@@ -1,0 +1,48 @@
+"""Table I of the paper (sec. IV-C): grasping six objects with the Panda, scored by physics.
+
+    python -m experiments.table1 [--trials 50] [--objects chips_can,cracker_box] [--methods M1,selected]
+                                 [--workers 2] [--object-noise] [--object-spec my.toml] [--out results/table1]
+
+Per object: six taught demonstrations, a skill of four phases in the Cartesian (M1), cylindrical
+(M2) and spherical (M3) systems, and trials of M1, M2, M3 (one system each), ``selected`` (the
+paper, logdet criterion; also ``selected:likelihood`` where that criterion selects otherwise)
+and ``fusion``. Writes ``trials.jsonl``, ``summary.json``, ``table1.md``, the plans
+(``plans/*.npz``, replayable with ``python -m experiments.replay``) and the figures. A rerun
+with the same ``--out`` resumes; one with another configuration is refused.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from experiments import panda
+from torchgeom.sim import object_names
+
+GRASP_OBJECTS = [n for n in object_names() if n != "lid_box"]
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = panda.arguments(
+        __doc__.split("\n")[0], "results/table1", GRASP_OBJECTS,
+        "perturb each trial's object: position within %g cm, yaw within %g degrees (default off, as in Table I)"
+        % (100 * panda.OBJECT_NOISE[0], panda.OBJECT_NOISE[1]),
+    )  # fmt: skip
+    args = parser.parse_args(argv)
+    result = panda.run(args, "table1", panda.OBJECT_NOISE)
+    noise = " with object noise" if args.object_noise else ""
+    table = panda.markdown_table(result, f"Table I{noise}: successful grasps by physics (seed {args.seed})")
+    (args.out / "table1.md").write_text(table)
+    print(table)
+    t = result["timing"]
+    print(f"wall {t.total:.0f} s: teaching {t.teaching:.0f}, fitting {t.fitting:.0f}, planning {t.planning:.0f}, "
+          f"simulation {t.simulation:.0f} (summed over workers)")  # fmt: skip
+    if not args.no_figures:
+        from experiments import panda_figures
+
+        for path in panda_figures.draw_all(result, args.out):
+            print(f"figure: {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
