@@ -118,15 +118,37 @@ def teach_or_load(spec: ObjectSpec, out: Path, seed: int) -> tuple[list[Recordin
     return load_recordings(folder, spec.name), time.perf_counter() - started
 
 
-def aligned(recordings: Sequence[Recording]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+def skill_frame(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The frame the skill's systems are attached to, in the object frame: ``(origin (3,),
+    rotation (3, 3))``. The object frame itself, except for a hinged object: the hinge's
+    frame, its z axis along the hinge axis (the cylindrical system's axis, about which the
+    lid turns), its x axis the object's x made orthogonal to it."""
+    if spec.hinge is None:
+        return np.zeros(3), np.eye(3)
+    z = np.asarray(spec.hinge.axis, dtype=np.float64)
+    z = z / np.linalg.norm(z)
+    x = np.array([1.0, 0.0, 0.0]) - z[0] * z
+    if np.linalg.norm(x) < 1e-6:  # a hinge along the object's x: take its y instead
+        x = np.array([0.0, 1.0, 0.0]) - z[1] * z
+    x = x / np.linalg.norm(x)
+    return np.asarray(spec.hinge.position, dtype=np.float64), np.stack((x, np.cross(z, x), z), -1)
+
+
+def aligned(recordings: Sequence[Recording], frame: tuple[np.ndarray, np.ndarray] | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:  # fmt: skip
     """The recordings' object-frame poses and joint states, aligned in time at the gripper's
     closing: each recording's steps up to its close step are resampled to a common number of
     steps, and so are its steps after it, so that every demonstration closes at the same step.
 
-    Returns positions ``(M, T, 3)``, rotations ``(M, T, 3, 3)``, joint states ``(M, T, 7)`` and
-    the common close step. (A grasp closes at its last step: the plain resampling.)
+    Returns positions ``(M, T, 3)``, rotations ``(M, T, 3, 3)`` (in ``frame``, a
+    :func:`skill_frame`; default the object frame), joint states ``(M, T, 7)`` and the common
+    close step. (A grasp closes at its last step: the plain resampling.)
     """
     positions, rotations = object_frame_poses(recordings)
+    if frame is not None:
+        origin, R = (torch.from_numpy(x) for x in frame)
+        positions = [(p - origin) @ R for p in positions]
+        rotations = [R.T @ r for r in rotations]
     joints = [torch.from_numpy(r.joint_positions) for r in recordings]
     closes = [r.close_step for r in recordings]
     before = max(closes) + 1
@@ -144,15 +166,18 @@ def aligned(recordings: Sequence[Recording]) -> tuple[torch.Tensor, torch.Tensor
     return p, R, q, before - 1
 
 
-def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int = SETTINGS["phases"]) -> Skill:
-    """The skill of :data:`SETTINGS` fitted to the recordings' object-frame poses, aligned at
-    the gripper's closing (:func:`aligned`); its close step is ``skill.close_step``."""
-    positions, rotations, joints, close = aligned(recordings)
+def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int = SETTINGS["phases"],
+        frame: tuple[np.ndarray, np.ndarray] | None = None) -> Skill:  # fmt: skip
+    """The skill of :data:`SETTINGS` fitted to the recordings' poses in ``frame`` (a
+    :func:`skill_frame`, default the object frame), aligned at the gripper's closing
+    (:func:`aligned`); ``skill.close_step`` is its close step, ``skill.frame`` the frame."""
+    frame = (np.zeros(3), np.eye(3)) if frame is None else frame
+    positions, rotations, joints, close = aligned(recordings, frame)
     skill = Skill.fit(
         positions, rotations, systems_3d(), phases, references=SETTINGS["references"],
         reg=SETTINGS["reg"], terminal_steps=SETTINGS["terminal_steps"], criterion=criterion, joint_states=joints,
     )  # fmt: skip
-    skill.close_step = close
+    skill.close_step, skill.frame = close, frame
     return skill
 
 
@@ -191,7 +216,9 @@ def plan(skill: Skill, strategy: str, starts: np.ndarray, positions: np.ndarray,
     """One batched iLQR solve of every trial: ``ILQRResult`` with ``q (n, T, 7)``."""
     panda = Panda()
     q0 = torch.from_numpy(starts)
-    residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions), yaw_matrix(yaws))
+    origin, R = (torch.from_numpy(x) for x in skill.frame)
+    rotations = yaw_matrix(yaws)
+    residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions) + rotations @ origin, rotations @ R)
     return ilqr(
         residual, q0, skill.n_steps, SETTINGS["dt"], SETTINGS["control_weight"], precision,
         start=SETTINGS["start_step"], joint_limits=panda.joint_limits, u_init=skill.warm_start(q0, SETTINGS["dt"]),
@@ -359,12 +386,13 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) 
         recordings, seconds = teach_or_load(spec, args.out, args.seed)
         timing.teaching += seconds
         started = time.perf_counter()
-        skill = fit(recordings, phases=args.phases)
+        frame = skill_frame(spec)
+        skill = fit(recordings, phases=args.phases, frame=frame)
         skills[spec.name] = {"logdet": skill, "recordings": recordings}
         chosen = {"selected": selection(skill)}
         object_methods = [(m, skill, STRATEGIES[m]) for m in methods]
         if "selected" in methods:
-            other = fit(recordings, "likelihood", args.phases)
+            other = fit(recordings, "likelihood", args.phases, frame)
             skills[spec.name]["likelihood"] = other
             chosen[LIKELIHOOD] = selection(other)
             if chosen[LIKELIHOOD] != chosen["selected"]:
@@ -373,6 +401,8 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) 
         selections[spec.name] = chosen
         reports.append(f"{spec.name}\n{skill.report()}\n(likelihood criterion selects {chosen.get(LIKELIHOOD)})")
         config = {"task": task, **SETTINGS, "phases": args.phases, "seed": args.seed, "object_noise": noise, "source": spec.source}
+        if spec.hinge is not None:
+            config["skill_frame"] = "hinge"
         demos = [torch.from_numpy(r.joint_positions) for r in recordings]
         log.register(f"{spec.name} seed {args.seed}", config, fingerprint(config, demos, scorer_constants(spec), versions()))
         for method, fitted, strategy in object_methods:

@@ -86,7 +86,8 @@ def demonstrations_figure(skills: dict, specs: dict, path: Path) -> Path:
     fig, axes = _grid(len(skills), (4.6, 4.4), "3d")
     for ax, (name, entry) in zip(axes, skills.items()):
         skill: Skill = entry["logdet"]
-        positions, rotations = skill.demonstrations
+        origin, R = (torch.from_numpy(x) for x in skill.frame)
+        positions, rotations = skill.demonstrations[0] @ R.T + origin, R @ skill.demonstrations[1]  # object frame
         points = (positions + GRASP_DEPTH * rotations[..., :, 2]).numpy()  # (M, T, 3)
         phase = skill.h.argmax(0).numpy()
         _outline_axes(ax, specs[name])
@@ -181,7 +182,7 @@ def paths_figure(out: Path, skills: dict, specs: dict, records: Sequence[dict], 
     styles = {"M1": "tab:blue", "selected": "tab:red"}
     for ax, name in zip(axes, skills):
         _outline_axes(ax, specs[name])
-        every = [skills[name]["logdet"].demonstrations[0].reshape(-1, 3).numpy()]
+        every = [np.zeros((1, 3))]
         counts = {}
         for method in methods:
             file = panda.plan_file(out, name, method)
@@ -224,7 +225,9 @@ def draw_all(result: dict, out: Path) -> list[Path]:
         if file.exists():
             with np.load(file) as data:
                 j = int(np.argmin(data["trial"]))
-                reproduction = grasp_points(data["plan"][j], data["object_position"][j], float(data["object_yaw"][j]))
+                p, R = grasp_points(data["plan"][j], data["object_position"][j], float(data["object_yaw"][j]))
+                origin, F = entry["logdet"].frame
+                reproduction = ((p - origin) @ F, F.T @ R)  # in the skill's frame, as its references
         figures.append(timeline_figure(name, entry["logdet"], reproduction, out / f"timeline_{name}.png"))
     return figures
 
@@ -239,7 +242,7 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
     for entry in groups.values():
         spec = load_object(entry["config"]["source"])
         recordings = load_recordings(args.out / "demos" / spec.name, spec.name)
-        skill = panda.fit(recordings, phases=entry["config"]["phases"])
+        skill = panda.fit(recordings, phases=entry["config"]["phases"], frame=panda.skill_frame(spec))
         skills[spec.name] = {"logdet": skill, "recordings": recordings}
         selection[spec.name] = {"selected": panda.selection(skill)}
         specs.append(spec)
