@@ -47,11 +47,11 @@ STRATEGIES = {"M1": "system:0", "M2": "system:1", "M3": "system:2", "selected": 
 LIKELIHOOD = "selected:likelihood"
 SYSTEM_LABELS = ("M1", "M2", "M3")
 
-#: The solver and skill settings, the same for every method and object. Chosen before the
-#: final runs from a pilot on the cracker box (docs: README's Table I section) and from the
-#: settings that worked in the first end-to-end trial: blended references (stepwise ones jump
-#: between phase means and knock objects over), R = 0.1 I, references from step 20 (the
-#: paper's), 100 Gauss-Newton iterations, the demonstrations' joint motions as the starts.
+#: The solver and skill settings, the same for every method and object: those that worked in
+#: the project's first end-to-end trial (blended references, since stepwise ones jump between
+#: phase means and knock objects over; R = 0.1 I; references from step 20, the paper's; 100
+#: Gauss-Newton iterations; the demonstrations' joint motions as the starts), checked, not
+#: varied, on a 4-trial pilot on the cracker box before the sweeps.
 SETTINGS = {
     "demonstrations": 6,
     "phases": 4,
