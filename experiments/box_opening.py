@@ -29,17 +29,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     result = panda.run(args, "box_opening", BOX_POSE)
     pose = "box pose varied" if args.object_noise else "box at its nominal pose"
-    table = panda.markdown_table(result, f"Box opening by physics ({pose}, seed {args.seed})")
-    (args.out / "box_opening.md").write_text(table)
-    print(table)
-    t = result["timing"]
-    print(f"wall {t.total:.0f} s: teaching {t.teaching:.0f}, fitting {t.fitting:.0f}, planning {t.planning:.0f}, "
-          f"simulation {t.simulation:.0f} (summed over workers)")  # fmt: skip
-    if not args.no_figures:
-        from experiments import panda_figures
-
-        for path in panda_figures.draw_all(result, args.out):
-            print(f"figure: {path}")
+    panda.publish(result, args.out, "box_opening.md", f"Box opening by physics ({pose}, seed {args.seed})",
+                  figures=not args.no_figures)
     return result
 
 

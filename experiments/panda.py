@@ -460,3 +460,18 @@ def markdown_table(result: dict, title: str) -> str:
               "(`=`: the same systems as `selected`). Brackets: the system selected per phase (M1 Cartesian, "
               "M2 cylindrical, M3 spherical). Bold: under 80%. Below each count: the failure reasons."]  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def publish(result: dict, out: Path, filename: str, title: str, figures: bool) -> None:
+    """Write and print the Markdown table ``out/filename``, print the time split, draw the figures."""
+    table = markdown_table(result, title)
+    (out / filename).write_text(table)
+    print(table)
+    t = result["timing"]
+    print(f"wall {t.total:.0f} s: teaching {t.teaching:.0f}, fitting {t.fitting:.0f}, planning {t.planning:.0f}, "
+          f"simulation {t.simulation:.0f} (summed over workers)")  # fmt: skip
+    if figures:
+        from experiments import panda_figures  # matplotlib only when figures are asked for
+
+        for path in panda_figures.draw_all(result, out):
+            print(f"figure: {path}")

@@ -30,17 +30,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     result = panda.run(args, "table1", panda.OBJECT_NOISE)
     noise = " with object noise" if args.object_noise else ""
-    table = panda.markdown_table(result, f"Table I{noise}: successful grasps by physics (seed {args.seed})")
-    (args.out / "table1.md").write_text(table)
-    print(table)
-    t = result["timing"]
-    print(f"wall {t.total:.0f} s: teaching {t.teaching:.0f}, fitting {t.fitting:.0f}, planning {t.planning:.0f}, "
-          f"simulation {t.simulation:.0f} (summed over workers)")  # fmt: skip
-    if not args.no_figures:
-        from experiments import panda_figures
-
-        for path in panda_figures.draw_all(result, args.out):
-            print(f"figure: {path}")
+    title = f"Table I{noise}: successful grasps by physics (seed {args.seed})"
+    panda.publish(result, args.out, "table1.md", title, figures=not args.no_figures)
     return result
 
 
