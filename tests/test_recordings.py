@@ -52,6 +52,17 @@ def test_round_trip_is_bit_for_bit(tmp_path):
     assert back.close_step == 27 and back.dt == pytest.approx(0.05)
 
 
+def test_float32_recordings_become_float64(tmp_path):
+    """A robot's float32 log loads as the float64 the schema promises."""
+    rec = make(np.random.default_rng(2))
+    arrays = {k: (v.astype(np.float32) if isinstance(v, np.ndarray) else v) for k, v in fields(rec).items()}
+    low = Recording(**arrays)
+    assert all(getattr(low, k).dtype == np.float64 for k, v in arrays.items() if isinstance(v, np.ndarray))
+    back = load_recording(save_recording(low, tmp_path / "demo_00.npz"))
+    np.testing.assert_array_equal(back.joint_positions, rec.joint_positions.astype(np.float32).astype(np.float64))
+    assert object_frame_poses([back])[0][0].dtype == torch.float64
+
+
 def test_folder_loader_sorts_and_checks_the_object(tmp_path):
     rng = np.random.default_rng(1)
     for i in (2, 0, 1):

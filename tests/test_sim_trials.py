@@ -204,6 +204,8 @@ def test_inputs_are_validated() -> None:
         run_trial("baseball", plan, DT, q_start=HOME, close_step=5)
     with pytest.raises(ValueError, match="q_start"):
         run_trial("baseball", plan, DT, q_start=HOME[:6])
+    with pytest.raises(ValueError, match="object_yaw must be a finite"):
+        run_trial("baseball", plan, DT, q_start=HOME, object_yaw=float("nan"))
 
 
 def test_perturbation_is_seeded_and_within_its_ranges() -> None:

@@ -68,6 +68,11 @@ class Recording:
     schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
+        # float64 whatever the source wrote (float32 logs, integer time stamps).
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, np.ndarray) and value.dtype.kind in "fiu":
+                object.__setattr__(self, field.name, value.astype(np.float64))
         _validate(self, "Recording")
 
     @property
@@ -178,7 +183,7 @@ def load_recording(path: str | os.PathLike) -> Recording:
                 raise ValueError(f"{path}: schema_version must be an integer, got {value!r}")
             fields[name] = int(value)
         else:
-            fields[name] = value.astype(np.float64) if value.dtype.kind in "iu" else value
+            fields[name] = value
     try:
         return Recording(**fields)
     except ValueError as err:

@@ -249,18 +249,18 @@ class Skill:
             x = system.encode(positions, orientations)  # (M, T, ambient)
             gaussian, P = _fit_with_floor(system, x.reshape(M * T, -1), weights, floor, reg)  # one per phase
             ref = _step_references(system, gaussian, h, references)
-            volume = torch.zeros(n_phases, dtype=positions.dtype)  # 2 E_k[log|det J|] per phase
+            volume = torch.zeros(n_phases, dtype=positions.dtype, device=positions.device)  # 2 E_k[log|det J|] per phase
             if criterion == "likelihood":
                 log_volume = system.log_volume(positions).reshape(M * T)
                 volume = 2 * (weights * log_volume).sum(-1) / weights.sum(-1)
             # Per step: the covariance the cost will use, plus the volume term blended alike.
             step_score = torch.logdet(ref.covs) + (volume[h.argmax(0)] if references == "stepwise" else volume @ h)
             if terminal_steps:
-                end, P_end = _fit_with_floor(system, x[:, -1][None], torch.ones(1, M, dtype=x.dtype), floor, reg)
+                end, P_end = _fit_with_floor(system, x[:, -1][None], torch.ones(1, M, dtype=x.dtype, device=x.device), floor, reg)
                 ref.means[-terminal_steps:] = end.mean
                 terminals.append(end)
                 if terminal_cov == "final":
-                    end_volume = torch.zeros(1, dtype=positions.dtype)
+                    end_volume = torch.zeros(1, dtype=positions.dtype, device=positions.device)
                     if criterion == "likelihood":
                         end_volume = 2 * system.log_volume(positions[:, -1]).mean()[None]
                     ref.covs[-terminal_steps:] = end.cov

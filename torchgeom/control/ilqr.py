@@ -620,13 +620,14 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
         if not early_stop:
             accepted = accepted & ~at_precision  # kept its commands: not a step
         iterations += accepted.to(torch.int64)
+        scale = 1 + lam  # the stopping test below judges the step just taken, with its own damping
         if damping is not None:
             lam, nu = _adapt_damping(lam, nu, accepted, alpha, cost - new_cost,
                                      -(2.0 * alpha * linear + alpha.square() * quadratic))
         if early_stop:
             step_norm = (new_u - u).flatten(1).norm(dim=1)
-            done = accepted & (((1 + lam) * (cost - new_cost) <= tol * cost.abs())
-                               | ((1 + lam) * step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
+            done = accepted & ((scale * (cost - new_cost) <= tol * cost.abs())
+                               | (scale * step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
             converged |= done
             freeze(done, "converged")
         u, q, cost = new_u, new_q, new_cost

@@ -144,6 +144,10 @@ def run_trial(
         return Verdict(False, "solver", {"solver_reason": str(solver_reason)})
     position = np.asarray(spec.position if object_position is None else object_position, dtype=np.float64)
     yaw = float(spec.yaw if object_yaw is None else object_yaw)
+    if position.shape != (3,) or not np.isfinite(position).all():
+        raise ValueError(f"object_position must be 3 finite numbers, got {object_position!r}")
+    if not math.isfinite(yaw):
+        raise ValueError(f"object_yaw must be a finite number of radians, got {object_yaw!r}")
     if perturbation is not None:
         offset, dyaw = perturbation.sample(seed)
         position, yaw = position + offset, yaw + dyaw
