@@ -36,6 +36,7 @@ from tqdm import tqdm
 
 from experiments.common import TrialLog, fingerprint, versions
 from torchgeom import Panda, Skill, demonstrations, ilqr, systems_3d
+from torchgeom.control.ilqr import NO_PLAN
 from torchgeom.recordings import Recording, load_recordings, object_frame_poses, sample_starts
 from torchgeom.sim import ObjectSpec, load_object, run_trial
 from torchgeom.sim.execute import CLOSE_TIME, LIFT, LIFT_TIME, SETTLE_TIME
@@ -68,9 +69,6 @@ SETTINGS = {
 #: ``--object-noise``: the object's position uniform in a disc of this radius (m) about its
 #: nominal place, its yaw uniform within this many degrees of its nominal yaw.
 OBJECT_NOISE = (0.05, 30.0)
-#: Solver outcomes that leave no plan to execute (the trial is a ``solver`` failure).
-NO_PLAN = ("non-finite cost", "non-finite jacobian", "indefinite precision", "singular step")
-
 
 # -- set-up ------------------------------------------------------------------------------
 def arguments(description: str, default_out: str, default_objects: Sequence[str], noise_help: str) -> argparse.ArgumentParser:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Sequence
 
 from experiments import panda
+from torchgeom.control.ilqr import NO_PLAN
 from torchgeom.sim import Verdict, filmstrip, load_object
 
 
@@ -32,7 +33,7 @@ def replay(out: Path, trial_id: str, *, frames: bool = True) -> tuple[Verdict, d
     config = json.loads((Path(out) / "config.json").read_text())["groups"][f"{record['task']} seed {record['seed']}"]["config"]
     spec = load_object(config["source"])
     entry = panda.load_plan(Path(out) / record["plan_file"], record["trial"])
-    solver_reason = record["solver"] if record["solver"] in panda.NO_PLAN else None
+    solver_reason = record["solver"] if record["solver"] in NO_PLAN else None
     verdict, _ = panda.execute(spec, entry, solver_reason, record_frames=frames)
     path = None
     if frames and verdict.frames:

@@ -32,6 +32,7 @@ from torchgeom.recordings import Recording, load_recording, object_frame_poses, 
 from torchgeom.robots import Panda
 from torchgeom.rotations import quaternion_to_matrix
 from torchgeom.skill import Skill
+from torchgeom.control.ilqr import NO_PLAN
 from torchgeom.skill_io import read_skill_file
 
 #: The coordinate systems ``--systems`` can name.
@@ -40,8 +41,6 @@ SYSTEMS = {"cartesian": coordinates.Cartesian3D, "cylindrical": coordinates.Cyli
 MIN_DEMONSTRATIONS = 2
 #: Recordings whose time steps differ by more than this share are refused (one plan has one dt).
 DT_TOLERANCE = 0.05
-#: Solver outcomes that leave no plan to execute (such a plan is a ``solver`` failure).
-NO_PLAN = ("non-finite cost", "non-finite jacobian", "indefinite precision", "singular step")
 PLAN_VERSION = 1
 #: The plan file (``.npz``): ``B`` plans of ``T`` steps, in the recordings' conventions.
 PLAN_FIELDS = {

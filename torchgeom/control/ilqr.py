@@ -32,7 +32,11 @@ from torchgeom.control.dense import dense_step
 from torchgeom.control.line_search import backtracking
 from torchgeom.control.riccati import riccati_step
 
-__all__ = ["ILQRResult", "ilqr", "rollout", "residual_jacobian"]
+__all__ = ["ILQRResult", "NO_PLAN", "ilqr", "rollout", "residual_jacobian"]
+
+#: Failure reasons after which a problem's commands are no plan to execute (the solver stopped
+#: on a broken model, not merely short of convergence).
+NO_PLAN = ("non-finite cost", "non-finite jacobian", "indefinite precision", "singular step")
 
 Residual = Callable[[Tensor], Tensor]
 

@@ -108,9 +108,6 @@ class Scene:
         self.world.step(n)
 
     # -- readers --------------------------------------------------------------
-    def arm_positions(self) -> np.ndarray:
-        return self.world.joint_positions(self.robot, ARM_JOINTS)
-
     def finger_gap(self) -> float:
         """Distance between the two finger joints (m): 0.08 open, 0 closed on nothing."""
         return float(self.world.joint_positions(self.robot, FINGER_JOINTS).sum())
@@ -142,8 +139,3 @@ class Scene:
             totals[c.link_a] = totals.get(c.link_a, 0.0) + c.normal_force
         return max(totals.values(), default=0.0)
 
-    def robot_touches_object(self, exclude_fingers: bool = False) -> bool:
-        links = {c.link_a for c in self.world.contacts(self.robot, self.object)}
-        if exclude_fingers:
-            links -= set(FINGER_JOINTS)
-        return bool(links)

@@ -123,10 +123,6 @@ class World:
     def joint_count(self, body: int) -> int:
         return self.client.getNumJoints(body)
 
-    def joint_limits(self, body: int, joint: int) -> tuple[float, float]:
-        info = self.client.getJointInfo(body, joint)
-        return float(info[8]), float(info[9])
-
     def set_dynamics(self, body: int, link: int, **options: float) -> None:
         """``changeDynamics`` (e.g. ``lateralFriction``, ``spinningFriction``, ``jointDamping``)."""
         self.client.changeDynamics(body, link, **options)
@@ -166,10 +162,6 @@ class World:
     def quaternion_from_yaw(yaw: float) -> np.ndarray:
         """``(w, x, y, z)`` of a turn by ``yaw`` about z (exact; PyBullet's Euler helper rounds to float32)."""
         return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)], dtype=np.float64)
-
-    def rotation_matrix(self, quaternion: Sequence[float]) -> np.ndarray:
-        """``(3, 3)`` rotation matrix of a ``(w, x, y, z)`` quaternion."""
-        return np.array(self.client.getMatrixFromQuaternion(to_pybullet(quaternion)), dtype=np.float64).reshape(3, 3)
 
     # -- joints ---------------------------------------------------------------
     def reset_joints(self, body: int, joints: Sequence[int], values: Sequence[float]) -> None:
