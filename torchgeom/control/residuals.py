@@ -1,9 +1,11 @@
 """Residuals of the iLQR cost in a coordinate system (paper, eq. 7):
 ``f_t(q_t) = Log_{mu_t}(encode(object pose^-1 * fk(q_t)))``.
 
-The exact Jacobian chains the robot's analytic Jacobian (pytorch-kinematics' for URDF
-chains, closed form for the planar arm) with autograd derivatives of the pose-to-residual
-map with respect to an end-effector twist; autograd never runs through the kinematics.
+The exact Jacobian chains the robot's analytic Jacobian (the fused kernel for URDF chains,
+closed form for the planar arm) with the derivative of the pose-to-residual map with respect
+to an end-effector twist: closed form for the library's coordinate systems
+(:mod:`~torchgeom.control.pose_jacobian`), autograd for others; autograd never runs through
+the kinematics.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import torch
 from torch import Tensor
 
 from torchgeom import checks
+from torchgeom.control.pose_jacobian import residual_and_jacobian
 from torchgeom.coordinates import CoordinateSystem
 from torchgeom.rotations import check_rotation
 
@@ -168,8 +171,29 @@ class PoseResidual:
 
     def twist_jacobian(self, position: Tensor, orientation: Tensor) -> tuple[Tensor, Tensor]:
         """Residuals ``(B, T, dim)`` of base-frame poses and their derivative with respect to an
-        end-effector twist ``(B, T, dim, 6 or 3)``, by autograd of :meth:`from_pose` at a zero
-        twist (the rotation perturbed as ``(I + [w]x) R``, exact to first order)."""
+        end-effector twist ``(B, T, dim, 6 or 3)`` (linear then angular velocity in the base
+        frame, the rotation perturbed as ``(I + [w]x) R``).
+
+        Closed form (:mod:`~torchgeom.control.pose_jacobian`) for the library's coordinate
+        systems; autograd of :meth:`from_pose` at a zero twist for any other.
+        """
+        local_p, local_o = object_frame(position, orientation, self.object_position, self.object_rotation)
+        closed = residual_and_jacobian(self.system, self.means, self.fade_length, local_p, local_o)
+        if closed is None:
+            return self._autograd_twist_jacobian(position, orientation)
+        f, J = closed
+        # The object-frame twist is the base-frame one turned by R0^T (2D: by -a0, the angle kept).
+        if self.system.spatial_dim == 3:
+            R0 = self.object_rotation[:, None] if self.object_rotation.dim() == 3 else self.object_rotation
+            R0t = R0.transpose(-1, -2)
+            return f, torch.cat((J[..., :3] @ R0t, J[..., 3:] @ R0t), -1)
+        a0 = self.object_rotation[:, None] if self.object_rotation.dim() == 1 else self.object_rotation
+        c, s = torch.cos(a0)[..., None], torch.sin(a0)[..., None]
+        Jx, Jy = J[..., 0], J[..., 1]
+        return f, torch.stack((c * Jx - s * Jy, s * Jx + c * Jy, J[..., 2]), -1)
+
+    def _autograd_twist_jacobian(self, position: Tensor, orientation: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`twist_jacobian` by autograd of :meth:`from_pose` at a zero twist."""
         spatial = self.system.spatial_dim
         n_twist = 6 if spatial == 3 else 3
 
