@@ -18,11 +18,12 @@ one batch (the best kept), the thread setting of the call (docs/solver.md).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import operator
 import time
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import torch
 from torch import Tensor
@@ -184,7 +185,8 @@ class _Problem:
         (``Q``: the precisions of these B problems, default all)."""
         f = self._masked(f)
         Q = self.Q if Q is None else Q
-        c = torch.einsum("btr,btrs,bts->b", f, Q, f) + torch.einsum("btd,de,bte->b", u, self.R, u)
+        # Batched matrix-vector products: about twice as fast as the equivalent einsum here.
+        c = (f * (Q @ f.unsqueeze(-1)).squeeze(-1)).sum(dim=(1, 2)) + (u * (u @ self.R)).sum(dim=(1, 2))
         if self.limits is not None:
             value, _ = self._limit_residual(q)
             c = c + self.limit_weight * value.square().sum(dim=(1, 2))
@@ -324,13 +326,13 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
             raise ValueError(f"u_init must have shape (B, T, D) = {(B, T, D)}, got {tuple(u.shape)}")
         checks.check_finite("u_init", u)
         u = u.clone()
+    counts = residual.problem_counts() if hasattr(residual, "problem_counts") else {}
+    wrong = [f"{name} (given for {n})" for name, n in counts.items() if n != B]
+    if wrong:
+        raise ValueError(f"the residual's per-problem inputs {', '.join(wrong)} must have B = {B} problems, those of q0")
     q = rollout(q0, u, dt)
     with torch.no_grad():
-        try:
-            f = residual(q)
-        except RuntimeError as err:  # e.g. a PoseResidual's per-problem object pose of another batch size
-            raise ValueError(f"residual failed on states q of shape (B, T, D) = {(B, T, D)} ({err}); its per-problem "
-                             f"inputs (a PoseResidual's object_position, object_rotation, means) must have B = {B}") from err
+        f = residual(q)
     if not isinstance(f, Tensor) or f.shape != (B, T, Q.shape[-1]):
         given = tuple(f.shape) if isinstance(f, Tensor) else type(f).__name__
         raise ValueError(f"residual must map q (B, T, D) = {(B, T, D)} to (B, T, r) = {(B, T, Q.shape[-1])} "
@@ -443,8 +445,9 @@ def ilqr(
         damping: ``lambda_0 > 0`` (default 1e-3) for Levenberg-Marquardt steps, whose
             command weight in the step is ``(1 + lambda) R``, ``lambda`` per problem starting
             at ``lambda_0`` and adapted by the ratio of actual to predicted decrease (Nielsen's
-            rule; raised when the full step was not accepted); the stopping tests then scale
-            the step and its predicted decrease by ``1 + lambda``. None for plain Gauss-Newton
+            rule; raised when the full step was not accepted, and after a failed line search,
+            which is then retried from the same commands until ``lambda`` reaches 1e12);
+            the stopping tests then scale the step and its predicted decrease by ``1 + lambda``. None for plain Gauss-Newton
             steps. The default is never worse and sometimes better than Gauss-Newton in the
             measurements of docs/solver.md, at the same cost per iteration.
         ls_factor, ls_max_steps, armijo: backtracking line search: step sizes
@@ -476,17 +479,22 @@ def ilqr(
     Raises:
         ValueError / TypeError: on invalid inputs, naming the argument.
     """
-    if threads is None:
+    with _thread_setting(None if threads is None else _integer("threads", threads, 1)):
         return _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
                      u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps,
                      ls_candidates, armijo, compute_gains, early_stop, timings)
-    threads = _integer("threads", threads, 1)
+
+
+@contextlib.contextmanager
+def _thread_setting(threads: int | None) -> Iterator[None]:
+    """torch's intra-op threads set to ``threads`` inside the block (None: unchanged), restored after."""
+    if threads is None:
+        yield
+        return
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        return _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
-                     u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps,
-                     ls_candidates, armijo, compute_gains, early_stop, timings)
+        yield
     finally:
         torch.set_num_threads(previous)
 
@@ -504,6 +512,7 @@ def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, j
     q0 = checks.as_float_tensor("q0", q0).detach()
     if q0.dim() != 2:
         raise ValueError(f"q0 must have shape (B, D), got {tuple(q0.shape)}")
+    checks.check_linalg_dtype("q0", q0)  # the solver's dtype: its steps are Cholesky solves
     T = _integer("horizon", horizon, 1)
     dt = checks.check_positive("dt", dt)
     starts = _starts(residual, q0, T, dt, joint_limits, u_init, n_starts, start_spread)
@@ -548,7 +557,9 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
     if not 0 <= armijo < 1:
         raise ValueError(f"armijo must lie in [0, 1), got {armijo}")
     ls_max_steps = _integer("ls_max_steps", ls_max_steps, 1)
-    ls_candidates = _integer("ls_candidates", ls_candidates, 1) if hasattr(residual, "take") else 1
+    ls_candidates = _integer("ls_candidates", ls_candidates, 1)
+    if not hasattr(residual, "take"):
+        ls_candidates = 1  # each round then evaluates the whole batch: one step size at a time
     if damping is not None:
         damping = checks.check_positive("damping", damping)
     zero = torch.zeros((), dtype=q0.dtype, device=q0.device)
@@ -618,7 +629,13 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
         stalled = pending & at_precision
         converged |= stalled
         freeze(stalled, "converged")
-        freeze(pending & ~stalled, "line search failed")
+        failed = pending & ~stalled
+        if damping is not None:
+            # Levenberg-Marquardt: retry from the same commands with a larger damping (a shorter,
+            # more gradient-like step); give up only when the damping is at its ceiling.
+            lam, nu = _raise_damping(lam, nu, failed)
+            failed = failed & (lam >= _DAMPING_MAX)
+        freeze(failed, "line search failed")
 
         accepted = running & ~pending
         if not early_stop:
@@ -652,6 +669,12 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
 
 
 _DAMPING_MIN, _DAMPING_MAX = 1e-12, 1e12
+
+
+def _raise_damping(lam: Tensor, nu: Tensor, failed: Tensor) -> tuple[Tensor, Tensor]:
+    """After a failed line search: ``lam <- nu lam``, ``nu <- 2 nu`` where ``failed (B,)``."""
+    lam = torch.where(failed, (lam * nu).clamp_max(_DAMPING_MAX), lam)
+    return lam, torch.where(failed, 2 * nu, nu)
 
 
 def _adapt_damping(lam: Tensor, nu: Tensor, accepted: Tensor, alpha: Tensor, actual: Tensor,

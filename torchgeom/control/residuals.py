@@ -143,6 +143,19 @@ class PoseResidual:
             out.object_rotation = self.object_rotation[index]
         return out
 
+    def problem_counts(self) -> dict[str, int]:
+        """The number of problems B of each per-problem input (``means (B, T, ...)``,
+        ``object_position (B, d)``, ``object_rotation``); shared inputs are not listed."""
+        batched_rotation = 3 if self.system.spatial_dim == 3 else 1
+        counts = {}
+        if self.means.dim() == 3:
+            counts["means"] = self.means.shape[0]
+        if self.object_position.dim() == 2:
+            counts["object_position"] = self.object_position.shape[0]
+        if self.object_rotation.dim() == batched_rotation:
+            counts["object_rotation"] = self.object_rotation.shape[0]
+        return counts
+
     # -- the map from a base-frame pose to the residual -----------------------------
     def from_pose(self, position: Tensor, orientation: Tensor) -> Tensor:
         """Residuals ``(B, T, dim)`` of base-frame end-effector poses ``(B, T, ...)``."""
@@ -216,6 +229,11 @@ class PoseResidual:
         return f.detach(), torch.movedim(rows, 0, -2)
 
 
+def _part_counts(residuals: list[PoseResidual]) -> dict[str, int]:
+    """:meth:`PoseResidual.problem_counts` of several residuals, named ``residuals[i].input``."""
+    return {f"residuals[{i}].{name}": n for i, r in enumerate(residuals) for name, n in r.problem_counts().items()}
+
+
 def _shared_robot(residuals: list[PoseResidual]) -> Robot:
     """The one robot of several residuals (their kinematics are then computed once)."""
     if not residuals:
@@ -271,6 +289,9 @@ class SelectedResidual:
         """The residual of problems ``index``."""
         return SelectedResidual([r.take(index) for r in self.residuals], self.index)
 
+    def problem_counts(self) -> dict[str, int]:
+        return _part_counts(self.residuals)
+
     def __call__(self, q: Tensor) -> Tensor:
         return self._pick(torch.stack(_poses(self._used, q)))
 
@@ -295,6 +316,9 @@ class StackedResidual:
     def take(self, index: Tensor) -> "StackedResidual":
         """The residual of problems ``index``."""
         return StackedResidual([r.take(index) for r in self.residuals])
+
+    def problem_counts(self) -> dict[str, int]:
+        return _part_counts(self.residuals)
 
     def __call__(self, q: Tensor) -> Tensor:
         return torch.cat(_poses(self.residuals, q), -1)
