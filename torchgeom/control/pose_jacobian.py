@@ -24,7 +24,6 @@ from torchgeom.coordinates import Cartesian2D, Cartesian3D, CoordinateSystem, Cy
 from torchgeom.manifolds import Euclidean, Product, Sphere, UnitQuaternion
 from torchgeom.manifolds.base import Manifold
 from torchgeom.manifolds.quaternion import _hemisphere
-from torchgeom.rotations import rot_z
 
 __all__ = ["residual_and_jacobian"]
 
@@ -40,26 +39,20 @@ def _skew(w: Tensor) -> Tensor:
 def _quaternion_rate(q: Tensor) -> Tensor:
     """``dq / d omega (..., 4, 3)`` of the unit quaternion ``q`` of ``R`` under ``(I + [omega]x) R``:
     ``dq = 1/2 (0, omega) * q = 1/2 (-q_v . omega, q_w omega - q_v x omega)``."""
-    w, v = q[..., :1], q[..., 1:]
-    eye = torch.eye(3, dtype=q.dtype, device=q.device)
-    return 0.5 * torch.cat((-v[..., None, :], w[..., None] * eye - _skew(v)), -2)
+    h = 0.5 * q
+    w, x, y, z = h.unbind(-1)
+    nx, ny, nz = -x, -y, -z
+    return torch.stack((nx, ny, nz, w, z, ny, nz, w, x, y, nx, w), -1).unflatten(-1, (4, 3))
 
 
-def _zeros(x: Tensor, rows: int, cols: int) -> Tensor:
-    return torch.zeros(*x.shape[:-1], rows, cols, dtype=x.dtype, device=x.device)
-
-
-def _rows(*blocks: Tensor) -> Tensor:
-    return torch.cat(blocks, -2)
-
-
-def _cols(*blocks: Tensor) -> Tensor:
-    return torch.cat(blocks, -1)
+# A chart's derivative, factor by factor: ``(dx_i (..., ambient_i, k_i), c_i)``, the derivative
+# of factor i's coordinates with respect to twist columns ``c_i .. c_i + k_i`` (the others zero).
+Blocks = list[tuple[Tensor, int]]
 
 
 # -- 1. charts ------------------------------------------------------------------------
-def _encode(system: CoordinateSystem, p: Tensor, o: Tensor) -> tuple[Tensor, Tensor] | None:
-    """``x = encode(p, o) (..., ambient)`` and ``dx / d twist (..., ambient, k)``, or None."""
+def _encode(system: CoordinateSystem, p: Tensor, o: Tensor) -> tuple[Tensor, Blocks] | None:
+    """``x = encode(p, o) (..., ambient)`` and its derivative blocks, or None."""
     kind = type(system)
     if kind not in _CHARTS:
         return None
@@ -67,9 +60,12 @@ def _encode(system: CoordinateSystem, p: Tensor, o: Tensor) -> tuple[Tensor, Ten
     return x, _CHARTS[kind](system, x)
 
 
-def _cartesian3d(system: Cartesian3D, x: Tensor) -> Tensor:
-    eye = torch.eye(3, dtype=x.dtype, device=x.device).expand(*x.shape[:-1], 3, 3)
-    return _rows(_cols(eye, _zeros(x, 3, 3)), _cols(_zeros(x, 4, 3), _quaternion_rate(x[..., 3:])))
+def _eye(x: Tensor, n: int) -> Tensor:
+    return torch.eye(n, dtype=x.dtype, device=x.device).expand(*x.shape[:-1], n, n)
+
+
+def _cartesian3d(system: Cartesian3D, x: Tensor) -> Blocks:
+    return [(_eye(x, 3), 0), (_quaternion_rate(x[..., 3:]), 3)]
 
 
 def _angle_rows(direction: Tensor, radius: Tensor) -> tuple[Tensor, Tensor]:
@@ -79,20 +75,22 @@ def _angle_rows(direction: Tensor, radius: Tensor) -> tuple[Tensor, Tensor]:
     return t, t / radius
 
 
-def _cylindrical(system: Cylindrical, x: Tensor) -> Tensor:
+def _cylindrical(system: Cylindrical, x: Tensor) -> Blocks:
     d, radius, ql = x[..., :2], x[..., 2:3], x[..., 4:]
     t, dphi = _angle_rows(d, radius)
-    z = torch.zeros_like(radius)
-    dphi3 = _cols(dphi, z)[..., None, :]  # (..., 1, 3)
-    ez = torch.zeros(3, 1, dtype=x.dtype, device=x.device)
-    ez[2] = 1
-    # local = Rz(phi)^T R: its object-frame rate is Rz^T omega - dphi e_z.
-    omega_local = _cols(-ez * dphi3, rot_z(d[..., 0], d[..., 1]).transpose(-1, -2))  # (..., 3, 6)
-    position = _rows(t[..., :, None] * dphi3, _cols(d, z)[..., None, :], _cols(z, z, torch.ones_like(z))[..., None, :])
-    return _rows(_cols(position, _zeros(x, 4, 3)), _quaternion_rate(ql) @ omega_local)
+    zero = torch.zeros_like(radius)
+    c, s = d[..., 0], d[..., 1]
+    # local = Rz(phi)^T R turns at Rz^T omega - dphi e_z: columns (dp, omega) of that rate.
+    rate = torch.stack((zero[..., 0], zero[..., 0], zero[..., 0], c, s, zero[..., 0],
+                        zero[..., 0], zero[..., 0], zero[..., 0], -s, c, zero[..., 0],
+                        -dphi[..., 0], -dphi[..., 1], zero[..., 0], zero[..., 0], zero[..., 0], torch.ones_like(c)),
+                       -1).unflatten(-1, (3, 6))
+    radial = torch.stack((d[..., 0], d[..., 1], zero[..., 0], zero[..., 0], zero[..., 0], torch.ones_like(c)),
+                         -1).unflatten(-1, (2, 3))  # d(radius, height) / dp
+    return [(t[..., :, None] * dphi[..., None, :], 0), (radial, 0), (_quaternion_rate(ql) @ rate, 0)]
 
 
-def _spherical(system: Spherical, x: Tensor) -> Tensor:
+def _spherical(system: Spherical, x: Tensor) -> Blocks:
     n, radius, ql = x[..., :3], x[..., 3:4], x[..., 4:]
     eye = torch.eye(3, dtype=x.dtype, device=x.device)
     dn = (eye - n[..., :, None] * n[..., None, :]) / radius[..., None]  # (..., 3, 3)
@@ -104,26 +102,22 @@ def _spherical(system: Spherical, x: Tensor) -> Tensor:
     so = _skew(o)
     M = so + (_skew(k) @ so - k[..., :, None] * o) / (1 + c)
     Bt = system.base_frame(n).transpose(-1, -2)
-    omega_local = _cols(-(Bt @ M @ dn), Bt)  # local = B^T R turns at B^T (omega - beta)
-    position = _rows(dn, n[..., None, :])
-    return _rows(_cols(position, _zeros(x, 4, 3)), _quaternion_rate(ql) @ omega_local)
+    rate = torch.cat((-(Bt @ M @ dn), Bt), -1)  # local = B^T R turns at B^T (omega - beta)
+    return [(dn, 0), (n[..., None, :], 0), (_quaternion_rate(ql) @ rate, 0)]
 
 
-def _cartesian2d(system: Cartesian2D, x: Tensor) -> Tensor:
-    eye = torch.eye(2, dtype=x.dtype, device=x.device).expand(*x.shape[:-1], 2, 2)
+def _cartesian2d(system: Cartesian2D, x: Tensor) -> Blocks:
     heading = torch.stack((-x[..., 3], x[..., 2]), -1)[..., :, None]  # d(cos a, sin a) / da
-    return _rows(_cols(eye, _zeros(x, 2, 1)), _cols(_zeros(x, 2, 2), heading))
+    return [(_eye(x, 2), 0), (heading, 2)]
 
 
-def _polar(system: Polar, x: Tensor) -> Tensor:
+def _polar(system: Polar, x: Tensor) -> Blocks:
     d, radius, rel = x[..., :2], x[..., 2:3], x[..., 3:5]
     t, dphi = _angle_rows(d, radius)
-    one = torch.ones_like(radius)
     # rel = (cos, sin)(a - phi): d rel = (-sin, cos)(a - phi) (da - dphi).
     turn = torch.stack((-rel[..., 1], rel[..., 0]), -1)[..., :, None]
-    return _rows(_cols(t[..., :, None] * dphi[..., None, :], _zeros(x, 2, 1)),
-                 _cols(d, torch.zeros_like(radius))[..., None, :],
-                 turn * _cols(-dphi, one)[..., None, :])
+    return [(t[..., :, None] * dphi[..., None, :], 0), (d[..., None, :], 0),
+            (turn * torch.cat((-dphi, torch.ones_like(radius)), -1)[..., None, :], 0)]
 
 
 _CHARTS = {Cartesian3D: _cartesian3d, Cylindrical: _cylindrical, Spherical: _spherical,
@@ -131,9 +125,23 @@ _CHARTS = {Cartesian3D: _cartesian3d, Cylindrical: _cylindrical, Spherical: _sph
 
 
 # -- 2. Log maps ------------------------------------------------------------------------
-def _log(manifold: Manifold, x: Tensor, base: Tensor, dx: Tensor) -> tuple[Tensor, Tensor] | None:
-    """``Log_base(x) (..., dim)`` and its push-forward of ``dx (..., ambient, k)``,
-    ``(..., dim, k)``, or None for a manifold without a closed form here."""
+def _log(manifold: Manifold, x: Tensor, base: Tensor, blocks: Blocks, k: int) -> tuple[Tensor, Tensor] | None:
+    """``Log_base(x) (..., dim)`` of a product manifold and its derivative ``(..., dim, k)``
+    from the chart's blocks, or None for a manifold without a closed form here."""
+    if type(manifold) is not Product or len(blocks) != len(manifold.factors):
+        return None
+    fs, dfs = [], []
+    for factor, xi, bi, (dx, first) in zip(manifold.factors, manifold.split_point(x), manifold.split_point(base), blocks):
+        part = _factor_log(factor, xi, bi, dx)
+        if part is None:
+            return None
+        fs.append(part[0])
+        dfs.append(torch.nn.functional.pad(part[1], (first, k - first - dx.shape[-1])))
+    return torch.cat(fs, -1), torch.cat(dfs, -2)
+
+
+def _factor_log(manifold: Manifold, x: Tensor, base: Tensor, dx: Tensor) -> tuple[Tensor, Tensor] | None:
+    """``Log_base(x) (..., dim)`` of one factor and its push-forward of ``dx (..., ambient, k)``."""
     kind = type(manifold)
     if kind is Euclidean:
         return manifold._log(x, base), dx
@@ -143,15 +151,6 @@ def _log(manifold: Manifold, x: Tensor, base: Tensor, dx: Tensor) -> tuple[Tenso
         return _sphere_log(manifold, sign * x, base, sign[..., None] * dx)
     if kind is Sphere:
         return _sphere_log(manifold, x, base, dx)
-    if kind is Product:
-        parts = []
-        for factor, xi, bi, (a, b) in zip(manifold.factors, manifold.split_point(x), manifold.split_point(base),
-                                          manifold._ambient):
-            part = _log(factor, xi, bi, dx[..., a:b, :])
-            if part is None:
-                return None
-            parts.append(part)
-        return torch.cat([f for f, _ in parts], -1), torch.cat([df for _, df in parts], -2)
     return None
 
 
@@ -219,7 +218,7 @@ def residual_and_jacobian(system: CoordinateSystem, means: Tensor, fade_length: 
     encoded = _encode(system, position, orientation)
     if encoded is None:
         return None
-    logged = _log(system.manifold, *encoded[:1], means, encoded[1])
+    logged = _log(system.manifold, encoded[0], means, encoded[1], 6 if system.spatial_dim == 3 else 3)
     if logged is None:
         return None
     f, df = logged

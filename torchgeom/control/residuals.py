@@ -197,9 +197,10 @@ class PoseResidual:
         f, J = closed
         # The object-frame twist is the base-frame one turned by R0^T (2D: by -a0, the angle kept).
         if self.system.spatial_dim == 3:
-            R0 = self.object_rotation[:, None] if self.object_rotation.dim() == 3 else self.object_rotation
-            R0t = R0.transpose(-1, -2)
-            return f, torch.cat((J[..., :3] @ R0t, J[..., 3:] @ R0t), -1)
+            R0t = self.object_rotation.transpose(-1, -2)
+            if R0t.dim() == 3:  # one per problem: (B, T dim 2, 3) @ (B, 3, 3)
+                return f, (J.reshape(J.shape[0], -1, 3) @ R0t).reshape(J.shape)
+            return f, (J.reshape(-1, 3) @ R0t).reshape(J.shape)
         a0 = self.object_rotation[:, None] if self.object_rotation.dim() == 1 else self.object_rotation
         c, s = torch.cos(a0)[..., None], torch.sin(a0)[..., None]
         Jx, Jy = J[..., 0], J[..., 1]

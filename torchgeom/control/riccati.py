@@ -11,8 +11,8 @@ Its backward pass gives affine policies ``du_t = k_t + K_t dq_t``; the forward p
 from ``dq_0 = 0`` gives the same step as the dense solve of eq. 8 (the quadratic has
 one minimiser), and ``K_t`` are the feedback gains of the local controller.
 
-With A = I and B = dt I the recursion needs one Cholesky factor ``L L^T = Quu`` and
-one triangular solve per step: with ``[W | w] = L^{-1} [dt P | Qu]``,
+With A = I and B = dt I the recursion needs one Cholesky factor ``L L^T = Quu``, one
+triangular solve and one multiply-add per step: with ``[W | w] = L^{-1} [dt P | Qu]``,
 
     P <- P - W^T W (+ H_{t-1}),   p <- p - W^T w (+ g_{t-1}),   [K | k] = -L^{-T} [W | w],
 
@@ -51,33 +51,36 @@ def riccati_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
     """
     batch, horizon, dim = g.shape
     like = dict(dtype=H.dtype, device=H.device)
-    Ru = u @ R.transpose(-1, -2)  # (B, T, D): linear control term R u_t
     Rq = R.expand(batch, dim, dim) if damping is None else (1.0 + damping)[:, None, None] * R
+    # The value function is carried as [P | p] (B, D, D + 1), the stage costs as [H | g] and the
+    # control terms as [0 | R u_t]: then the right-hand side [dt P | R u_t + dt p] is one add and
+    # the update of P and p one multiply-add per step.
+    stage = torch.cat((H, g.unsqueeze(-1)), -1)  # (B, T, D, D + 1)
+    control = torch.nn.functional.pad((u @ R.transpose(-1, -2)).unsqueeze(-1), (dim, 0))  # (B, T, D, D + 1)
     factors, solved, infos = [], [], []  # L, [W | w] and the Cholesky flags of steps T-1 .. 0
-    P = H[:, -1]  # value function of the last state q_T
-    p = g[:, -1]
+    Pp = stage[:, -1]  # value function of the last state q_T
     # A failed factor only spoils its own problem (every operation is per problem); the flags
     # zero it at the end.
     for t in range(horizon - 1, -1, -1):
-        L, info = torch.linalg.cholesky_ex(torch.add(Rq, P, alpha=dt * dt))
-        Ww = torch.linalg.solve_triangular(L, torch.cat((dt * P, (Ru[:, t] + dt * p).unsqueeze(-1)), -1), upper=False)
+        L, info = torch.linalg.cholesky_ex(torch.add(Rq, Pp[..., :dim], alpha=dt * dt))
+        Ww = torch.linalg.solve_triangular(L, torch.add(control[:, t], Pp, alpha=dt), upper=False)
         factors.append(L)
         solved.append(Ww)
         infos.append(info)
         if t > 0:  # add the stage cost of q_t (array index t - 1)
-            W, w = Ww[..., :dim], Ww[..., dim:]
-            P = torch.baddbmm(P + H[:, t - 1], W.transpose(-1, -2), W, alpha=-1.0)
-            p = torch.baddbmm((p + g[:, t - 1]).unsqueeze(-1), W.transpose(-1, -2), w, alpha=-1.0).squeeze(-1)
+            Pp = torch.baddbmm(Pp + stage[:, t - 1], Ww[..., :dim].transpose(-1, -2), Ww, alpha=-1.0)
     L = torch.stack(factors[::-1], 1)  # (B, T, D, D)
     Kk = -torch.linalg.solve_triangular(L.transpose(-1, -2), torch.stack(solved[::-1], 1), upper=True)
     K, k = Kk[..., :dim], Kk[..., dim]  # (B, T, D, D), (B, T, D)
-    steps = []
-    dq = torch.zeros_like(u[:, 0])
-    for t in range(horizon):
-        du_t = torch.baddbmm(k[:, t, :, None], K[:, t], dq.unsqueeze(-1)).squeeze(-1)
-        steps.append(du_t)
-        dq = torch.add(dq, du_t, alpha=dt)
-    du = torch.stack(steps, 1)
+    # Forward pass dq_{t+1} = (I + dt K_t) dq_t + dt k_t, one multiply-add per step; the steps
+    # du_t = k_t + K_t dq_t then in one batched product.
+    closed = torch.add(torch.eye(dim, **like), K, alpha=dt)
+    drift = (dt * k).unsqueeze(-1)
+    states = [torch.zeros_like(drift[:, 0])]
+    for t in range(horizon - 1):
+        states.append(torch.baddbmm(drift[:, t], closed[:, t], states[-1]))
+    du = torch.baddbmm(k.reshape(-1, dim, 1), K.reshape(-1, dim, dim),
+                       torch.stack(states, 1).reshape(-1, dim, 1)).reshape(batch, horizon, dim)
     # Sums are finite exactly when every entry is (no overflow at these sizes).
     ok = (torch.stack(infos) == 0).all(0) & torch.isfinite(du.sum((1, 2))) & torch.isfinite(Kk.sum((1, 2, 3)))
     zero = torch.zeros((), **like)
