@@ -186,3 +186,15 @@ def test_spherical_direction_at_the_references_antipode_matches_autograd():
     assert torch.isfinite(J).all()
     assert torch.allclose(f[..., 0], torch.full((1, 2), math.pi, dtype=F64))
     assert _scaled_error(J, residual._autograd_twist_jacobian(p, R)[1]) < 1e-12
+
+
+@pytest.mark.parametrize("fade", [0.0, 0.3])
+@pytest.mark.parametrize("system", SYSTEMS_3D + SYSTEMS_2D, ids=IDS_3D + ["cartesian2d", "polar"])
+def test_the_library_systems_use_the_closed_form(system, fade):
+    # The comparisons above would pass vacuously if twist_jacobian fell back to autograd.
+    from torchgeom.control.pose_jacobian import residual_and_jacobian
+
+    make = _problem_3d if system.spatial_dim == 3 else _problem_2d
+    residual, p, o = make(system, torch.Generator().manual_seed(6), fade=fade)
+    assert residual_and_jacobian(system, residual.means, fade, p, o) is not None
+    assert residual_and_jacobian(_ShiftedCartesian(), residual.means, fade, p, o) is None
