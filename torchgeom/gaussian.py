@@ -65,6 +65,7 @@ class ManifoldGaussian(nn.Module):
         reg: float | Tensor = DEFAULT_REG,
         tol: float | None = None,
         max_iter: int = 100,
+        mean: Tensor | None = None,
     ) -> "ManifoldGaussian":
         """Maximum-likelihood style fit: weighted Fréchet mean (eq. 5) and tangent covariance.
 
@@ -80,6 +81,8 @@ class ManifoldGaussian(nn.Module):
                 semi-definite matrices ``(..., dim, dim)`` added to the covariances (broadcast
                 against the batch; e.g. a floor stated per coordinate).
             tol, max_iter: passed to :meth:`Manifold.mean`.
+            mean: the samples' weighted Fréchet mean ``(..., ambient_dim)`` when the caller has
+                it already (e.g. to state a regularisation at it); computed otherwise.
         """
         x = manifold.check_point(x, "x")
         checks.check_linalg_dtype("x", x)
@@ -87,7 +90,10 @@ class ManifoldGaussian(nn.Module):
         reg = _check_reg(reg, manifold.dim, x)
         if weights is not None:
             weights = checks.check_sample_weights(weights, x)
-        mean = manifold.mean(x, weights, tol=tol, max_iter=max_iter)
+        if mean is None:
+            mean = manifold.mean(x, weights, tol=tol, max_iter=max_iter)
+        else:
+            mean = manifold.check_point(mean, "mean")
         r = manifold.log(x, mean[..., None, :], check=False)  # (..., N, dim)
         w = torch.ones(x.shape[:-1], dtype=x.dtype, device=x.device) if weights is None else weights
         w = w / w.sum(-1, keepdim=True)

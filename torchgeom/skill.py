@@ -54,7 +54,7 @@ class References:
 
 @dataclass
 class Stability:
-    """How far each decision (a phase, then the terminal reference) is from flipping.
+    """How far each decision (a phase, an anchor, the terminal reference) is from flipping.
 
     Attributes:
         selected: the winning system per decision column, ``(C,)`` long.
@@ -63,7 +63,8 @@ class Stability:
         flip_factor: per column, the factor on the regularisation's standard deviations
             (the regularisation matrix times its square) nearest 1 at which the winner changes,
             searched in ``[1e-3, 1e3]``; ``inf`` where it does not change there.
-        labels: column names (``P1 .. PK``, then ``end``).
+        labels: column names (``P1 .. PK``, then ``a<step>`` per anchor with its own covariance,
+            then ``end``).
     """
 
     selected: Tensor
@@ -84,13 +85,18 @@ class Skill:
             demonstrations' final states, whose mean (and, with ``terminal_cov="final"``,
             covariance) the last ``terminal_steps`` steps use; None when ``terminal_steps == 0``.
         terminal_cov: ``"phase"`` or ``"final"`` (see :meth:`fit`).
+        anchors: the dwell references ``(step, n)`` of :meth:`fit`, whose means the references hold.
+        anchor_gaussians: with ``anchor_cov="key"``, per system a :class:`ManifoldGaussian` of batch
+            shape ``(len(anchors),)`` fitted to the demonstrations' states at each anchor's step;
+            else None.
         references: per system the per-step :class:`References`.
         phase_scores: ``(n_systems, K)`` selection criterion per phase (see :meth:`fit`).
         scores: ``(n_systems, T)`` the criterion per step, on the covariances of the per-step
             references; :attr:`selected` its argmin (within ``tie_margin``).
         criterion, tie_margin: the selection settings it was fitted with.
         regularisation: per system the matrices ``(C, dim, dim)`` added to the data's
-            covariances of each decision column (the K phases, then the terminal reference).
+            covariances of each decision column (the K phases, then the anchors with their own
+            covariance, then the terminal reference with its own).
         demonstrations: the resampled ``(positions (M, T, p), orientations)`` it was fitted to.
         joint_states: the demonstrations' joint states ``(M, T, D)`` resampled alike, or None.
         scale: the demonstrations' RMS distance from the object's origin (position units).
@@ -112,6 +118,8 @@ class Skill:
         demonstrations: tuple[Tensor, Tensor],
         joint_states: Tensor | None,
         terminal_cov: str = "phase",
+        anchors: list[tuple[int, int]] | None = None,
+        anchor_gaussians: list[ManifoldGaussian] | None = None,
     ):
         self.systems = systems
         self.demonstrations = demonstrations
@@ -122,6 +130,8 @@ class Skill:
         self.gaussians = gaussians
         self.terminal = terminal
         self.terminal_cov = terminal_cov
+        self.anchors = list(anchors or [])
+        self.anchor_gaussians = anchor_gaussians
         self.references = references
         self.regularisation = regularisation
         self._volumes = volumes  # (N, C): 2 E[log|det J|] per decision column (0 for logdet)
@@ -144,6 +154,8 @@ class Skill:
         references: str = "stepwise",
         terminal_steps: int = 0,
         terminal_cov: str = "phase",
+        anchors: Sequence[tuple[int, int]] = (),
+        anchor_cov: str = "phase",
         criterion: str = "logdet",
         tie_margin: float | None = None,
         phase_data: str = "mean",
@@ -180,6 +192,19 @@ class Skill:
                 cost is no stiffer than before) or ``"final"`` (the final states' own covariance,
                 which few demonstrations make very tight; then the terminal reference is also
                 a decision of its own, with its own selection).
+            anchors: dwell references at key steps inside the horizon, pairs ``(step, n)``: the
+                ``n`` steps ``step - n + 1 .. step`` take per system the Fréchet mean of the
+                demonstrations' states at ``step`` (the phase references' covariance is kept), so
+                that the plan is where every demonstration is at that step (e.g. at the grasp
+                when the fingers close) instead of at a phase mean that averages it with the
+                approach. ``terminal_steps=n`` is the anchor ``(T - 1, n)``, plus its optional
+                own covariance. Windows must not overlap each other or the terminal steps.
+                Default none (:attr:`anchors`).
+            anchor_cov: the covariance of the anchored steps: ``"phase"`` (default: the phase
+                references', only the mean moves) or ``"key"`` (the key states' own covariance,
+                with the same floor: the cost holds the plan there as tightly as the
+                demonstrations agree; each anchor is then a decision of its own, with its own
+                selection, reported as ``a<step>``; :attr:`anchor_gaussians`).
             criterion: ``"logdet"`` — ``log|Sigma_n|`` (paper, eq. 6) — or ``"likelihood"`` —
                 ``log|Sigma_n| + 2 E[log|det J_n|]``, with ``J_n`` the Jacobian of the map from
                 system ``n``'s position coordinates to Cartesian positions (``rho`` for
@@ -230,13 +255,22 @@ class Skill:
             raise ValueError(f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}")
         if isinstance(terminal_steps, bool) or not isinstance(terminal_steps, int) or not 0 <= terminal_steps <= T:
             raise ValueError(f"terminal_steps must be an int in [0, T = {T}], got {terminal_steps!r}")
+        if anchor_cov not in ("phase", "key"):
+            raise ValueError(f"anchor_cov must be 'phase' or 'key', got {anchor_cov!r}")
         if terminal_cov not in ("phase", "final"):
             raise ValueError(f"terminal_cov must be 'phase' or 'final', got {terminal_cov!r}")
         if phase_data not in ("demonstrations", "mean"):
             raise ValueError(f"phase_data must be 'demonstrations' or 'mean', got {phase_data!r}")
+        anchors = _check_anchors(anchors, T, terminal_steps)
         joint_states = _prepare_joint_states(joint_states, M, T)
         if floor is not None:
-            floor = (float(floor[0]) * position_scale(positions), float(floor[1]))
+            scale = position_scale(positions)
+            if scale == 0:
+                raise ValueError(
+                    "floor: every demonstrated position lies at the object's origin, so the floor's length "
+                    "(relative to their RMS distance from it) would be 0; pass floor=None and a reg > 0"
+                )
+            floor = (float(floor[0]) * scale, float(floor[1]))
         phase_positions = positions if phase_data == "demonstrations" else positions.mean(0, keepdim=True)
         if n_phases == "bic":
             n_phases = suggest_n_phases(phase_positions, range(1, 7), reg=phase_reg)[0]
@@ -244,7 +278,7 @@ class Skill:
         h = phases.temporal_weights(T)  # (K, T)
         _warn_if_not_temporal(h, phase_data)
         weights = h.repeat(1, M)  # (K, M * T): sample (m, t) lies at m * T + t
-        gaussians, terminals, refs, regularisation, volumes, scores = [], [], [], [], [], []
+        gaussians, terminals, refs, regularisation, volumes, scores, anchor_gaussians = [], [], [], [], [], [], []
         for system in systems:
             x = system.encode(positions, orientations)  # (M, T, ambient)
             gaussian, P = _fit_with_floor(system, x.reshape(M * T, -1), weights, floor, reg)  # one per phase
@@ -255,14 +289,25 @@ class Skill:
                 volume = 2 * (weights * log_volume).sum(-1) / weights.sum(-1)
             # Per step: the covariance the cost will use, plus the volume term blended alike.
             step_score = torch.logdet(ref.covs) + (volume[h.argmax(0)] if references == "stepwise" else volume @ h)
+            keys = []
+            for step, n in anchors:
+                window = slice(step - n + 1, step + 1)
+                if anchor_cov == "phase":
+                    ref.means[window] = system.manifold.mean(x[:, step])
+                    continue
+                key, P_key, key_volume = _fit_key_state(system, x[:, step], positions[:, step], floor, reg, criterion)
+                ref.means[window], ref.covs[window] = key.mean, key.cov
+                step_score[window] = key.logdet() + key_volume
+                keys.append(key)
+                P, volume = torch.cat((P, P_key)), torch.cat((volume, key_volume))
+            if keys:
+                means, covs = torch.cat([k.mean for k in keys]), torch.cat([k.cov for k in keys])
+                anchor_gaussians.append(ManifoldGaussian(system.manifold, means, covs))
             if terminal_steps:
-                end, P_end = _fit_with_floor(system, x[:, -1][None], torch.ones(1, M, dtype=x.dtype, device=x.device), floor, reg)
+                end, P_end, end_volume = _fit_key_state(system, x[:, -1], positions[:, -1], floor, reg, criterion)
                 ref.means[-terminal_steps:] = end.mean
                 terminals.append(end)
                 if terminal_cov == "final":
-                    end_volume = torch.zeros(1, dtype=positions.dtype, device=positions.device)
-                    if criterion == "likelihood":
-                        end_volume = 2 * system.log_volume(positions[:, -1]).mean()[None]
                     ref.covs[-terminal_steps:] = end.cov
                     step_score[-terminal_steps:] = end.logdet() + end_volume
                     P, volume = torch.cat((P, P_end)), torch.cat((volume, end_volume))
@@ -274,6 +319,7 @@ class Skill:
         skill = cls(
             systems, phases, h, gaussians, terminals or None, refs, regularisation, torch.stack(volumes),
             torch.stack(scores), criterion, float(tie_margin), (positions, orientations), joint_states, terminal_cov,
+            anchors, anchor_gaussians or None,
         )  # fmt: skip
         skill._warn_if_regularisation_decides()
         return skill
@@ -305,8 +351,16 @@ class Skill:
         return _argmin_with_margin(self.phase_scores, self.tie_margin)
 
     def _parts(self, n: int) -> list[ManifoldGaussian]:
-        """System ``n``'s Gaussians of the decision columns: the phases', then the terminal one."""
-        return [self.gaussians[n]] + ([self.terminal[n]] if self._terminal_decides else [])
+        """System ``n``'s Gaussians of the decision columns: the phases', the anchors' with their
+        own covariance, then the terminal one."""
+        anchors = [self.anchor_gaussians[n]] if self.anchor_gaussians else []
+        return [self.gaussians[n]] + anchors + ([self.terminal[n]] if self._terminal_decides else [])
+
+    @property
+    def _labels(self) -> list[str]:
+        """Names of the decision columns (see :meth:`_parts`)."""
+        anchors = [f"a{step}" for step, _ in self.anchors] if self.anchor_gaussians else []
+        return [f"P{k + 1}" for k in range(self.phases.n_phases)] + anchors + (["end"] if self._terminal_decides else [])
 
     @property
     def _terminal_decides(self) -> bool:
@@ -344,13 +398,12 @@ class Skill:
                 continue
             j = int(changed[(changed - one).abs().argmin()])
             lo, hi = grid[j - 1 if j > one else j + 1].item(), grid[j].item()  # same decision as 1 at lo
-            for _ in range(30):
+            for _ in range(20):  # the grid's ratio 10^0.05 to a relative 1e-7
                 mid = (lo * hi) ** 0.5
-                same = bool(self._decisions(torch.tensor([mid]))[0, c] == decisions[one, c])
+                same = bool(self._decisions(torch.tensor([mid], dtype=torch.float64))[0, c] == decisions[one, c])
                 lo, hi = (mid, hi) if same else (lo, mid)
             flip[c] = hi
-        labels = [f"P{k + 1}" for k in range(self.phases.n_phases)] + (["end"] if self._terminal_decides else [])
-        return Stability(winner, margin, flip, labels)
+        return Stability(winner, margin, flip, self._labels)
 
     def _warn_if_regularisation_decides(self) -> None:
         low, high = SANE_REG_RANGE
@@ -358,7 +411,7 @@ class Skill:
         decisions = self._decisions(factors)  # (S, C)
         unstable = torch.nonzero((decisions != decisions[:1]).any(0)).flatten().tolist()
         if unstable:
-            labels = [f"P{k + 1}" for k in range(self.phases.n_phases)] + ["end"]
+            labels = self._labels
             cells = ", ".join(
                 f"{labels[c]}: " + " -> ".join(f"M{int(i) + 1}" for i in torch.unique_consecutive(decisions[:, c]))
                 for c in unstable
@@ -492,6 +545,23 @@ def _prepare_joint_states(joint_states: Tensor | Sequence[Tensor] | None, M: int
     return torch.stack([demonstrations._resample(q, T) for q in states])
 
 
+def _check_anchors(anchors: Sequence[tuple[int, int]], T: int, terminal_steps: int) -> list[tuple[int, int]]:
+    """The anchors ``(step, n)`` of :meth:`Skill.fit` as a list, checked against ``T`` steps and
+    the terminal window (windows ``step - n + 1 .. step`` inside the horizon, disjoint)."""
+    out, taken = [], torch.zeros(T, dtype=torch.bool)
+    taken[T - terminal_steps :] = terminal_steps > 0
+    for a in anchors:
+        ok = isinstance(a, (tuple, list)) and len(a) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in a)
+        if not ok or not (0 <= a[0] < T and 1 <= a[1] <= a[0] + 1):
+            raise ValueError(f"anchors must be pairs (step, n) of ints with 0 <= step < T = {T} and 1 <= n <= step + 1, got {a!r}")
+        window = slice(a[0] - a[1] + 1, a[0] + 1)
+        if taken[window].any():
+            raise ValueError(f"anchors: the window of {tuple(a)!r} overlaps another anchor's or the terminal steps")
+        taken[window] = True
+        out.append((int(a[0]), int(a[1])))
+    return out
+
+
 def _fit_with_floor(
     system: CoordinateSystem, x: Tensor, weights: Tensor, floor: tuple[float, float] | None, reg: float
 ) -> tuple[ManifoldGaussian, Tensor]:
@@ -500,10 +570,24 @@ def _fit_with_floor(
     means plus ``reg * I``."""
     d = system.manifold.dim
     P = reg * torch.eye(d, dtype=x.dtype, device=x.device).expand(weights.shape[0], d, d)
-    if floor is not None:
-        # The floor is stated at the mean: find the mean first (the fit finds the same one again).
-        P = P + physical_floor(system, system.manifold.mean(x, weights), *floor)
-    return ManifoldGaussian.fit(system.manifold, x, weights, reg=P), P
+    if floor is None:
+        return ManifoldGaussian.fit(system.manifold, x, weights, reg=P), P
+    mean = system.manifold.mean(x, weights)  # the floor is stated at the mean
+    P = P + physical_floor(system, mean, *floor)
+    return ManifoldGaussian.fit(system.manifold, x, weights, reg=P, mean=mean), P
+
+
+def _fit_key_state(
+    system: CoordinateSystem, x: Tensor, positions: Tensor, floor: tuple[float, float] | None, reg: float, criterion: str
+) -> tuple[ManifoldGaussian, Tensor, Tensor]:
+    """The Gaussian ``(1,)`` of the demonstrations' states ``x (M, ambient)`` at one step (with
+    the floor), its regularisation ``(1, dim, dim)`` and its volume term ``(1,)`` (0 for
+    ``"logdet"``) from the Cartesian ``positions (M, p)``."""
+    gaussian, P = _fit_with_floor(system, x[None], x.new_ones(1, x.shape[0]), floor, reg)
+    volume = x.new_zeros(1)
+    if criterion == "likelihood":
+        volume = 2 * system.log_volume(positions).mean()[None]
+    return gaussian, P, volume
 
 
 def _step_references(system: CoordinateSystem, gaussian: ManifoldGaussian, h: Tensor, mode: str) -> References:
