@@ -164,16 +164,37 @@ def aligned(recordings: Sequence[Recording], frame: tuple[np.ndarray, np.ndarray
     return p, R, q, before - 1
 
 
+#: A parallel gripper's half turn about its approach (z) axis: the same grasp, fingers swapped.
+HALF_TURN = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
+
+
+def one_grasp_orientation(rotations: torch.Tensor, step: int) -> torch.Tensor:
+    """Hand rotations ``(M, T, 3, 3)`` with each demonstration turned by :data:`HALF_TURN` where
+    that brings its hand at ``step`` nearer (Frobenius) the first demonstration's. A teacher that
+    turns the hand the other way where the wrist's limit stops it gives two clusters half a turn
+    apart, and their mean, a quarter turn from both, closes the fingers along the wrong axis."""
+    reference, key = rotations[0, step], rotations[:, step]
+    keep = (key - reference).square().sum((-1, -2)) <= (key @ HALF_TURN - reference).square().sum((-1, -2))
+    return torch.where(keep[:, None, None, None], rotations, rotations @ HALF_TURN.to(rotations))
+
+
 def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int = SETTINGS["phases"],
-        frame: tuple[np.ndarray, np.ndarray] | None = None) -> Skill:  # fmt: skip
+        frame: tuple[np.ndarray, np.ndarray] | None = None, close_anchor: dict | None = None) -> Skill:  # fmt: skip
     """The skill of :data:`SETTINGS` fitted to the recordings' poses in ``frame`` (a
     :func:`skill_frame`, default the object frame), aligned at the gripper's closing
-    (:func:`aligned`); ``skill.close_step`` is its close step, ``skill.frame`` the frame."""
+    (:func:`aligned`); ``skill.close_step`` is its close step, ``skill.frame`` the frame.
+    ``close_anchor`` ``{"steps": n, "cov": "phase" | "key"}``: the ``n`` steps up to the close
+    step hold the demonstrations' state at closing (``Skill.fit(anchors=...)``), and every
+    demonstration is brought to one grasp orientation (:func:`one_grasp_orientation`); default none."""
     frame = (np.zeros(3), np.eye(3)) if frame is None else frame
     positions, rotations, joints, close = aligned(recordings, frame)
+    anchor = {}
+    if close_anchor is not None:
+        rotations = one_grasp_orientation(rotations, close)
+        anchor = {"anchors": [(close, close_anchor["steps"])], "anchor_cov": close_anchor["cov"]}
     skill = Skill.fit(
         positions, rotations, systems_3d(), phases, references=SETTINGS["references"],
-        reg=SETTINGS["reg"], terminal_steps=SETTINGS["terminal_steps"], criterion=criterion, joint_states=joints,
+        reg=SETTINGS["reg"], terminal_steps=SETTINGS["terminal_steps"], criterion=criterion, joint_states=joints, **anchor,
     )  # fmt: skip
     skill.close_step, skill.frame = close, frame
     return skill
@@ -371,9 +392,10 @@ def selection(skill: Skill) -> list[str]:
     return [SYSTEM_LABELS[int(i)] for i in skill.selected_per_phase]
 
 
-def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) -> dict:
+def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float], close_anchor: dict | None = None) -> dict:
     """Teach, fit, plan, execute and log every object and method of the command line; returns
-    ``{"summary", "skills", "selection", "timing", "methods"}`` for the caller's table and figures."""
+    ``{"summary", "skills", "selection", "timing", "methods"}`` for the caller's table and figures.
+    ``close_anchor``: see :func:`fit` (recorded in the configuration when given)."""
     torch.set_num_threads(1)
     specs, methods = parse_lists(args)
     noise = noise_levels if args.object_noise else None
@@ -385,12 +407,12 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) 
         timing.teaching += seconds
         started = time.perf_counter()
         frame = skill_frame(spec)
-        skill = fit(recordings, phases=args.phases, frame=frame)
+        skill = fit(recordings, phases=args.phases, frame=frame, close_anchor=close_anchor)
         skills[spec.name] = {"logdet": skill, "recordings": recordings}
         chosen = {"selected": selection(skill)}
         object_methods = [(m, skill, STRATEGIES[m]) for m in methods]
         if "selected" in methods:
-            other = fit(recordings, "likelihood", args.phases, frame)
+            other = fit(recordings, "likelihood", args.phases, frame, close_anchor)
             skills[spec.name]["likelihood"] = other
             chosen[LIKELIHOOD] = selection(other)
             if chosen[LIKELIHOOD] != chosen["selected"]:
@@ -401,6 +423,8 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) 
         config = {"task": task, **SETTINGS, "phases": args.phases, "seed": args.seed, "object_noise": noise, "source": spec.source}
         if spec.hinge is not None:
             config["skill_frame"] = "hinge"
+        if close_anchor is not None:
+            config["close_anchor"] = close_anchor
         demos = [torch.from_numpy(r.joint_positions) for r in recordings]
         log.register(f"{spec.name} seed {args.seed}", config, fingerprint(config, demos, scorer_constants(spec), versions()))
         for method, fitted, strategy in object_methods:
