@@ -126,6 +126,11 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     parser.add_argument("--dt", type=float, default=0.1, help="integration step (default 0.1)")
     parser.add_argument("--control-weight", type=float, default=0.1, help="R = w I (default 0.1)")
     parser.add_argument("--max-iter", type=int, default=100, help="Gauss-Newton iterations (default 100)")
+    parser.add_argument(
+        "--starts", type=int, default=0,
+        help="starts besides the zero commands: joint-space lines of random direction, the same for every "
+        "trial (see start_commands); each trial keeps its start of least cost (default 0)",
+    )  # fmt: skip
     parser.add_argument("--batch", type=int, default=25, help="trials solved at once (default 25)")
     parser.add_argument(
         "--criterion", choices=("logdet", "likelihood"), default="logdet",
@@ -253,7 +258,19 @@ def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor
     return ilqr(
         residual, q0, skill.n_steps, args.dt, args.control_weight, precision,
         start=args.start, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False,
+        u_init=start_commands(q0, skill.n_steps, args.dt, args.starts) if args.starts else None,
     )  # fmt: skip
+
+
+def start_commands(q0: Tensor, horizon: int, dt: float, n: int, spread: float = 1.0) -> Tensor:
+    """Initial commands ``(B, 1 + n, T, D)``: the zero commands, then ``n`` straight joint-space
+    lines to ``q0 + theta`` at constant velocity, ``theta ~ U(-spread, spread)^D`` drawn once from
+    a fixed seed: the same starts for every trial, so that a trial's plan does not depend on the
+    batch it is solved in (the solver's own ``n_starts`` draws per row of the batch)."""
+    B, D = q0.shape
+    theta = spread * (2 * torch.rand(n, D, generator=torch.Generator().manual_seed(0), dtype=F64) - 1)
+    lines = (theta.to(q0) / (horizon * dt))[:, None].expand(n, horizon, D)
+    return torch.cat((q0.new_zeros(1, horizon, D), lines)).expand(B, 1 + n, horizon, D)
 
 
 def draw(task: Task, skill: Skill, arm: PlanarArm, args, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> list[Path]:

@@ -35,6 +35,10 @@ BOX_DEPTH = 0.1  # m, drawn only
 OPEN = math.radians(100.0)  # demonstrated opening angle
 ANGLE_TOL = math.radians(10.0)  # the task: the lid open to 100 +- 10 degrees, never past closed by more
 GRASP_STEPS = 2  # steps (0.2 s at dt 0.1) after the reach to close the gripper on the handle
+#: Default ``--starts``: a plan that keeps the radius can wind round the hinge the wrong way (a
+#: local minimum no Gauss-Newton step leaves, since unwinding crosses the hinge), so every
+#: method is solved from the zero commands and 8 joint-space lines, keeping the cheapest.
+BOX_STARTS = 8
 
 
 def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
@@ -117,7 +121,9 @@ def make_task(scale: planar.Scale, seed: int) -> planar.Task:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    args = planar.arguments(__doc__.split("\n\n")[0], "results/planar_box_opening").parse_args(argv)
+    parser = planar.arguments(__doc__.split("\n\n")[0], "results/planar_box_opening")
+    parser.set_defaults(starts=BOX_STARTS)
+    args = parser.parse_args(argv)
     return planar.run(make_task, args)
 
 
