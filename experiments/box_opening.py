@@ -4,7 +4,9 @@
                                       [--nominal-pose] [--out results/box_opening]
 
 Six demonstrations of the lid_box (grasp the tab, pull it open along the arc about the hinge),
-the skill of Table I's settings, and trials of every method from the demonstrations' start
+the skill of Table I's settings plus a dwell reference at the gripper's closing (the
+demonstrations brought to one finger order first; see docs/method.md, "The box opening,
+measured"), and trials of every method from the demonstrations' start
 Gaussian with the box's pose varied too (position within 3 cm, yaw within 15 degrees; the paper
 generalises over both; ``--nominal-pose`` keeps the box in place). A trial succeeds when the
 lid opens past the object file's angle with the fingers on it and no excess force. The same
