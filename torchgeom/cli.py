@@ -350,6 +350,14 @@ def _load_plan(path: Path) -> dict[str, np.ndarray]:
             raise CommandError(f"{path}: {name} holds NaN/inf")
     if sizes["T1"] != sizes["T"] + 1:
         raise CommandError(f"{path}: time has {sizes['T1']} entries but commands {sizes['T']} steps (expected one more)")
+    if sizes["B"] < 1 or sizes["T"] < 1:
+        raise CommandError(f"{path}: holds {sizes['B']} plan(s) of {sizes['T']} step(s); execute needs at least one plan of one step")
+    steps = np.diff(plan_data["time"])
+    if plan_data["time"][0] != 0 or not steps[0] > 0 or not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
+        raise CommandError(f"{path}: time must run from 0 by one positive step dt, got {plan_data['time'][:4].tolist()}...")
+    name = plan_data["object_name"]
+    if name.shape != () or name.dtype.kind != "U":
+        raise CommandError(f"{path}: object_name must be a () string, got {name.dtype} {name.shape}")
     return plan_data
 
 
@@ -366,6 +374,10 @@ def execute(args: argparse.Namespace) -> None:
 
     data = _load_plan(args.plan)
     spec = load_object(args.object if args.object is not None else args.object_spec)
+    if spec.name != str(data["object_name"]):
+        given = f"--object {args.object}" if args.object is not None else f"--object-spec {args.object_spec} (name {spec.name!r})"
+        raise CommandError(f"{args.plan}: the plan is for object_name {str(data['object_name'])!r}, but {given}; "
+                           "execute it with the object it was planned for")  # fmt: skip
     time_stamps, q = data["time"], data["joint_positions"]
     dt = float(time_stamps[1] - time_stamps[0])
     closed = np.flatnonzero(data["gripper"] >= 0.5)
