@@ -157,7 +157,62 @@ def decode(data: Any, where: str = "state") -> Any:
     raise ValueError(f"{where}: unknown type {kind!r}")
 
 
+def _is_tensor(value: Any, dims: int) -> bool:
+    return isinstance(value, Tensor) and value.is_floating_point() and value.dim() == dims
+
+
+def _is_list_of(value: Any, kind: type, n: int | None = None) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, kind) for v in value) and n in (None, len(value))
+
+
+def _check_state(state: dict[str, Any]) -> None:
+    """Every attribute a :class:`Skill` reads is there, of its type, and of sizes consistent with
+    the others (``N`` systems, ``K`` phases, ``T`` steps); ``ValueError`` naming the first that is not."""
+    systems, h = state.get("systems"), state.get("h")
+    N = len(systems) if isinstance(systems, list) else None
+    T = h.shape[-1] if isinstance(h, Tensor) else None
+    expected: dict[str, tuple[str, Callable[[Any], bool]]] = {
+        "systems": ("a non-empty list of coordinate systems", lambda v: _is_list_of(v, coordinates.CoordinateSystem)),
+        "h": ("a floating tensor (K, T)", lambda v: _is_tensor(v, 2)),
+        "phases": ("a PhaseModel with K components", lambda v: isinstance(v, PhaseModel) and v.priors.shape == h.shape[:1]),
+        "gaussians": (f"a list of {N} ManifoldGaussian", lambda v: _is_list_of(v, ManifoldGaussian, N)),
+        "terminal": (f"None or a list of {N} ManifoldGaussian", lambda v: v is None or _is_list_of(v, ManifoldGaussian, N)),
+        "terminal_cov": ("'phase' or 'final'", lambda v: v in ("phase", "final")),
+        "references": (
+            f"a list of {N} References of {T} steps",
+            lambda v: _is_list_of(v, References, N) and all(_is_tensor(r.means, 2) and len(r.means) == T for r in v),
+        ),
+        "regularisation": (
+            f"a list of {N} floating tensors (C, dim, dim)",
+            lambda v: _is_list_of(v, Tensor, N) and all(_is_tensor(r, 3) for r in v),
+        ),
+        "_volumes": (f"a floating tensor ({N}, C)", lambda v: _is_tensor(v, 2) and len(v) == N),
+        "scores": (f"a floating tensor ({N}, {T})", lambda v: _is_tensor(v, 2) and tuple(v.shape) == (N, T)),
+        "criterion": ("'logdet' or 'likelihood'", lambda v: v in ("logdet", "likelihood")),
+        "tie_margin": ("a number >= 0", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0),
+        "scale": ("a number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)),
+        "demonstrations": (
+            f"a tuple (positions (M, {T}, p), orientations)",
+            lambda v: isinstance(v, tuple) and len(v) == 2 and _is_tensor(v[0], 3) and v[0].shape[1] == T,
+        ),
+        "joint_states": (f"None or a floating tensor (M, {T}, D)", lambda v: v is None or (_is_tensor(v, 3) and v.shape[1] == T)),
+    }
+    for name, (description, ok) in expected.items():
+        if name not in state:
+            raise ValueError(f"field 'state.{name}' is missing (expected {description})")
+        value = state[name]
+        try:
+            good = bool(ok(value))
+        except (AttributeError, TypeError, ValueError, IndexError):  # a neighbour it is compared with is mangled too
+            good = False
+        if not good:
+            shown = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
+            shown = repr(value) if isinstance(value, (str, int, float)) else shown
+            raise ValueError(f"state.{name}: expected {description}, got {shown}")
+
+
 def _skill_from_state(state: dict[str, Any]) -> Skill:
+    _check_state(state)
     skill = Skill.__new__(Skill)
     skill.__dict__.update(state)
     return skill
