@@ -1,0 +1,136 @@
+"""Solver pieces whose behaviour no other test pinned down (found by mutation testing):
+the fade weight's formula, dtypes that follow the solver's inputs, per-problem failure flags of
+the dense step, the residuals' dimensions and index checks, and the warm starts' validation."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchgeom import PlanarArm, systems_2d
+from torchgeom.control.dense import dense_step
+from torchgeom.control.residuals import PoseResidual, SelectedResidual, StackedResidual
+from torchgeom.control.warm_start import demonstration_commands
+
+F64, F32 = torch.float64, torch.float32
+ARM = PlanarArm([0.5, 0.4, 0.3])
+CARTESIAN, POLAR = systems_2d()
+
+
+def _states(B=2, T=4, seed=0, dtype=F64):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.tensor([0.4, 0.9, 0.6], dtype=F64) + 0.3 * torch.randn(B, T, 3, dtype=F64, generator=g)).to(dtype)
+
+
+def _means(system, q, dtype=F64):
+    """References near (not at) the arm's poses at ``q[0]``, in the object frame of the base."""
+    position, angle = ARM.fk(q[0].double() + 0.05)
+    return system.encode(position, angle).to(dtype)
+
+
+# -- PoseResidual -------------------------------------------------------------------------
+def test_fade_weight_is_one_minus_exp_of_minus_the_squared_distance_ratio():
+    """``w(d) = 1 - exp(-(d / L)^2)``, ``d`` the distance from the polar chart's singular point
+    (the object origin): checked where ``d`` is near ``L`` (a cubed ratio differs there)."""
+    q = _states()
+    plain = PoseResidual(ARM, POLAR, _means(POLAR, q))
+    position, _ = ARM.fk(q)
+    d = position.norm(dim=-1)
+    L = float(d.median())
+    faded = PoseResidual(ARM, POLAR, _means(POLAR, q), fade_length=L)
+    weight = 1 - torch.exp(-((d / L) ** 2))
+    assert ((d / L - 1).abs() < 0.5).any()  # premise: ratios where the exponent's power matters
+    torch.testing.assert_close(faded(q), weight[..., None] * plain(q), rtol=1e-12, atol=1e-14)
+
+
+def test_fade_length_must_be_finite():
+    q = _states()
+    with pytest.raises(ValueError, match="fade_length must be a finite number >= 0, got inf"):
+        PoseResidual(ARM, POLAR, _means(POLAR, q), fade_length=float("inf"))
+
+
+def test_the_residual_follows_the_references_dtype_whatever_the_object_poses():
+    """float32 references with a float64 object pose: residuals and Jacobians in float32."""
+    q = _states(dtype=F32)
+    p0, a0 = torch.tensor([0.1, -0.05], dtype=F64), torch.tensor(0.3, dtype=F64)
+    for system in (CARTESIAN, POLAR):
+        residual = PoseResidual(ARM, system, _means(system, q, F32), p0, a0)
+        f, J = residual.jacobian(q)
+        assert residual(q).dtype == f.dtype == J.dtype == F32, system
+
+
+def test_selected_and_stacked_residuals_report_their_dimension():
+    q = _states()
+    parts = [PoseResidual(ARM, s, _means(s, q)) for s in (CARTESIAN, POLAR)]
+    selected = SelectedResidual(parts, torch.tensor([0, 1, 1, 0]))
+    stacked = StackedResidual(parts)
+    assert selected.dim == selected(q).shape[-1] == parts[0].dim
+    assert stacked.dim == stacked(q).shape[-1] == sum(p.dim for p in parts)
+
+
+@pytest.mark.parametrize("index", [[[0, 1, 1, 0]], [0, -1, 1, 0], [0, 2, 1, 0]], ids=["2-d", "negative", "too-large"])
+def test_selected_residual_refuses_a_bad_system_index(index):
+    q = _states()
+    parts = [PoseResidual(ARM, s, _means(s, q)) for s in (CARTESIAN, POLAR)]
+    with pytest.raises(ValueError, match=r"index must be a \(T,\) tensor of values in \[0, 2\)"):
+        SelectedResidual(parts, torch.tensor(index))
+
+
+# -- the dense step -----------------------------------------------------------------------
+def test_dense_step_flags_only_the_problem_whose_step_overflows():
+    """A finite model whose step overflows (huge gradients) is flagged with a zero step; the
+    other problem of the batch keeps its step."""
+    B, T, D = 2, 3, 2
+    H = torch.eye(D, dtype=F64).expand(B, T, D, D).clone()
+    g = torch.ones(B, T, D, dtype=F64)
+    g[1] = 1e308  # finite, but its reverse sums overflow
+    R = torch.eye(D, dtype=F64)
+    du, ok = dense_step(H, g, R, torch.zeros(B, T, D, dtype=F64), 0.1)
+    assert ok.tolist() == [True, False]
+    assert torch.isfinite(du).all() and (du[1] == 0).all() and (du[0] != 0).all()
+    alone, ok0 = dense_step(H[:1], g[:1], R, torch.zeros(1, T, D, dtype=F64), 0.1)
+    assert bool(ok0) and torch.equal(du[:1], alone)
+
+
+# -- warm starts ----------------------------------------------------------------------------
+def _demos(M=2, T=6):
+    s = torch.linspace(0, 1, T, dtype=F64)[None, :, None]
+    return torch.tensor([0.2, 0.5, -0.1], dtype=F64) + s * torch.tensor([0.4, -0.3, 0.2], dtype=F64) * torch.arange(1, M + 1)[:, None, None]
+
+
+def test_the_default_shift_is_fade():
+    d, q0 = _demos(), torch.zeros(1, 3, dtype=F64)
+    assert torch.equal(demonstration_commands(d, q0, 0.1), demonstration_commands(d, q0, 0.1, shift="fade"))
+
+
+def test_warm_start_commands_follow_q0s_dtype():
+    u = demonstration_commands(_demos(), torch.zeros(1, 3, dtype=F32), 0.1)
+    assert u.dtype == F32
+
+
+def test_the_shortest_demonstration_and_horizon_accepted_are_two_steps():
+    d, q0 = _demos(T=2), torch.zeros(1, 3, dtype=F64)
+    assert demonstration_commands(d, q0, 0.1).shape == (1, 2, 2, 3)
+    assert demonstration_commands(_demos(), q0, 0.1, horizon=2).shape == (1, 2, 2, 3)
+
+
+@pytest.mark.parametrize(
+    "states, got",
+    [
+        ([torch.zeros(1, 3, dtype=F64)], r"got \(1, 3\)"),  # one sample: no motion
+        ([torch.zeros(4, 2, 3, dtype=F64)], r"got \(4, 2, 3\)"),  # not (T_m, D)
+        ([[[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]], "got list"),  # not a tensor
+    ],
+    ids=["one-sample", "3-d", "nested-list"],
+)
+def test_a_malformed_demonstration_is_refused_by_index(states, got):
+    with pytest.raises(ValueError, match=r"joint_states\[0\] must be a \(T_m >= 2, 3\) tensor .*" + got):
+        demonstration_commands(states, torch.zeros(1, 3, dtype=F64), 0.1)
+
+
+@pytest.mark.parametrize("horizon", [True, 3.0, 1])
+def test_the_horizon_must_be_an_int_of_at_least_two(horizon):
+    with pytest.raises(ValueError, match="horizon must be an int >= 2"):
+        demonstration_commands(_demos(), torch.zeros(1, 3, dtype=F64), 0.1, horizon=horizon)
