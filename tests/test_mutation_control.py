@@ -134,3 +134,28 @@ def test_a_malformed_demonstration_is_refused_by_index(states, got):
 def test_the_horizon_must_be_an_int_of_at_least_two(horizon):
     with pytest.raises(ValueError, match="horizon must be an int >= 2"):
         demonstration_commands(_demos(), torch.zeros(1, 3, dtype=F64), 0.1, horizon=horizon)
+
+
+def test_a_diverged_problem_does_not_raise_for_the_batch():
+    """Inside a batched solve a problem's states may turn NaN: residuals and Jacobians of the
+    others stay finite and nothing raises (the kinematics and charts are called unchecked)."""
+    q = _states()
+    q[1, 2] = float("nan")
+    parts = [PoseResidual(ARM, s, _means(s, q[:1])) for s in (CARTESIAN, POLAR)]
+    for residual in (parts[1], SelectedResidual(parts, torch.tensor([0, 1, 1, 0])), StackedResidual(parts)):
+        f, J = residual.jacobian(q)
+        assert torch.isfinite(residual(q)[0]).all() and torch.isfinite(f[0]).all() and torch.isfinite(J[0]).all()
+        assert not torch.isfinite(f[1]).all()
+
+
+def test_a_panda_residual_follows_float32_references_with_a_float64_object_pose():
+    from torchgeom import Panda, systems_3d
+    from torchgeom.rotations import rot_z
+
+    panda, system = Panda(), systems_3d()[1]
+    q = (torch.tensor([0.0, -0.4, 0.0, -2.2, 0.0, 1.8, 0.8], dtype=F64) + 0.1 * torch.randn(1, 3, 7, dtype=F64, generator=torch.Generator().manual_seed(0))).float()
+    position, rotation = panda.fk(q[0].double() + 0.05)
+    residual = PoseResidual(panda, system, system.encode(position, rotation).float(),
+                            torch.tensor([0.05, 0.0, 0.0], dtype=F64), rot_z(torch.tensor(math.cos(0.3), dtype=F64), torch.tensor(math.sin(0.3), dtype=F64)))  # fmt: skip
+    f, J = residual.jacobian(q)
+    assert residual(q).dtype == f.dtype == J.dtype == F32
