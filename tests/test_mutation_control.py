@@ -159,3 +159,37 @@ def test_a_panda_residual_follows_float32_references_with_a_float64_object_pose(
                             torch.tensor([0.05, 0.0, 0.0], dtype=F64), rot_z(torch.tensor(math.cos(0.3), dtype=F64), torch.tensor(math.sin(0.3), dtype=F64)))  # fmt: skip
     f, J = residual.jacobian(q)
     assert residual(q).dtype == f.dtype == J.dtype == F32
+
+
+# -- joint limits in the solver ---------------------------------------------------------------
+@pytest.mark.parametrize("solver", ["riccati", "dense"])
+def test_joint_limit_penalty_optimum_matches_least_squares(solver):
+    """Residual-free problem, one joint starting below its lower limit and one above its upper:
+    the cost is ``sum R u^2 + w sum violation^2`` (quadratic while the states violate, which
+    they do at the optimum for a finite ``w``), so its minimiser is one least-squares solve and
+    one Gauss-Newton step (no damping) reaches it."""
+    import numpy as np
+
+    from torchgeom import ilqr
+
+    T, dt, R, w = 3, 0.1, 0.1, 10.0
+    lower, upper = torch.tensor([-1.0, -1.0], dtype=F64), torch.tensor([1.0, 1.0], dtype=F64)
+    q0 = torch.tensor([[-1.5, 1.5]], dtype=F64)  # 0.5 below lower, 0.5 above upper
+    residual = lambda q: torch.zeros(*q.shape[:-1], 1, dtype=q.dtype)  # noqa: E731
+    precision = torch.ones(T, 1, 1, dtype=F64)
+    result = ilqr(residual, q0, T, dt, R, precision, joint_limits=(lower, upper), limit_weight=w,
+                  solver=solver, damping=None, max_iter=50)  # fmt: skip
+    # Per joint: violation v_t = 0.5 -/+ dt sum_{s < t} u_s (t = 1..T).
+    S = dt * np.tril(np.ones((T, T)))
+    A = np.vstack((np.sqrt(R) * np.eye(T), np.sqrt(w) * S))
+    expected = []
+    for sign in (1.0, -1.0):  # below lower: q must rise; above upper: q must fall
+        b = np.concatenate((np.zeros(T), np.sqrt(w) * 0.5 * np.ones(T) * sign))
+        expected.append(np.linalg.lstsq(A, b, rcond=None)[0])
+    u = torch.tensor(np.stack(expected, -1), dtype=F64)[None]  # (1, T, 2)
+    torch.testing.assert_close(result.u, u, rtol=0, atol=1e-8)
+    q = q0[:, None] + dt * u.cumsum(1)
+    assert (q[..., 0] < lower[0]).all() and (q[..., 1] > upper[1]).all()  # premise: still violating
+    violation = (lower - q).clamp_min(0) + (q - upper).clamp_min(0)
+    expected_cost = R * u.square().sum() + w * violation.square().sum()
+    torch.testing.assert_close(result.cost, expected_cost[None], rtol=1e-10, atol=0)
