@@ -193,3 +193,51 @@ def test_joint_limit_penalty_optimum_matches_least_squares(solver):
     violation = (lower - q).clamp_min(0) + (q - upper).clamp_min(0)
     expected_cost = R * u.square().sum() + w * violation.square().sum()
     torch.testing.assert_close(result.cost, expected_cost[None], rtol=1e-10, atol=0)
+
+
+# -- the line search on a cost given per step size ----------------------------------------------
+def _search(costs: dict[float, float], *, cost0=1.0, pred=1.0, armijo=0.4, max_steps=30, candidates=4, B=1):
+    """:func:`backtracking` along ``du = 1`` from ``u = 0``, where the true cost of step size ``a``
+    is ``costs[a]`` (every problem alike); returns ``(alpha, cost, pending)``."""
+    from torchgeom.control.line_search import backtracking
+
+    def evaluate(u, index):
+        a = u.mean(dim=(1, 2))
+        return u.clone(), torch.tensor([costs[round(float(x), 12)] for x in a], dtype=F64)
+
+    u = torch.zeros(B, 2, 1, dtype=F64)
+    _, _, cost, alpha, pending = backtracking(
+        evaluate, u, u.clone(), torch.ones_like(u), torch.full((B,), cost0, dtype=F64), torch.full((B,), pred, dtype=F64),
+        torch.ones(B, dtype=torch.bool), factor=0.5, max_steps=max_steps, armijo=armijo, candidates=candidates,
+    )  # fmt: skip
+    return alpha.tolist(), cost.tolist(), pending.tolist()
+
+
+def _costs(**by_exponent):
+    """Costs of the step sizes 0.5^j: ``j3=0.2`` sets 0.5^3; the others raise the cost to 2."""
+    return {0.5**j: by_exponent.get(f"j{j}", 2.0) for j in range(40)}
+
+
+def test_line_search_tries_no_more_than_max_steps_sizes():
+    """Only 0.5^3 decreases the cost, but ``max_steps = 2`` allows 1 and 0.5: nothing accepted."""
+    assert _search(_costs(j3=0.0), max_steps=2) == ([1.0], [1.0], [True])
+    assert _search(_costs(j3=0.0), max_steps=4) == ([0.125], [0.0], [False])
+
+
+@pytest.mark.parametrize("B", [1, 2], ids=["one", "batch"])
+def test_armijo_threshold_scales_with_the_step_size(B):
+    """At 0.5 the cost 0.7 meets ``c0 - armijo a pred = 0.8``; a threshold that shrank the step's
+    share (``armijo / a``: 0.2) would reject it. ``max_steps = 2``: 0.5 is the last size tried."""
+    assert _search(_costs(j1=0.7), max_steps=2, B=B) == ([0.5] * B, [0.7] * B, [False] * B)
+    assert _search(_costs(j1=0.7, j2=0.1), B=B) == ([0.5] * B, [0.7] * B, [False] * B)
+
+
+def test_line_search_never_accepts_an_increase_below_the_armijo_margin():
+    """0.5 raises the cost by 1e-4, far less than ``armijo a pred``; 0.25 lowers it."""
+    assert _search(_costs(j1=1.0001, j2=0.5)) == ([0.25], [0.5], [False])
+
+
+def test_a_step_that_keeps_the_cost_is_accepted_when_none_is_predicted():
+    """``pred = 0``: the Armijo test is ``c(u + a du) <= c(u)``, equality included."""
+    assert _search(_costs(j0=1.0), pred=0.0) == ([1.0], [1.0], [False])
+    assert _search(_costs(j1=1.0), pred=0.0) == ([0.5], [1.0], [False])
