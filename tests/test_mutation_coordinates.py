@@ -25,3 +25,29 @@ def test_the_systems_repr_names_their_class():
     assert [repr(s) for s in (Cartesian3D(), Cylindrical(), Spherical(), Cartesian2D(), Polar())] == [
         "Cartesian3D()", "Cylindrical()", "Spherical()", "Cartesian2D()", "Polar()",
     ]  # fmt: skip
+
+
+@pytest.mark.parametrize("system", systems_3d(), ids=lambda s: s.name)
+def test_one_position_broadcasts_against_a_batch_of_rotations(system):
+    """``(3,)`` position with ``(4, 3, 3)`` rotations: four points, one per rotation."""
+    from torchgeom.rotations import quaternion_to_matrix
+
+    g = torch.Generator().manual_seed(0)
+    quaternion = torch.randn(4, 4, dtype=torch.float64, generator=g)
+    rotations = quaternion_to_matrix(quaternion / quaternion.norm(dim=-1, keepdim=True))
+    position = torch.tensor([0.3, -0.2, 0.25], dtype=torch.float64)
+    x = system.encode(position, rotations)
+    assert x.shape == (4, system.manifold.ambient_dim)
+    for i in range(4):
+        torch.testing.assert_close(x[i], system.encode(position, rotations[i]), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("system", [Cylindrical(min_radius=0.5), Spherical(min_radius=0.5), Polar(min_radius=0.5)],
+                         ids=lambda s: s.name)  # fmt: skip
+def test_min_radius_itself_is_accepted_and_below_is_refused(system):
+    """Radius exactly ``min_radius`` (0.5, exact in binary) encodes; just below raises."""
+    rotation = torch.eye(3, dtype=torch.float64) if system.spatial_dim == 3 else torch.tensor(0.0, dtype=torch.float64)
+    at = torch.tensor([0.5, 0.0, 0.0], dtype=torch.float64)[: system.spatial_dim]
+    assert torch.isfinite(system.encode(at, rotation)).all()
+    with pytest.raises(ValueError, match="position has radius"):
+        system.encode(at * (1 - 1e-12), rotation)
