@@ -241,3 +241,36 @@ def test_a_step_that_keeps_the_cost_is_accepted_when_none_is_predicted():
     """``pred = 0``: the Armijo test is ``c(u + a du) <= c(u)``, equality included."""
     assert _search(_costs(j0=1.0), pred=0.0) == ([1.0], [1.0], [False])
     assert _search(_costs(j1=1.0), pred=0.0) == ([0.5], [1.0], [False])
+
+
+def _small_problem():
+    """A planar-arm reaching problem of two starts, 5 steps."""
+    q = _states(B=2, T=5)
+    residual = PoseResidual(ARM, POLAR, _means(POLAR, q))
+    return residual, q[:, 0], torch.eye(POLAR.manifold.dim, dtype=F64).expand(5, -1, -1)
+
+
+def test_timings_charge_every_phase_and_partition_the_call():
+    """``timings`` gets the five documented keys, none negative, summing to no more than the
+    call's own duration (the laps partition it); counted iterations are int64."""
+    import time
+
+    from torchgeom import ilqr
+
+    residual, q0, precision = _small_problem()
+    timings: dict[str, float] = {}
+    begin = time.perf_counter()
+    result = ilqr(residual, q0, 5, 0.1, 0.1, precision, max_iter=3, timings=timings)
+    elapsed = time.perf_counter() - begin
+    assert set(timings) == {"jacobian", "solve", "line_search", "gains", "other"}
+    assert all(v >= 0 for v in timings.values()) and 0 < sum(timings.values()) <= elapsed
+    assert result.iterations.dtype == torch.int64 and (result.iterations > 0).all()
+
+
+@pytest.mark.parametrize("ls_factor", [0.0, 1.0])
+def test_the_line_search_factor_must_lie_strictly_between_zero_and_one(ls_factor):
+    from torchgeom import ilqr
+
+    residual, q0, precision = _small_problem()
+    with pytest.raises(ValueError, match="ls_factor"):
+        ilqr(residual, q0, 5, 0.1, 0.1, precision, ls_factor=ls_factor)
