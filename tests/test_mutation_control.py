@@ -274,3 +274,34 @@ def test_the_line_search_factor_must_lie_strictly_between_zero_and_one(ls_factor
     residual, q0, precision = _small_problem()
     with pytest.raises(ValueError, match="ls_factor"):
         ilqr(residual, q0, 5, 0.1, 0.1, precision, ls_factor=ls_factor)
+
+
+def test_a_diagonal_control_weight_vector_is_the_diagonal_matrix():
+    from torchgeom import ilqr
+
+    residual, q0, precision = _small_problem()
+    weight = torch.tensor([0.1, 0.3, 0.05], dtype=F64)
+    a = ilqr(residual, q0, 5, 0.1, weight, precision, max_iter=5)
+    b = ilqr(residual, q0, 5, 0.1, torch.diag(weight), precision, max_iter=5)
+    torch.testing.assert_close(a.u, b.u, rtol=0, atol=1e-12)
+    torch.testing.assert_close(a.cost, b.cost, rtol=1e-12, atol=0)
+
+
+def test_a_failed_problem_gets_zero_gains_and_the_other_keeps_its_own():
+    """Problem 1's residual is NaN wherever it is evaluated: it fails, its gains are zero (not
+    NaN); problem 0 is solved and its gains are those of a solo solve."""
+    from torchgeom import ilqr
+
+    scale = torch.tensor([1.0, float("nan")], dtype=F64)[:, None, None]
+
+    def residual(q):
+        return (q - 0.3) * scale[: q.shape[0]]
+
+    q0 = torch.zeros(2, 3, dtype=F64)
+    precision = torch.eye(3, dtype=F64).expand(4, -1, -1)
+    result = ilqr(residual, q0, 4, 0.1, 0.1, precision, max_iter=5)
+    assert result.reason[1] != "converged" and result.reason[1] != "max_iter"
+    assert (result.gains[1] == 0).all()
+    solo = ilqr(lambda q: q - 0.3, q0[:1], 4, 0.1, 0.1, precision, max_iter=5)
+    assert (solo.gains != 0).any()
+    torch.testing.assert_close(result.gains[:1], solo.gains, rtol=1e-10, atol=1e-12)
