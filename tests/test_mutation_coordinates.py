@@ -51,3 +51,18 @@ def test_min_radius_itself_is_accepted_and_below_is_refused(system):
     assert torch.isfinite(system.encode(at, rotation)).all()
     with pytest.raises(ValueError, match="position has radius"):
         system.encode(at * (1 - 1e-12), rotation)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+@pytest.mark.parametrize("system", ALL, ids=lambda s: f"{s.spatial_dim}d-{s.name}")
+def test_an_orientation_given_as_python_numbers_takes_the_positions_dtype(system, dtype):
+    """A Python float angle (2D) or nested-list rotation (3D) encodes as the same tensor would."""
+    position = torch.tensor([0.3, -0.2, 0.25], dtype=dtype)[: system.spatial_dim]
+    if system.spatial_dim == 3:
+        plain = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+        tensor = torch.tensor(plain, dtype=dtype)
+    else:
+        plain, tensor = 0.3, torch.tensor(0.3, dtype=dtype)
+    x = system.encode(position, plain)
+    assert x.dtype == dtype
+    torch.testing.assert_close(x, system.encode(position, tensor), rtol=0, atol=0)
