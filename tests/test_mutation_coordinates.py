@@ -66,3 +66,9 @@ def test_an_orientation_given_as_python_numbers_takes_the_positions_dtype(system
     x = system.encode(position, plain)
     assert x.dtype == dtype
     torch.testing.assert_close(x, system.encode(position, tensor), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("system", systems_2d(), ids=lambda s: s.name)
+def test_planar_positions_and_angles_of_batches_that_do_not_broadcast_are_refused(system):
+    with pytest.raises(ValueError, match=r"position, angle must broadcast, got position \(3,\), angle \(4,\)"):
+        system.encode(torch.full((3, 2), 0.5, dtype=torch.float64), torch.zeros(4, dtype=torch.float64))
