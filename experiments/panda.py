@@ -315,15 +315,16 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
             timing.planning += seconds
             close = cell.skill.close_step
             path = plan_file(args.out, name, cell.method)
-            save_plans(path, {
+            planned = {
                 "trial": np.array(cell.todo), "start": starts, "object_position": positions, "object_yaw": yaws,
                 "seed": np.array([args.seed * 1_000_003 + i for i in cell.todo]), "plan": result.q.numpy(),
                 "close_step": np.full(len(cell.todo), close),
-            })  # fmt: skip
+            }  # fmt: skip
+            save_plans(path, planned)
             bar.set_description(f"{name} {cell.method}")
             jobs = {}
             for j, i in enumerate(cell.todo):
-                entry = load_plan(path, i)
+                entry = {k: v[j] for k, v in planned.items()}  # what the file now holds for trial i
                 reason = result.reason[j] if result.reason[j] in NO_PLAN else None
                 jobs[i] = ((cell.spec, entry, reason), {"solver": result.reason[j], "cost": float(result.cost[j])})
             for i, (success, reason, details, sim_seconds) in _results(jobs, pool):

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from torchgeom import Panda
-from torchgeom.robots.ik import cartesian_path, solve_ik
+from torchgeom.robots.ik import IKFailure, cartesian_path, solve_ik
 from torchgeom.sim import Perturbation, filmstrip, load_object, run_trial, run_trials
 from torchgeom.sim import execute
 from torchgeom.sim.families import GRASP_DEPTH, axis_rotations
@@ -249,3 +249,51 @@ def test_same_seed_same_verdict_and_trajectory_in_two_processes(tmp_path) -> Non
         outputs.append(out.strip())
     assert outputs[0] == outputs[1], outputs
     assert outputs[0].splitlines()[-1].startswith("success"), outputs
+
+
+# The last pose of a planned can grasp (seed 0): joint 5 on its upper limit, so the straight
+# lift's IK ends 3.3 mm and 0.065 (about 3.7 degrees) off at its worst waypoint.
+AT_LIMIT = np.array([-0.455382, 0.425202, 0.370648, -2.573087, 2.967142, 1.839274, 0.665142])
+
+
+def test_a_lift_that_misses_its_ik_tolerance_is_executed_best_effort() -> None:
+    panda = _panda()
+    q = torch.from_numpy(AT_LIMIT)
+    p, R = panda.fk(q)
+    heights = torch.linspace(execute.LIFT / execute.LIFT_WAYPOINTS, execute.LIFT, execute.LIFT_WAYPOINTS, dtype=torch.float64)
+    targets = p + heights[:, None] * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    with pytest.raises(IKFailure):  # strict: a waypoint is not met within 1 mm
+        cartesian_path(panda, q, targets, R.expand(len(heights), 3, 3), **execute.LIFT_TOLERANCES)
+    path, errors = execute._lift_path(AT_LIMIT)
+    reached, _ = panda.fk(torch.from_numpy(path))
+    worst = float((reached - targets).norm(dim=-1).max())
+    assert worst == pytest.approx(errors["lift_position_error"])
+    assert execute.LIFT_TOLERANCES["position_tol"] < worst <= execute.LIFT_ACCEPT[0]
+    assert float(reached[-1, 2] - p[2]) > 0.1  # it still rises (most of) the 12 cm
+    # Executed and judged by physics (no object between the fingers here: missed), not refused.
+    plan = np.linspace(AT_LIMIT, AT_LIMIT, 10)
+    verdict = run_trial("baseball", plan, DT, q_start=AT_LIMIT, object_position=[0.3, -0.4, 0.0375])
+    assert verdict.reason == "missed" and verdict.details["lift_position_error"] == pytest.approx(worst)
+
+
+def test_a_lift_beyond_reach_is_unreachable_and_not_simulated(monkeypatch) -> None:
+    up = np.zeros(7)  # the arm stretched upright: 12 cm higher is out of reach
+    monkeypatch.setattr(execute, "_simulate", lambda *a, **k: pytest.fail("simulated an unreachable lift"))
+    verdict = run_trial("baseball", np.zeros((4, 7)), DT, q_start=up)
+    assert (verdict.success, verdict.reason) == (False, "unreachable")
+    assert "waypoint" in verdict.details["lift_error"]
+
+
+def test_dt_must_be_whole_physics_steps() -> None:
+    plan = grasp_plan("baseball", "good")
+    with pytest.raises(ValueError, match="whole number"):
+        run_trial("baseball", plan, 0.051, q_start=HOME)
+    with pytest.raises(ValueError, match="whole number"):
+        run_trial("baseball", plan, 1e-3, q_start=HOME)
+
+
+def test_best_effort_bounds_no_tighter_than_the_tolerances() -> None:
+    q = torch.from_numpy(HOME)
+    p, R = _panda().fk(q)
+    with pytest.raises(ValueError, match="accept"):
+        cartesian_path(_panda(), q, p[None], R[None], position_tol=1e-3, accept=(1e-4, 1.0))

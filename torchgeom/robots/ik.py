@@ -275,6 +275,7 @@ def cartesian_path(
     rotation_tol: float = 1e-3,
     max_joint_jump: float = 0.5,
     limit_gain: float = 0.05,
+    accept: tuple[float, float] | None = None,
 ) -> Tensor:
     """A joint path tracking a Cartesian path, each waypoint warm-started from the previous.
 
@@ -293,6 +294,10 @@ def cartesian_path(
         limit_gain: the redundancy (a 7-joint arm has one spare degree of freedom) pulls each
             joint towards the middle of its range by up to this much per step (rad), so a long
             path does not run into a joint limit; 0 turns it off.
+        accept: ``(position, rotation)`` bounds for a best-effort path: a waypoint is still
+            solved to ``position_tol`` / ``rotation_tol``, but one that ends short of them and
+            within these bounds is kept (e.g. a joint on its limit leaves a residual error) and
+            the path goes on from it; ``None`` (default): the tolerances themselves.
 
     Returns:
         ``(..., N, dof)`` joint positions, one per waypoint.
@@ -301,6 +306,10 @@ def cartesian_path(
         IKFailure: a waypoint was not reached within the tolerances, or a joint jumped more
             than ``max_joint_jump``; the message names the waypoint and the errors.
     """
+    accept_position, accept_rotation = (position_tol, rotation_tol) if accept is None else accept
+    if not (accept_position >= position_tol and accept_rotation >= rotation_tol):
+        raise ValueError(f"accept must be (position, rotation) no tighter than the tolerances "
+                         f"({position_tol:g}, {rotation_tol:g}), got {accept!r}")
     planar = _planar(robot)
     positions = checks.as_float_tensor("positions", positions)
     size = 2 if planar else 3
@@ -343,10 +352,11 @@ def cartesian_path(
                 full[bad] = part
             bad = ~((res.position_error <= position_tol) & (res.rotation_error <= rotation_tol))
         jump = (res.q - q).abs().amax(-1)
+        bad = ~((res.position_error <= accept_position) & (res.rotation_error <= accept_rotation))
         if bool(bad.any()) or bool((jump > max_joint_jump).any()):
             raise IKFailure(
                 f"cartesian_path: waypoint {n} of {N} not reached: position error {res.position_error.max().item():.3g} m "
-                f"(tol {position_tol:g}), rotation error {res.rotation_error.max().item():.3g} (tol {rotation_tol:g}), "
+                f"(accepted {accept_position:g}), rotation error {res.rotation_error.max().item():.3g} (accepted {accept_rotation:g}), "
                 f"largest joint change {jump.max().item():.3g} rad (max_joint_jump {max_joint_jump:g})",
                 n, q.reshape(*lead, robot.dof),
             )

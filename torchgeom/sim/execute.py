@@ -27,8 +27,10 @@ import torch
 
 from torchgeom.robots import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path
+from torchgeom.rotations import rotation_error
 from torchgeom.sim.objects import ObjectSpec, load_object
 from torchgeom.sim.scene import Scene
+from torchgeom.sim.world import TIME_STEP
 from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
 
 __all__ = ["run_trial", "run_trials", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
@@ -38,9 +40,16 @@ CLOSE_TIME = 0.8  # s, fingers closing at the scene's finger force, arm holding 
 LIFT = 0.12  # m, straight up from the hand's pose at the plan's last target
 LIFT_TIME = 1.5  # s
 LIFT_WAYPOINTS = 30
-# A lift is a coarse motion: millimetre waypoints are enough, and tighter ones cost IK
-# iterations near joint limits (the pitcher's handle grasp is close to the base).
+# A lift is a coarse motion: each waypoint is solved to a millimetre (tighter ones cost IK
+# iterations near joint limits: the pitcher's handle grasp is close to the base) ...
 LIFT_TOLERANCES = {"position_tol": 1e-3, "rotation_tol": 2e-2, "max_iter": 100}
+# ... but a waypoint that a joint on its limit keeps short of that is still executed (best
+# effort), and physics decides whether the object comes up and stays between the fingers.
+# Beyond these bounds (2 cm off the vertical line, about 11 degrees of hand tilt; or a joint
+# jumping more than 0.5 rad between waypoints: a singularity) the motion is no longer a straight
+# lift from the plan's last pose, and the trial fails as "unreachable".
+LIFT_ACCEPT = (2e-2, 0.2)
+LIFT_MAX_JOINT_JUMP = 0.5
 PREGRASP_LEAD = 1.5  # s before closing: the "pre-grasp" frame
 
 
@@ -97,6 +106,12 @@ def _as_plan(plan: object, q_start: object, dt: float, close_step: int | None) -
         raise ValueError("plan and q_start must be finite")
     if not (isinstance(dt, (int, float)) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    steps = dt / TIME_STEP
+    if round(steps) < 1 or abs(steps - round(steps)) > 1e-6 * steps:
+        # A plan step is tracked over whole physics steps: a rounded dt would run the plan
+        # at another speed than it was planned for.
+        raise ValueError(f"dt must be a whole number (>= 1) of physics steps of {TIME_STEP:.6g} s, got {dt!r} "
+                         f"({steps:.4g} steps)")
     T = plan.shape[0]
     close = T - 1 if close_step is None else close_step
     if not isinstance(close, (int, np.integer)) or not 0 <= close < T:
@@ -151,16 +166,18 @@ def run_trial(
     if perturbation is not None:
         offset, dyaw = perturbation.sample(seed)
         position, yaw = position + offset, yaw + dyaw
-    lift = None
+    lift, lift_errors = None, {}
     if spec.task == "grasp":
         try:
-            lift = _lift_path(plan[-1])
+            lift, lift_errors = _lift_path(plan[-1])
         except IKFailure as error:
-            return Verdict(False, "solver", {"solver_reason": f"no straight lift from the plan's last pose: {error}"})
+            return Verdict(False, "unreachable", {"lift_error": f"no straight lift from the plan's last pose: {error}"})
     try:
-        return _simulate(spec, plan, float(dt), q0, close, position, yaw, lift, record_frames)
+        verdict = _simulate(spec, plan, float(dt), q0, close, position, yaw, lift, record_frames)
     except pybullet.error as error:
         return Verdict(False, "simulator", {"error": str(error)})
+    verdict.details |= lift_errors
+    return verdict
 
 
 class _Recorder:
@@ -189,7 +206,7 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
               position: np.ndarray, yaw: float, lift: np.ndarray | None, record_frames: bool) -> Verdict:  # fmt: skip
     scene = _scene()
     scene.reset(spec, q0, position, yaw, visuals=record_frames)
-    substeps = max(1, round(dt / scene.world.time_step))
+    substeps = round(dt / scene.world.time_step)
     step_time = scene.world.time_step
     rec = _Recorder(scene, record_frames)
     scene.step(round(SETTLE_TIME / step_time))
@@ -257,15 +274,22 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
     return Verdict(success, reason, details, rec.frames)
 
 
-def _lift_path(q_last: np.ndarray) -> np.ndarray:
+def _lift_path(q_last: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
     """Joint waypoints ``(LIFT_WAYPOINTS, 7)`` raising the hand straight up by :data:`LIFT` from its
-    pose at ``q_last``, orientation kept (raises ``IKFailure`` where unreachable)."""
+    pose at ``q_last``, orientation kept, each within :data:`LIFT_ACCEPT` (raises ``IKFailure``
+    where unreachable), and the worst waypoint's errors: ``lift_position_error`` (m) and
+    ``lift_rotation_error`` (``||R - R_target||_F / sqrt 2``)."""
     panda = _panda()
     q = torch.as_tensor(q_last, dtype=torch.float64)
     position, rotation = panda.fk(q)
     heights = torch.linspace(LIFT / LIFT_WAYPOINTS, LIFT, LIFT_WAYPOINTS, dtype=torch.float64)
     positions = position + heights[:, None] * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
-    return cartesian_path(panda, q, positions, rotation.expand(LIFT_WAYPOINTS, 3, 3), **LIFT_TOLERANCES).numpy()
+    path = cartesian_path(panda, q, positions, rotation.expand(LIFT_WAYPOINTS, 3, 3), accept=LIFT_ACCEPT,
+                          max_joint_jump=LIFT_MAX_JOINT_JUMP, **LIFT_TOLERANCES)  # fmt: skip
+    reached_p, reached_r = panda.fk(path)
+    errors = {"lift_position_error": float((reached_p - positions).norm(dim=-1).max()),
+              "lift_rotation_error": float(rotation_error(reached_r, rotation).max())}  # fmt: skip
+    return path.numpy(), errors
 
 
 def _lift(scene: Scene, q_last: np.ndarray, path: np.ndarray, rec: _Recorder) -> None:

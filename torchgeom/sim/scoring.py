@@ -8,6 +8,9 @@ finger counts: the hinge holds the lid sideways, so the gear-coupled fingers may
 from one side.) Failure reasons, checked in this order:
 
 - ``solver``: the caller's plan had failed (its reason in ``details["solver_reason"]``);
+- ``unreachable`` (grasp): no straight lift from the plan's last pose within the lift's
+  acceptance bounds (``torchgeom.sim.execute.LIFT_ACCEPT``; the IK's message in
+  ``details["lift_error"]``); the trial is not simulated;
 - ``simulator``: PyBullet raised (the message in ``details["error"]``);
 - ``collision``: the object (or lid) moved more than the knock tolerances before closing;
 - ``missed``: after closing, the fingers do not both touch the object (the lid);
@@ -26,7 +29,7 @@ from torchgeom.sim.objects import Success
 
 __all__ = ["Verdict", "GraspRecord", "LidRecord", "REASONS", "score_grasp", "score_lid", "knocked"]
 
-REASONS = ("success", "solver", "simulator", "collision", "missed", "excess_force", "lost_contact", "not_opened", "slipped")
+REASONS = ("success", "solver", "unreachable", "simulator", "collision", "missed", "excess_force", "lost_contact", "not_opened", "slipped")
 
 
 @dataclass

@@ -62,6 +62,9 @@ class World:
         self.time_step = float(time_step)
         self.solver_iterations = int(solver_iterations)
         self._client: BulletClient | None = BulletClient(connection_mode=pybullet.DIRECT)
+        # Per body: the base's inertial frame in its link frame and its inverse, constant while
+        # the body exists (read once: a pose is read after every plan step).
+        self._offsets: dict[int, tuple[tuple[float, ...], ...]] = {}
         self.reset()
 
     @property
@@ -74,6 +77,7 @@ class World:
         """Remove every body and constraint and restore the physics settings."""
         c = self.client
         c.resetSimulation()
+        self._offsets.clear()  # body ids are reused by the next world
         c.setPhysicsEngineParameter(
             fixedTimeStep=self.time_step,
             numSolverIterations=self.solver_iterations,
@@ -132,23 +136,27 @@ class World:
             self.client.stepSimulation()
 
     # -- poses ----------------------------------------------------------------
-    def _inertial_offset(self, body: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        info = self.client.getDynamicsInfo(body, -1)
-        return info[3], info[4]
+    def _inertial_offset(self, body: int) -> tuple[tuple[float, ...], ...]:
+        """``(position, orientation, inverse position, inverse orientation)`` of the base's
+        inertial frame in its link frame (PyBullet quaternions)."""
+        offset = self._offsets.get(body)
+        if offset is None:
+            info = self.client.getDynamicsInfo(body, -1)
+            offset = self._offsets[body] = (info[3], info[4], *self.client.invertTransform(info[3], info[4]))
+        return offset
 
     def base_pose(self, body: int) -> Pose:
         """The world pose of the base's link frame (PyBullet reports its centre of mass)."""
         c = self.client
         com_pos, com_orn = c.getBasePositionAndOrientation(body)
-        local_pos, local_orn = self._inertial_offset(body)
-        inv_pos, inv_orn = c.invertTransform(local_pos, local_orn)
+        inv_pos, inv_orn = self._inertial_offset(body)[2:]
         pos, orn = c.multiplyTransforms(com_pos, com_orn, inv_pos, inv_orn)
         return Pose(np.array(pos, dtype=np.float64), from_pybullet(orn))
 
     def set_base_pose(self, body: int, pose: Pose) -> None:
         """Put the base's link frame at ``pose`` (zero velocity)."""
         c = self.client
-        local_pos, local_orn = self._inertial_offset(body)
+        local_pos, local_orn = self._inertial_offset(body)[:2]
         pos, orn = c.multiplyTransforms(list(pose.position), to_pybullet(pose.quaternion), local_pos, local_orn)
         c.resetBasePositionAndOrientation(body, pos, orn)
         c.resetBaseVelocity(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
