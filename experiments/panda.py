@@ -37,8 +37,9 @@ from tqdm import tqdm
 from experiments.common import TrialLog, fingerprint, versions
 from torchgeom import Panda, Skill, demonstrations, ilqr, systems_3d
 from torchgeom.control.ilqr import NO_PLAN
+from torchgeom.rotations import yaw_rotation
 from torchgeom.recordings import Recording, load_recordings, object_frame_poses, sample_starts
-from torchgeom.sim import ObjectSpec, load_object, run_trial
+from torchgeom.sim import ObjectSpec, Perturbation, load_object, run_trial
 from torchgeom.sim.execute import CLOSE_TIME, LIFT, LIFT_TIME, SETTLE_TIME
 from torchgeom.sim.teacher import DT
 
@@ -186,27 +187,21 @@ def _generator(name: str, seed: int, trial: int) -> np.random.Generator:
 
 def trial_setups(spec: ObjectSpec, recordings: Sequence[Recording], seed: int, trials: Sequence[int],
                  noise: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """Starts ``(n, 7)``, object positions ``(n, 3)`` and yaws ``(n,)`` of the given trials."""
+    """Starts ``(n, 7)``, object positions ``(n, 3)`` and yaws ``(n,)`` of the given trials;
+    ``noise``: ``(radius (m), yaw (deg))`` of a :class:`~torchgeom.sim.Perturbation`, or ``None``."""
     lower, upper = (x.numpy() for x in Panda().joint_limits)
+    perturbation = None if noise is None else Perturbation(noise[0], math.radians(noise[1]))
     starts, positions, yaws = [], [], []
     for i in trials:
         rng = _generator(spec.name, seed, i)
         starts.append(sample_starts(recordings, 1, rng, joint_limits=(lower, upper))[0])
         position, yaw = np.array(spec.position, dtype=np.float64), float(spec.yaw)
-        if noise is not None:
-            radius, angle = noise[0] * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
-            position = position + radius * np.array([math.cos(angle), math.sin(angle), 0.0])
-            yaw += math.radians(rng.uniform(-noise[1], noise[1]))
+        if perturbation is not None:
+            offset, turn = perturbation.draw(rng)
+            position, yaw = position + offset, yaw + turn
         positions.append(position)
         yaws.append(yaw)
     return np.stack(starts), np.stack(positions), np.array(yaws)
-
-
-def yaw_matrix(yaw: np.ndarray) -> torch.Tensor:
-    """Rotations ``(n, 3, 3)`` about z by ``yaw (n,)``."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    zero, one = np.zeros_like(yaw), np.ones_like(yaw)
-    return torch.from_numpy(np.stack([c, -s, zero, s, c, zero, zero, zero, one], -1).reshape(-1, 3, 3))
 
 
 # -- planning ------------------------------------------------------------------------------
@@ -215,7 +210,7 @@ def plan(skill: Skill, strategy: str, starts: np.ndarray, positions: np.ndarray,
     panda = Panda()
     q0 = torch.from_numpy(starts)
     origin, R = (torch.from_numpy(x) for x in skill.frame)
-    rotations = yaw_matrix(yaws)
+    rotations = yaw_rotation(torch.from_numpy(yaws))
     residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions) + rotations @ origin, rotations @ R)
     return ilqr(
         residual, q0, skill.n_steps, SETTINGS["dt"], SETTINGS["control_weight"], precision,
@@ -326,7 +321,9 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
             for j, i in enumerate(cell.todo):
                 entry = {k: v[j] for k, v in planned.items()}  # what the file now holds for trial i
                 reason = result.reason[j] if result.reason[j] in NO_PLAN else None
-                jobs[i] = ((cell.spec, entry, reason), {"solver": result.reason[j], "cost": float(result.cost[j])})
+                solve = {"solver": result.reason[j], "cost": float(result.cost[j]), "iterations": int(result.iterations[j]),
+                         "start": None if result.start is None else int(result.start[j])}  # fmt: skip
+                jobs[i] = ((cell.spec, entry, reason), solve)
             for i, (success, reason, details, sim_seconds) in _results(jobs, pool):
                 timing.simulation += sim_seconds
                 log.append({

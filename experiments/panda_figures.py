@@ -32,6 +32,7 @@ from experiments.teach import _outline  # noqa: E402
 from torchgeom import Panda, Skill  # noqa: E402
 from torchgeom.recordings import load_recordings  # noqa: E402
 from torchgeom.sim import load_object  # noqa: E402
+from torchgeom.rotations import yaw_rotation  # noqa: E402
 from torchgeom.sim.families import GRASP_DEPTH  # noqa: E402
 
 PHASE_COLOURS = ("tab:red", "tab:green", "tab:blue", "gold", "tab:purple", "tab:brown")
@@ -56,7 +57,7 @@ def coordinates(system_index: int, x: torch.Tensor) -> np.ndarray:
 def grasp_points(plan: np.ndarray, object_position: np.ndarray, object_yaw: float) -> tuple[np.ndarray, np.ndarray]:
     """The hand's pose ``(T, 3)``, ``(T, 3, 3)`` of a joint plan in the object frame."""
     p, R = (x.numpy() for x in Panda().fk(torch.from_numpy(plan)))
-    Ro = panda.yaw_matrix(np.array([object_yaw]))[0].numpy()
+    Ro = yaw_rotation(torch.tensor(float(object_yaw), dtype=torch.float64)).numpy()
     return (p - object_position) @ Ro, Ro.T @ R
 
 

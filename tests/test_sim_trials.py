@@ -213,8 +213,11 @@ def test_perturbation_is_seeded_and_within_its_ranges() -> None:
     draws = [p.sample(seed) for seed in range(200)]
     offsets = np.stack([d[0] for d in draws])
     yaws = np.array([d[1] for d in draws])
-    assert np.abs(offsets[:, :2]).max() <= 0.02 and np.all(offsets[:, 2] == 0) and np.abs(yaws).max() <= 0.3
-    assert np.abs(offsets[:, :2]).max() > 0.015 and np.abs(yaws).max() > 0.25  # the ranges are used
+    radii = np.linalg.norm(offsets[:, :2], axis=1)
+    assert radii.max() <= 0.02 and np.all(offsets[:, 2] == 0) and np.abs(yaws).max() <= 0.3
+    assert radii.max() > 0.019 and np.abs(yaws).max() > 0.25  # the ranges are used
+    # Uniform over the disc's area: half the draws within radius / sqrt(2) (binomial, 200 draws).
+    assert 70 <= np.count_nonzero(radii < 0.02 / math.sqrt(2)) <= 130
     np.testing.assert_array_equal(p.sample(7)[0], p.sample(7)[0])
 
 

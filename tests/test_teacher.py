@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pybullet
 import pytest
+import torch
 
 from torchgeom.recordings import load_recording, save_recording
 from torchgeom.robots import panda_urdf_path
@@ -142,3 +143,16 @@ def test_path_deviation_has_the_stated_spread_and_starts_at_zero():
     # Smooth: neighbouring steps are strongly correlated (a 0.4 s kernel, 0.05 s steps).
     a, b = settled[:, :-1].ravel(), settled[:, 1:].ravel()
     assert np.corrcoef(a, b)[0, 1] > 0.95
+
+
+def test_stored_quaternions_are_continuous_and_the_same_rotations():
+    from torchgeom.rotations import quaternion_to_matrix
+    from torchgeom.sim.teacher import continuous_quaternions
+
+    angles = np.linspace(0.0, 4 * np.pi, 41)  # two full turns about x: w changes sign twice
+    raw = np.stack([np.cos(angles / 2), np.sin(angles / 2), 0 * angles, 0 * angles], -1)
+    raw *= np.where(raw[:, :1] < 0, -1.0, 1.0)  # the old storage: w >= 0, so it jumps
+    assert np.linalg.norm(np.diff(raw, axis=0), axis=1).max() > 1.5
+    q = continuous_quaternions(raw)
+    assert q[0, 0] >= 0 and np.linalg.norm(np.diff(q, axis=0), axis=1).max() < 0.2
+    np.testing.assert_allclose(quaternion_to_matrix(torch.from_numpy(q)), quaternion_to_matrix(torch.from_numpy(raw)), atol=1e-12)

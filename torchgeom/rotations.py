@@ -81,6 +81,11 @@ def rot_z(cos: Tensor, sin: Tensor) -> Tensor:
     return torch.stack([torch.stack(row, -1) for row in rows], -2)
 
 
+def yaw_rotation(yaw: Tensor) -> Tensor:
+    """Rotations about z ``(..., 3, 3)`` by the angles ``yaw (...)`` (rad)."""
+    return rot_z(torch.cos(yaw), torch.sin(yaw))
+
+
 def minimal_rotation(a: Tensor, b: Tensor) -> Tensor:
     """The rotation ``(..., 3, 3)`` taking unit ``a`` to unit ``b`` about the axis ``a x b``.
 

@@ -55,16 +55,21 @@ PREGRASP_LEAD = 1.5  # s before closing: the "pre-grasp" frame
 
 @dataclass(frozen=True)
 class Perturbation:
-    """Seeded object perturbation: position offsets uniform in ``[-position, position]`` (m) along
-    world x and y, yaw offset uniform in ``[-yaw, yaw]`` (rad). Off unless passed to a trial."""
+    """Object pose perturbation: a horizontal offset uniform in the disc of radius ``position``
+    (m), a yaw offset uniform in ``[-yaw, yaw]`` (rad). Off unless passed to a trial; the Panda
+    experiments' ``--object-noise`` draws the same distribution."""
 
     position: float = 0.02
     yaw: float = math.radians(15)
 
+    def draw(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """``(offset (3,), yaw offset)`` from ``rng`` (three uniform draws)."""
+        radius, angle = self.position * math.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * math.pi)
+        return radius * np.array([math.cos(angle), math.sin(angle), 0.0]), float(rng.uniform(-self.yaw, self.yaw))
+
     def sample(self, seed: int) -> tuple[np.ndarray, float]:
-        rng = np.random.default_rng(seed)
-        dx, dy = rng.uniform(-self.position, self.position, 2)
-        return np.array([dx, dy, 0.0]), float(rng.uniform(-self.yaw, self.yaw))
+        """:meth:`draw` from a generator seeded by ``seed``."""
+        return self.draw(np.random.default_rng(seed))
 
 
 _SCENE: Scene | None = None

@@ -27,9 +27,10 @@ import torch
 from torchgeom.recordings import SCHEMA_VERSION, Recording
 from torchgeom.robots import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path, rotation_vector
-from torchgeom.rotations import matrix_to_quaternion
+from torchgeom.rotations import matrix_to_quaternion, yaw_rotation
 from torchgeom.sim.families import GRASP_DEPTH, Family, Grasp, axis_rotations
 from torchgeom.sim.objects import ObjectSpec, load_object
+from torchgeom.sim.world import World
 
 __all__ = ["HOME", "DT", "Attempt", "TeachResult", "teach", "run_teacher", "replay", "demonstration_plan", "flipped"]
 
@@ -71,11 +72,6 @@ class TeachResult:
         return sum(a.success for a in executed) / max(len(executed), 1)
 
 
-def _rz(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _min_jerk(n: int) -> np.ndarray:
     """``n`` phases in (0, 1] with minimum-jerk timing (zero speed and acceleration at both ends)."""
     s = np.arange(1, n + 1) / n
@@ -114,7 +110,7 @@ def _smooth_noise(n: int, rng: np.random.Generator, sigma: float) -> np.ndarray:
 
 
 def _object_pose(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray]:
-    return np.asarray(spec.position, dtype=np.float64), _rz(spec.yaw)
+    return np.asarray(spec.position, dtype=np.float64), yaw_rotation(torch.tensor(float(spec.yaw), dtype=torch.float64)).numpy()
 
 
 def demonstration_plan(
@@ -202,16 +198,27 @@ def _plan_either_way(spec: ObjectSpec, grasp: Grasp, rng: np.random.Generator, r
     return None
 
 
+def continuous_quaternions(quat: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(N, 4)`` with signs chosen so that consecutive ones lie in the same
+    hemisphere (``q`` and ``-q`` are the same rotation; a series that flips between them looks
+    like a jump of 2 pi to anything that differences it), the first with ``w >= 0``."""
+    q = np.array(quat, dtype=np.float64)
+    if len(q):
+        turns = np.where(np.einsum("ij,ij->i", q[1:], q[:-1]) < 0, -1.0, 1.0)
+        signs = np.cumprod(np.concatenate(([-1.0 if q[0, 0] < 0 else 1.0], turns)))
+        q *= signs[:, None]
+    return q
+
+
 def _recording(spec: ObjectSpec, plan: np.ndarray, close_step: int, robot: Panda) -> Recording:
     """The recording of a joint trajectory: hand poses by forward kinematics, in the object frame."""
     p_obj, R_obj = _object_pose(spec)
     p, R = (x.numpy() for x in robot.fk(torch.from_numpy(plan)))
     ee_p = (p - p_obj) @ R_obj  # R_obj^T (p - p_obj), row by row
     ee_R = R_obj.T @ R
-    quat = matrix_to_quaternion(torch.from_numpy(ee_R)).numpy()
-    quat = np.where(quat[:, :1] < 0, -quat, quat)
+    quat = continuous_quaternions(matrix_to_quaternion(torch.from_numpy(ee_R)).numpy())
     gripper = (np.arange(plan.shape[0]) >= close_step).astype(np.float64)
-    obj_quat = np.array([math.cos(spec.yaw / 2), 0.0, 0.0, math.sin(spec.yaw / 2)])
+    obj_quat = World.quaternion_from_yaw(spec.yaw)
     return Recording(
         object_name=spec.name, time=np.arange(plan.shape[0]) * DT, joint_positions=plan, gripper=gripper,
         ee_position=ee_p, ee_quaternion=quat, object_position=p_obj.copy(), object_quaternion=obj_quat,
