@@ -95,3 +95,12 @@ def test_approach_frame_points_along_the_approach():
     level = approach_frame(a[a[:, 2].abs() < 0.99])
     assert level[..., 2, 0].abs().max() < 1e-12  # untwisted x axis is horizontal
     assert torch.allclose(approach_frame(a[:1])[0, :, 0], torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+
+
+def test_yaw_rotation_matches_scipy_and_follows_the_input_dtype():
+    from torchgeom.rotations import yaw_rotation
+
+    yaw = torch.tensor([[-3.0, 0.0], [0.7, 2.5]], dtype=torch.float64)
+    expected = Rotation.from_euler("z", yaw.reshape(-1, 1).numpy()).as_matrix().reshape(2, 2, 3, 3)
+    np.testing.assert_allclose(yaw_rotation(yaw).numpy(), expected, atol=1e-15)
+    assert yaw_rotation(yaw.float()).dtype == torch.float32

@@ -135,3 +135,22 @@ def test_bundled_files_state_their_placement_and_shrinking() -> None:
         assert "[placement]" in text and "#" in text.split("[placement]")[1].split("position")[0], name
         assert data["notes"].strip(), name
     assert "71 mm" in load_object("chips_can").notes and "Shrunk" in load_object("chips_can").notes
+
+
+def test_base_pose_after_a_rebuild_reads_the_new_body_offset():
+    """Body ids are reused after a reset: the cached inertial offset must be the new body's."""
+    scene = Scene()
+    home = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    for name in ("baseball", "pitcher", "baseball", "pitcher"):  # centre of mass at the frame, then off it
+        spec = load_object(name)
+        scene.reset(spec, home, visuals=False)
+        pose = scene.object_pose()
+        np.testing.assert_allclose(pose.position, spec.position, atol=1e-7)  # PyBullet stores float32
+        np.testing.assert_allclose(abs(pose.quaternion[0]), abs(math.cos(spec.yaw / 2)), atol=1e-7)
+        # Independently: PyBullet's centre of mass sits at the body's own inertial offset (read afresh).
+        _, _, inertial = scene.world.dynamics(scene.object, -1)
+        c, s = math.cos(spec.yaw), math.sin(spec.yaw)
+        expected = np.asarray(spec.position) + np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ inertial.position
+        com = scene.world.client.getBasePositionAndOrientation(scene.object)[0]
+        np.testing.assert_allclose(com, expected, atol=1e-7)
+    scene.world.close()

@@ -71,9 +71,10 @@ def test_smoke_sweep_writes_a_summary_and_a_table_that_agree_with_the_log(smoke)
             failures = Counter(r["reason"] for r in records if (r["task"], r["method"]) == (name, method) and not r["success"])
             for reason, n in failures.items():
                 assert f"{reason} {n}" in cell
-    for r in records:  # every trial's plan is on disk, with its set-up
+    for r in records:  # every trial's plan is on disk, with its set-up, and the solve is logged
         entry = panda.load_plan(smoke / r["plan_file"], r["trial"])
         assert entry["plan"].shape[1] == 7 and np.isfinite(entry["plan"]).all() and entry["start"].shape == (7,)
+        assert r["iterations"] >= 1 and 0 <= r["start"] < panda.SETTINGS["demonstrations"]
 
 
 def test_trials_start_from_the_start_gaussian_not_from_a_demonstration(smoke):
