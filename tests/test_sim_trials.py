@@ -108,7 +108,7 @@ def trial(name: str, variant: str):
 def test_known_good_grasp_lifts_the_object(name: str) -> None:
     verdict = trial(name, "good")
     assert verdict.success and verdict.reason == "success", (verdict.reason, verdict.details)
-    assert verdict.details["rise"] >= 0.10
+    assert verdict.details["rise"] >= 0.10 and verdict.details["lift_position_error"] <= execute.LIFT_TOLERANCES["position_tol"]
     assert all(verdict.details["contacts_end"])
     assert 0.0 < verdict.details["finger_gap"] < 0.08  # held between the fingers, not closed on air
 
@@ -273,18 +273,35 @@ def test_a_lift_that_misses_its_ik_tolerance_is_executed_best_effort() -> None:
     assert worst == pytest.approx(errors["lift_position_error"])
     assert execute.LIFT_TOLERANCES["position_tol"] < worst <= execute.LIFT_ACCEPT[0]
     assert float(reached[-1, 2] - p[2]) > 0.1  # it still rises (most of) the 12 cm
-    # Executed and judged by physics (no object between the fingers here: missed), not refused.
-    plan = np.linspace(AT_LIMIT, AT_LIMIT, 10)
-    verdict = run_trial("baseball", plan, DT, q_start=AT_LIMIT, object_position=[0.3, -0.4, 0.0375])
-    assert verdict.reason == "missed" and verdict.details["lift_position_error"] == pytest.approx(worst)
+    # The arm in PyBullet follows it: the hand rises as the waypoints say.
+    scene = execute._scene()
+    scene.reset(load_object("baseball"), AT_LIMIT, [0.3, -0.4, 0.0], 0.0, visuals=False)
+    start = scene.hand_pose().position
+    execute._lift(scene, AT_LIMIT, path, execute._Recorder(scene, False))
+    scene.step(120)
+    np.testing.assert_allclose(scene.hand_pose().position - start, (reached[-1] - p).numpy(), atol=2e-3)
 
 
-def test_a_lift_beyond_reach_is_unreachable_and_not_simulated(monkeypatch) -> None:
-    up = np.zeros(7)  # the arm stretched upright: 12 cm higher is out of reach
-    monkeypatch.setattr(execute, "_simulate", lambda *a, **k: pytest.fail("simulated an unreachable lift"))
-    verdict = run_trial("baseball", np.zeros((4, 7)), DT, q_start=up)
-    assert (verdict.success, verdict.reason) == (False, "unreachable")
-    assert "waypoint" in verdict.details["lift_error"]
+def test_a_lift_beyond_reach_is_unreachable_and_not_run(monkeypatch) -> None:
+    with pytest.raises(IKFailure) as beyond:  # the arm stretched upright: 12 cm higher is out of reach
+        execute._lift_path(np.zeros(7))
+    # A held grasp whose lift is that one: unreachable, and neither lifted nor held.
+    monkeypatch.setattr(execute, "_lift_path", lambda q: (_ for _ in ()).throw(beyond.value))
+    plan = grasp_plan("baseball", "good")
+    verdict = run_trial("baseball", plan, DT, q_start=HOME)
+    assert (verdict.success, verdict.reason) == (False, "unreachable") and all(verdict.details["contacts_closed"])
+    assert "waypoint" in verdict.details["lift_error"] and "rise" not in verdict.details
+    assert len(verdict.details["object_trajectory"]) == len(plan) + 1  # settled, then one pose per plan step
+
+
+def test_a_grasp_failed_at_closing_ends_there_with_the_scorers_reason() -> None:
+    for name in ("chips_can", "cracker_box"):
+        verdict = trial(name, "turned")
+        assert verdict.reason in ("collision", "missed") and "rise" not in verdict.details
+        collided = verdict.details["displacement"] > load_object(name).success["knock_distance"] or (
+            verdict.details["rotation"] > load_object(name).success["knock_angle"])  # fmt: skip
+        assert (verdict.reason == "collision") == collided
+        assert (verdict.reason == "missed") == (not collided and not all(verdict.details["contacts_closed"]))
 
 
 def test_dt_must_be_whole_physics_steps() -> None:

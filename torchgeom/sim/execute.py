@@ -4,9 +4,11 @@ A trial rebuilds the world, places the object (its nominal pose, or the caller's
 optional seeded :class:`Perturbation`), lets it settle, tracks the plan with position control
 (each plan step's target interpolated over the physics steps of ``dt``), closes the gripper at
 ``close_step``, and then
-- grasp task: finishes the plan with the gripper closed, lifts the hand straight up by
-  :data:`LIFT` over :data:`LIFT_TIME` along a Cartesian path (``torchgeom.robots.ik``), holds it
-  ``hold_time`` and scores (``torchgeom.sim.scoring.score_grasp``);
+- grasp task: stops there if the grasp has already failed (the object knocked before closing:
+  ``collision``; not between both fingers: ``missed``; the lift would change neither), else
+  finishes the plan with the gripper closed, lifts the hand straight up by :data:`LIFT` over
+  :data:`LIFT_TIME` along a Cartesian path (``torchgeom.robots.ik``; ``unreachable`` where no
+  such path exists), holds it ``hold_time`` and scores (``torchgeom.sim.scoring.score_grasp``);
 - lid task: finishes the plan with the gripper closed (the opening phase) and scores.
 A trial is a pure function of its inputs: the same inputs and seed give the same verdict and
 object trajectory bit for bit, in any process. PyBullet errors become the trial's failure.
@@ -31,7 +33,7 @@ from torchgeom.rotations import rotation_error
 from torchgeom.sim.objects import ObjectSpec, load_object
 from torchgeom.sim.scene import Scene
 from torchgeom.sim.world import TIME_STEP
-from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
+from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, knocked, score_grasp, score_lid
 
 __all__ = ["run_trial", "run_trials", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
 
@@ -171,18 +173,10 @@ def run_trial(
     if perturbation is not None:
         offset, dyaw = perturbation.sample(seed)
         position, yaw = position + offset, yaw + dyaw
-    lift, lift_errors = None, {}
-    if spec.task == "grasp":
-        try:
-            lift, lift_errors = _lift_path(plan[-1])
-        except IKFailure as error:
-            return Verdict(False, "unreachable", {"lift_error": f"no straight lift from the plan's last pose: {error}"})
     try:
-        verdict = _simulate(spec, plan, float(dt), q0, close, position, yaw, lift, record_frames)
+        return _simulate(spec, plan, float(dt), q0, close, position, yaw, record_frames)
     except pybullet.error as error:
         return Verdict(False, "simulator", {"error": str(error)})
-    verdict.details |= lift_errors
-    return verdict
 
 
 class _Recorder:
@@ -208,7 +202,7 @@ class _Recorder:
 
 
 def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, close: int,
-              position: np.ndarray, yaw: float, lift: np.ndarray | None, record_frames: bool) -> Verdict:  # fmt: skip
+              position: np.ndarray, yaw: float, record_frames: bool) -> Verdict:  # fmt: skip
     scene = _scene()
     scene.reset(spec, q0, position, yaw, visuals=record_frames)
     substeps = round(dt / scene.world.time_step)
@@ -252,6 +246,11 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
             details["contacts_closed"] = scene.finger_contacts(link=0 if lid else None)
             details["finger_gap_closed"] = scene.finger_gap()
             rec.frame("grasp")
+            if not lid and (knocked(spec.success, details["displacement"], details["rotation"])
+                            or not all(details["contacts_closed"])):  # fmt: skip
+                # Decided: the grasp has failed (collision or missed, as score_grasp says);
+                # the lift and the hold would change nothing but the time spent.
+                return _ended(spec, details, max_force, rec)
     if lid:
         details |= {"lid_angle": scene.lid_angle(), "max_force": max_force,
                     "contact_fraction": on_lid / opening_steps if opening_steps else 0.0}  # fmt: skip
@@ -262,6 +261,12 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
         )  # fmt: skip
         success, reason = score_lid(spec.success, record)
     else:
+        try:
+            lift, lift_errors = _lift_path(plan[-1])
+        except IKFailure as error:
+            details["lift_error"] = f"no straight lift from the plan's last pose: {error}"
+            return _ended(spec, details, max_force, rec, "unreachable")
+        details |= lift_errors
         _lift(scene, plan[-1], lift, rec)
         scene.step(round(spec.success["hold_time"] / step_time))
         rec.pose()
@@ -277,6 +282,16 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
     if lid:
         details["lid_trajectory"] = np.array(rec.lid_angles)
     return Verdict(success, reason, details, rec.frames)
+
+
+def _ended(spec: ObjectSpec, details: dict[str, Any], max_force: float, rec: _Recorder, reason: str | None = None) -> Verdict:
+    """The verdict of a grasp trial stopped before its lift: ``reason``, or what
+    :func:`score_grasp` says of the grasp as it stands (collision or missed)."""
+    if reason is None:
+        record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"], (False, False), 0.0)
+        _, reason = score_grasp(spec.success, record)
+    details |= {"max_force": max_force, "object_trajectory": np.stack(rec.poses)}
+    return Verdict(False, reason, details, rec.frames)
 
 
 def _lift_path(q_last: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:

@@ -8,12 +8,12 @@ finger counts: the hinge holds the lid sideways, so the gear-coupled fingers may
 from one side.) Failure reasons, checked in this order:
 
 - ``solver``: the caller's plan had failed (its reason in ``details["solver_reason"]``);
-- ``unreachable`` (grasp): no straight lift from the plan's last pose within the lift's
-  acceptance bounds (``torchgeom.sim.execute.LIFT_ACCEPT``; the IK's message in
-  ``details["lift_error"]``); the trial is not simulated;
 - ``simulator``: PyBullet raised (the message in ``details["error"]``);
 - ``collision``: the object (or lid) moved more than the knock tolerances before closing;
 - ``missed``: after closing, the fingers do not both touch the object (the lid);
+- ``unreachable`` (grasp): held after closing, but no straight lift from the plan's last pose
+  within the lift's acceptance bounds (``torchgeom.sim.execute.LIFT_ACCEPT``; the IK's message
+  in ``details["lift_error"]``), so the lift is not run;
 - ``excess_force`` (lid): a contact force exceeded the bound;
 - ``lost_contact`` (lid): the fingers lost the lid during the opening;
 - ``not_opened`` (lid): contact kept, but the lid stayed short of the opening angle;
