@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from torchgeom import Panda
-from torchgeom.robots.ik import cartesian_path, solve_ik
+from torchgeom.robots.ik import IKFailure, cartesian_path, solve_ik
 from torchgeom.sim import Perturbation, filmstrip, load_object, run_trial, run_trials
 from torchgeom.sim import execute
 from torchgeom.sim.families import GRASP_DEPTH, axis_rotations
@@ -108,7 +108,7 @@ def trial(name: str, variant: str):
 def test_known_good_grasp_lifts_the_object(name: str) -> None:
     verdict = trial(name, "good")
     assert verdict.success and verdict.reason == "success", (verdict.reason, verdict.details)
-    assert verdict.details["rise"] >= 0.10
+    assert verdict.details["rise"] >= 0.10 and verdict.details["lift_position_error"] <= execute.LIFT_TOLERANCES["position_tol"]
     assert all(verdict.details["contacts_end"])
     assert 0.0 < verdict.details["finger_gap"] < 0.08  # held between the fingers, not closed on air
 
@@ -213,8 +213,11 @@ def test_perturbation_is_seeded_and_within_its_ranges() -> None:
     draws = [p.sample(seed) for seed in range(200)]
     offsets = np.stack([d[0] for d in draws])
     yaws = np.array([d[1] for d in draws])
-    assert np.abs(offsets[:, :2]).max() <= 0.02 and np.all(offsets[:, 2] == 0) and np.abs(yaws).max() <= 0.3
-    assert np.abs(offsets[:, :2]).max() > 0.015 and np.abs(yaws).max() > 0.25  # the ranges are used
+    radii = np.linalg.norm(offsets[:, :2], axis=1)
+    assert radii.max() <= 0.02 and np.all(offsets[:, 2] == 0) and np.abs(yaws).max() <= 0.3
+    assert radii.max() > 0.019 and np.abs(yaws).max() > 0.25  # the ranges are used
+    # Uniform over the disc's area: half the draws within radius / sqrt(2) (binomial, 200 draws).
+    assert 70 <= np.count_nonzero(radii < 0.02 / math.sqrt(2)) <= 130
     np.testing.assert_array_equal(p.sample(7)[0], p.sample(7)[0])
 
 
@@ -249,3 +252,68 @@ def test_same_seed_same_verdict_and_trajectory_in_two_processes(tmp_path) -> Non
         outputs.append(out.strip())
     assert outputs[0] == outputs[1], outputs
     assert outputs[0].splitlines()[-1].startswith("success"), outputs
+
+
+# The last pose of a planned can grasp (seed 0): joint 5 on its upper limit, so the straight
+# lift's IK ends 3.3 mm and 0.065 (about 3.7 degrees) off at its worst waypoint.
+AT_LIMIT = np.array([-0.455382, 0.425202, 0.370648, -2.573087, 2.967142, 1.839274, 0.665142])
+
+
+def test_a_lift_that_misses_its_ik_tolerance_is_executed_best_effort() -> None:
+    panda = _panda()
+    q = torch.from_numpy(AT_LIMIT)
+    p, R = panda.fk(q)
+    heights = torch.linspace(execute.LIFT / execute.LIFT_WAYPOINTS, execute.LIFT, execute.LIFT_WAYPOINTS, dtype=torch.float64)
+    targets = p + heights[:, None] * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    with pytest.raises(IKFailure):  # strict: a waypoint is not met within 1 mm
+        cartesian_path(panda, q, targets, R.expand(len(heights), 3, 3), **execute.LIFT_TOLERANCES)
+    path, errors = execute._lift_path(AT_LIMIT)
+    reached, _ = panda.fk(torch.from_numpy(path))
+    worst = float((reached - targets).norm(dim=-1).max())
+    assert worst == pytest.approx(errors["lift_position_error"])
+    assert execute.LIFT_TOLERANCES["position_tol"] < worst <= execute.LIFT_ACCEPT[0]
+    assert float(reached[-1, 2] - p[2]) > 0.1  # it still rises (most of) the 12 cm
+    # The arm in PyBullet follows it: the hand rises as the waypoints say.
+    scene = execute._scene()
+    scene.reset(load_object("baseball"), AT_LIMIT, [0.3, -0.4, 0.0], 0.0, visuals=False)
+    start = scene.hand_pose().position
+    execute._lift(scene, AT_LIMIT, path, execute._Recorder(scene, False))
+    scene.step(120)
+    np.testing.assert_allclose(scene.hand_pose().position - start, (reached[-1] - p).numpy(), atol=2e-3)
+
+
+def test_a_lift_beyond_reach_is_unreachable_and_not_run(monkeypatch) -> None:
+    with pytest.raises(IKFailure) as beyond:  # the arm stretched upright: 12 cm higher is out of reach
+        execute._lift_path(np.zeros(7))
+    # A held grasp whose lift is that one: unreachable, and neither lifted nor held.
+    monkeypatch.setattr(execute, "_lift_path", lambda q: (_ for _ in ()).throw(beyond.value))
+    plan = grasp_plan("baseball", "good")
+    verdict = run_trial("baseball", plan, DT, q_start=HOME)
+    assert (verdict.success, verdict.reason) == (False, "unreachable") and all(verdict.details["contacts_closed"])
+    assert "waypoint" in verdict.details["lift_error"] and "rise" not in verdict.details
+    assert len(verdict.details["object_trajectory"]) == len(plan) + 1  # settled, then one pose per plan step
+
+
+def test_a_grasp_failed_at_closing_ends_there_with_the_scorers_reason() -> None:
+    for name in ("chips_can", "cracker_box"):
+        verdict = trial(name, "turned")
+        assert verdict.reason in ("collision", "missed") and "rise" not in verdict.details
+        collided = verdict.details["displacement"] > load_object(name).success["knock_distance"] or (
+            verdict.details["rotation"] > load_object(name).success["knock_angle"])  # fmt: skip
+        assert (verdict.reason == "collision") == collided
+        assert (verdict.reason == "missed") == (not collided and not all(verdict.details["contacts_closed"]))
+
+
+def test_dt_must_be_whole_physics_steps() -> None:
+    plan = grasp_plan("baseball", "good")
+    with pytest.raises(ValueError, match="whole number"):
+        run_trial("baseball", plan, 0.051, q_start=HOME)
+    with pytest.raises(ValueError, match="whole number"):
+        run_trial("baseball", plan, 1e-3, q_start=HOME)
+
+
+def test_best_effort_bounds_no_tighter_than_the_tolerances() -> None:
+    q = torch.from_numpy(HOME)
+    p, R = _panda().fk(q)
+    with pytest.raises(ValueError, match="accept"):
+        cartesian_path(_panda(), q, p[None], R[None], position_tol=1e-3, accept=(1e-4, 1.0))

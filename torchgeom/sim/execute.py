@@ -4,9 +4,11 @@ A trial rebuilds the world, places the object (its nominal pose, or the caller's
 optional seeded :class:`Perturbation`), lets it settle, tracks the plan with position control
 (each plan step's target interpolated over the physics steps of ``dt``), closes the gripper at
 ``close_step``, and then
-- grasp task: finishes the plan with the gripper closed, lifts the hand straight up by
-  :data:`LIFT` over :data:`LIFT_TIME` along a Cartesian path (``torchgeom.robots.ik``), holds it
-  ``hold_time`` and scores (``torchgeom.sim.scoring.score_grasp``);
+- grasp task: stops there if the grasp has already failed (the object knocked before closing:
+  ``collision``; not between both fingers: ``missed``; the lift would change neither), else
+  finishes the plan with the gripper closed, lifts the hand straight up by :data:`LIFT` over
+  :data:`LIFT_TIME` along a Cartesian path (``torchgeom.robots.ik``; ``unreachable`` where no
+  such path exists), holds it ``hold_time`` and scores (``torchgeom.sim.scoring.score_grasp``);
 - lid task: finishes the plan with the gripper closed (the opening phase) and scores.
 A trial is a pure function of its inputs: the same inputs and seed give the same verdict and
 object trajectory bit for bit, in any process. PyBullet errors become the trial's failure.
@@ -27,9 +29,11 @@ import torch
 
 from torchgeom.robots import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path
+from torchgeom.rotations import rotation_error
 from torchgeom.sim.objects import ObjectSpec, load_object
 from torchgeom.sim.scene import Scene
-from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
+from torchgeom.sim.world import TIME_STEP
+from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, knocked, score_grasp, score_lid
 
 __all__ = ["run_trial", "run_trials", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
 
@@ -38,24 +42,36 @@ CLOSE_TIME = 0.8  # s, fingers closing at the scene's finger force, arm holding 
 LIFT = 0.12  # m, straight up from the hand's pose at the plan's last target
 LIFT_TIME = 1.5  # s
 LIFT_WAYPOINTS = 30
-# A lift is a coarse motion: millimetre waypoints are enough, and tighter ones cost IK
-# iterations near joint limits (the pitcher's handle grasp is close to the base).
+# A lift is a coarse motion: each waypoint is solved to a millimetre (tighter ones cost IK
+# iterations near joint limits: the pitcher's handle grasp is close to the base) ...
 LIFT_TOLERANCES = {"position_tol": 1e-3, "rotation_tol": 2e-2, "max_iter": 100}
+# ... but a waypoint that a joint on its limit keeps short of that is still executed (best
+# effort), and physics decides whether the object comes up and stays between the fingers.
+# Beyond these bounds (2 cm off the vertical line, about 11 degrees of hand tilt; or a joint
+# jumping more than 0.5 rad between waypoints: a singularity) the motion is no longer a straight
+# lift from the plan's last pose, and the trial fails as "unreachable".
+LIFT_ACCEPT = (2e-2, 0.2)
+LIFT_MAX_JOINT_JUMP = 0.5
 PREGRASP_LEAD = 1.5  # s before closing: the "pre-grasp" frame
 
 
 @dataclass(frozen=True)
 class Perturbation:
-    """Seeded object perturbation: position offsets uniform in ``[-position, position]`` (m) along
-    world x and y, yaw offset uniform in ``[-yaw, yaw]`` (rad). Off unless passed to a trial."""
+    """Object pose perturbation: a horizontal offset uniform in the disc of radius ``position``
+    (m), a yaw offset uniform in ``[-yaw, yaw]`` (rad). Off unless passed to a trial; the Panda
+    experiments' ``--object-noise`` draws the same distribution."""
 
     position: float = 0.02
     yaw: float = math.radians(15)
 
+    def draw(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """``(offset (3,), yaw offset)`` from ``rng`` (three uniform draws)."""
+        radius, angle = self.position * math.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * math.pi)
+        return radius * np.array([math.cos(angle), math.sin(angle), 0.0]), float(rng.uniform(-self.yaw, self.yaw))
+
     def sample(self, seed: int) -> tuple[np.ndarray, float]:
-        rng = np.random.default_rng(seed)
-        dx, dy = rng.uniform(-self.position, self.position, 2)
-        return np.array([dx, dy, 0.0]), float(rng.uniform(-self.yaw, self.yaw))
+        """:meth:`draw` from a generator seeded by ``seed``."""
+        return self.draw(np.random.default_rng(seed))
 
 
 _SCENE: Scene | None = None
@@ -97,6 +113,12 @@ def _as_plan(plan: object, q_start: object, dt: float, close_step: int | None) -
         raise ValueError("plan and q_start must be finite")
     if not (isinstance(dt, (int, float)) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    steps = dt / TIME_STEP
+    if round(steps) < 1 or abs(steps - round(steps)) > 1e-6 * steps:
+        # A plan step is tracked over whole physics steps: a rounded dt would run the plan
+        # at another speed than it was planned for.
+        raise ValueError(f"dt must be a whole number (>= 1) of physics steps of {TIME_STEP:.6g} s, got {dt!r} "
+                         f"({steps:.4g} steps)")
     T = plan.shape[0]
     close = T - 1 if close_step is None else close_step
     if not isinstance(close, (int, np.integer)) or not 0 <= close < T:
@@ -151,14 +173,8 @@ def run_trial(
     if perturbation is not None:
         offset, dyaw = perturbation.sample(seed)
         position, yaw = position + offset, yaw + dyaw
-    lift = None
-    if spec.task == "grasp":
-        try:
-            lift = _lift_path(plan[-1])
-        except IKFailure as error:
-            return Verdict(False, "solver", {"solver_reason": f"no straight lift from the plan's last pose: {error}"})
     try:
-        return _simulate(spec, plan, float(dt), q0, close, position, yaw, lift, record_frames)
+        return _simulate(spec, plan, float(dt), q0, close, position, yaw, record_frames)
     except pybullet.error as error:
         return Verdict(False, "simulator", {"error": str(error)})
 
@@ -186,10 +202,10 @@ class _Recorder:
 
 
 def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, close: int,
-              position: np.ndarray, yaw: float, lift: np.ndarray | None, record_frames: bool) -> Verdict:  # fmt: skip
+              position: np.ndarray, yaw: float, record_frames: bool) -> Verdict:  # fmt: skip
     scene = _scene()
     scene.reset(spec, q0, position, yaw, visuals=record_frames)
-    substeps = max(1, round(dt / scene.world.time_step))
+    substeps = round(dt / scene.world.time_step)
     step_time = scene.world.time_step
     rec = _Recorder(scene, record_frames)
     scene.step(round(SETTLE_TIME / step_time))
@@ -230,6 +246,11 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
             details["contacts_closed"] = scene.finger_contacts(link=0 if lid else None)
             details["finger_gap_closed"] = scene.finger_gap()
             rec.frame("grasp")
+            if not lid and (knocked(spec.success, details["displacement"], details["rotation"])
+                            or not all(details["contacts_closed"])):  # fmt: skip
+                # Decided: the grasp has failed (collision or missed, as score_grasp says);
+                # the lift and the hold would change nothing but the time spent.
+                return _ended(spec, details, max_force, rec)
     if lid:
         details |= {"lid_angle": scene.lid_angle(), "max_force": max_force,
                     "contact_fraction": on_lid / opening_steps if opening_steps else 0.0}  # fmt: skip
@@ -240,6 +261,12 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
         )  # fmt: skip
         success, reason = score_lid(spec.success, record)
     else:
+        try:
+            lift, lift_errors = _lift_path(plan[-1])
+        except IKFailure as error:
+            details["lift_error"] = f"no straight lift from the plan's last pose: {error}"
+            return _ended(spec, details, max_force, rec, "unreachable")
+        details |= lift_errors
         _lift(scene, plan[-1], lift, rec)
         scene.step(round(spec.success["hold_time"] / step_time))
         rec.pose()
@@ -257,15 +284,32 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
     return Verdict(success, reason, details, rec.frames)
 
 
-def _lift_path(q_last: np.ndarray) -> np.ndarray:
+def _ended(spec: ObjectSpec, details: dict[str, Any], max_force: float, rec: _Recorder, reason: str | None = None) -> Verdict:
+    """The verdict of a grasp trial stopped before its lift: ``reason``, or what
+    :func:`score_grasp` says of the grasp as it stands (collision or missed)."""
+    if reason is None:
+        record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"], (False, False), 0.0)
+        _, reason = score_grasp(spec.success, record)
+    details |= {"max_force": max_force, "object_trajectory": np.stack(rec.poses)}
+    return Verdict(False, reason, details, rec.frames)
+
+
+def _lift_path(q_last: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
     """Joint waypoints ``(LIFT_WAYPOINTS, 7)`` raising the hand straight up by :data:`LIFT` from its
-    pose at ``q_last``, orientation kept (raises ``IKFailure`` where unreachable)."""
+    pose at ``q_last``, orientation kept, each within :data:`LIFT_ACCEPT` (raises ``IKFailure``
+    where unreachable), and the worst waypoint's errors: ``lift_position_error`` (m) and
+    ``lift_rotation_error`` (``||R - R_target||_F / sqrt 2``)."""
     panda = _panda()
     q = torch.as_tensor(q_last, dtype=torch.float64)
     position, rotation = panda.fk(q)
     heights = torch.linspace(LIFT / LIFT_WAYPOINTS, LIFT, LIFT_WAYPOINTS, dtype=torch.float64)
     positions = position + heights[:, None] * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
-    return cartesian_path(panda, q, positions, rotation.expand(LIFT_WAYPOINTS, 3, 3), **LIFT_TOLERANCES).numpy()
+    path = cartesian_path(panda, q, positions, rotation.expand(LIFT_WAYPOINTS, 3, 3), accept=LIFT_ACCEPT,
+                          max_joint_jump=LIFT_MAX_JOINT_JUMP, **LIFT_TOLERANCES)  # fmt: skip
+    reached_p, reached_r = panda.fk(path)
+    errors = {"lift_position_error": float((reached_p - positions).norm(dim=-1).max()),
+              "lift_rotation_error": float(rotation_error(reached_r, rotation).max())}  # fmt: skip
+    return path.numpy(), errors
 
 
 def _lift(scene: Scene, q_last: np.ndarray, path: np.ndarray, rec: _Recorder) -> None:

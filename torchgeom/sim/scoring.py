@@ -11,6 +11,9 @@ from one side.) Failure reasons, checked in this order:
 - ``simulator``: PyBullet raised (the message in ``details["error"]``);
 - ``collision``: the object (or lid) moved more than the knock tolerances before closing;
 - ``missed``: after closing, the fingers do not both touch the object (the lid);
+- ``unreachable`` (grasp): held after closing, but no straight lift from the plan's last pose
+  within the lift's acceptance bounds (``torchgeom.sim.execute.LIFT_ACCEPT``; the IK's message
+  in ``details["lift_error"]``), so the lift is not run;
 - ``excess_force`` (lid): a contact force exceeded the bound;
 - ``lost_contact`` (lid): the fingers lost the lid during the opening;
 - ``not_opened`` (lid): contact kept, but the lid stayed short of the opening angle;
@@ -26,7 +29,7 @@ from torchgeom.sim.objects import Success
 
 __all__ = ["Verdict", "GraspRecord", "LidRecord", "REASONS", "score_grasp", "score_lid", "knocked"]
 
-REASONS = ("success", "solver", "simulator", "collision", "missed", "excess_force", "lost_contact", "not_opened", "slipped")
+REASONS = ("success", "solver", "unreachable", "simulator", "collision", "missed", "excess_force", "lost_contact", "not_opened", "slipped")
 
 
 @dataclass
