@@ -78,3 +78,21 @@ def test_skill_warm_start_needs_joint_states(generator):
     with pytest.raises(ValueError, match="one trajectory per demonstration"):
         Skill.fit(p, a, systems_2d(), 2, joint_states=d[:2])
     assert math.isfinite(Skill.fit(p, a, systems_2d(), 2, joint_states=list(d)).warm_start(d[:, 0], 0.1).sum().item())
+
+
+def test_joint_states_resample_to_the_longest_by_default_and_name_a_bad_trajectory():
+    from torchgeom.demonstrations import resample_joint_states
+
+    short = torch.tensor([[0.0, 1.0], [2.0, 3.0]], dtype=torch.float64)  # 2 steps
+    long = torch.linspace(0, 1, 5, dtype=torch.float64)[:, None].expand(5, 2)
+    out = resample_joint_states([short, long])
+    assert out.shape == (2, 5, 2)
+    # linear interpolation: the short trajectory's midpoint at step 2 of 5
+    torch.testing.assert_close(out[0, 2], torch.tensor([1.0, 2.0], dtype=torch.float64), rtol=0, atol=1e-15)
+    torch.testing.assert_close(out[1], long, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"joint_states\[1\] must be a \(T_m >= 2, 2\) tensor like joint_states\[0\]"):
+        resample_joint_states([short, torch.zeros(4, 3, dtype=torch.float64)])
+    with pytest.raises(ValueError, match=r"joint_states\[0\] must be a \(T_m >= 2, 7\) tensor \(D from q0\)"):
+        resample_joint_states([short], 4, dof=7)
+    with pytest.raises(ValueError, match="at least one demonstration"):
+        resample_joint_states([])

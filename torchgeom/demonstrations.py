@@ -90,6 +90,32 @@ def _as_list(name: str, x: Tensor | Sequence[Tensor]) -> list[Tensor]:
     return [checks.as_float_tensor(f"{name}[{m}]", item) for m, item in enumerate(x)]
 
 
+def resample_joint_states(joint_states: Tensor | Sequence[Tensor], n: int | None = None,
+                          dof: int | None = None) -> Tensor:
+    """Joint trajectories resampled to ``n`` equally spaced steps, stacked: ``(M, n, D)``.
+
+    Args:
+        joint_states: ``(M, T_d, D)`` or a list of ``M`` trajectories ``(T_m >= 2, D)``.
+        n: steps of the result; default the longest trajectory's.
+        dof: the ``D`` every trajectory must have; default that of ``joint_states[0]``.
+
+    Raises:
+        ValueError: no trajectory, or one that is not finite or not ``(T_m >= 2, D)``.
+    """
+    states = list(joint_states.unbind(0)) if isinstance(joint_states, Tensor) else list(joint_states)
+    if not states:
+        raise ValueError("joint_states must hold at least one demonstration, got none")
+    like = " (D from q0)" if dof is not None else " like joint_states[0]"
+    for m, q in enumerate(states):
+        D = dof if dof is not None else states[0].shape[-1] if isinstance(states[0], Tensor) else None
+        if not isinstance(q, Tensor) or q.dim() != 2 or q.shape[0] < 2 or q.shape[-1] != D:
+            shape = tuple(q.shape) if isinstance(q, Tensor) else type(q).__name__
+            raise ValueError(f"joint_states[{m}] must be a (T_m >= 2, {D}) tensor{like}, got {shape}")
+        checks.check_finite(f"joint_states[{m}]", q)
+    n = max(q.shape[0] for q in states) if n is None else n
+    return torch.stack([_resample(q, n) for q in states])
+
+
 def _resample(x: Tensor, n: int) -> Tensor:
     """Linear interpolation of ``(T, d)`` to ``(n, d)`` over equally spaced times."""
     T = x.shape[0]

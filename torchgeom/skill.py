@@ -534,15 +534,10 @@ def _prepare_joint_states(joint_states: Tensor | Sequence[Tensor] | None, M: int
     """Joint states of ``M`` demonstrations resampled to ``T`` steps, ``(M, T, D)``, or None."""
     if joint_states is None:
         return None
-    states = list(joint_states.unbind(0)) if isinstance(joint_states, Tensor) else list(joint_states)
-    if len(states) != M:
-        raise ValueError(f"joint_states must hold one trajectory per demonstration ({M}), got {len(states)}")
-    for m, q in enumerate(states):
-        if not isinstance(q, Tensor) or q.dim() != 2 or q.shape[0] < 2 or q.shape[-1] != states[0].shape[-1]:
-            shape = tuple(q.shape) if isinstance(q, Tensor) else type(q).__name__
-            raise ValueError(f"joint_states[{m}] must be a (T_m >= 2, D) tensor like joint_states[0], got {shape}")
-        checks.check_finite(f"joint_states[{m}]", q)
-    return torch.stack([demonstrations._resample(q, T) for q in states])
+    count = len(joint_states) if not isinstance(joint_states, Tensor) else joint_states.shape[0]
+    if count != M:
+        raise ValueError(f"joint_states must hold one trajectory per demonstration ({M}), got {count}")
+    return demonstrations.resample_joint_states(joint_states, T)
 
 
 def _check_anchors(anchors: Sequence[tuple[int, int]], T: int, terminal_steps: int) -> list[tuple[int, int]]:

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from torchgeom import checks
-from torchgeom.demonstrations import _resample
+from torchgeom.demonstrations import resample_joint_states
 
 SHIFTS = ("fade", "offset")
 
@@ -45,29 +45,21 @@ def demonstration_commands(
         horizon: number of commands ``T``; default the (longest) demonstration's length.
         shift: ``"fade"`` or ``"offset"``.
     """
-    states = list(joint_states.unbind(0)) if isinstance(joint_states, Tensor) else list(joint_states)
-    if not states:
-        raise ValueError("joint_states must hold at least one demonstration, got none")
     q0 = checks.as_float_tensor("q0", q0)
     if q0.dim() != 2:
         raise ValueError(f"q0 must have shape (B, D), got {tuple(q0.shape)}")
     D = q0.shape[-1]
-    for m, q in enumerate(states):
-        if not isinstance(q, Tensor) or q.dim() != 2 or q.shape[0] < 2 or q.shape[-1] != D:
-            shape = tuple(q.shape) if isinstance(q, Tensor) else type(q).__name__
-            raise ValueError(f"joint_states[{m}] must be a (T_m >= 2, {D}) tensor (D from q0), got {shape}")
-        checks.check_finite(f"joint_states[{m}]", q)
     dt = checks.check_positive("dt", dt)
-    T = max(q.shape[0] for q in states) if horizon is None else horizon
-    if isinstance(T, bool) or not isinstance(T, int) or T < 2:
+    if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 2):
         raise ValueError(f"horizon must be an int >= 2, got {horizon!r}")
     if shift not in SHIFTS:
         raise ValueError(f"shift must be one of {SHIFTS}, got {shift!r}")
-    d = torch.stack([_resample(q.to(q0), T) for q in states])  # (M, T, D)
+    d = resample_joint_states(joint_states, horizon, D).to(q0)  # (M, T, D)
+    M, T = d.shape[:2]
     offset = q0[:, None, None, :] - d[None, :, :1]  # (B, M, 1, D)
     s = torch.ones(T, dtype=q0.dtype, device=q0.device)
     if shift == "fade":
         s = 1 - torch.arange(T, dtype=q0.dtype, device=q0.device) / (T - 1)
     targets = d[None] + s[:, None] * offset  # (B, M, T, D): the states q_1 .. q_T
-    previous = torch.cat((q0[:, None, None, :].expand(-1, len(states), 1, D), targets[:, :, :-1]), -2)
+    previous = torch.cat((q0[:, None, None, :].expand(-1, M, 1, D), targets[:, :, :-1]), -2)
     return (targets - previous) / dt
