@@ -82,6 +82,11 @@ def test_per_problem_inputs_of_another_batch_name_the_input():
     other = PoseResidual(PANDA, residual.system, residual.means.expand(5, *residual.means.shape))
     with pytest.raises(ValueError, match=r"means \(given for 5\).*B = 3"):
         _solve(other, q0, precision)
+    # also with several starts per problem, where the solver repeats the problems (take) first
+    for fewer_or_more in (2, 5):
+        wrong = PoseResidual(PANDA, residual.system, residual.means.expand(fewer_or_more, *residual.means.shape))
+        with pytest.raises(ValueError, match=rf"means \(given for {fewer_or_more}\).*B = 3"):
+            _solve(wrong, q0, precision, n_starts=2)
 
 
 @pytest.mark.parametrize("value", [0, -1, 1.5, True])

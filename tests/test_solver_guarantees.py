@@ -112,3 +112,33 @@ def test_an_indefinite_quu_fails_its_problem_only():
     assert batch.reason[1] == solo.reason[0] == "converged"
     torch.testing.assert_close(batch.u[1], solo.u[0], rtol=0, atol=0)
     assert torch.isfinite(batch.gains).all()
+
+
+class _WrongSignJacobian:
+    """``f(q) = q - target`` with the Jacobian's sign flipped: every model step points uphill, so
+    no step size decreases the cost and the solver must say so."""
+
+    def __init__(self, target):
+        self.target = target
+
+    def __call__(self, q):
+        return q - self.target
+
+    def jacobian(self, q):
+        eye = torch.eye(q.shape[-1], dtype=q.dtype).expand(q.shape + (q.shape[-1],))
+        return q - self.target, -eye
+
+
+@pytest.mark.parametrize("early_stop", [True, False])
+@pytest.mark.parametrize("damping", [None, 1e-3])
+def test_a_model_that_points_uphill_is_a_failed_line_search_not_convergence(damping, early_stop):
+    target = torch.tensor([[[1.0, 2.0]]], dtype=F64).expand(2, 4, 2)
+    q0 = torch.tensor([[0.0, 0.0], [3.0, -1.0]], dtype=F64)
+    precision = torch.eye(2, dtype=F64).expand(4, 2, 2)
+    result = ilqr(_WrongSignJacobian(target), q0, 4, 0.5, 0.1, precision, damping=damping,
+                  early_stop=early_stop, max_iter=50)
+    assert result.reason == ["line search failed"] * 2, result.reason
+    assert not result.converged.any()
+    assert (result.iterations == 0).all(), result.iterations  # no step changed the cost
+    start = ilqr(_WrongSignJacobian(target), q0, 4, 0.5, 0.1, precision, max_iter=0).cost
+    torch.testing.assert_close(result.cost, start, rtol=1e-12, atol=0)

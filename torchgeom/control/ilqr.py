@@ -326,10 +326,6 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
             raise ValueError(f"u_init must have shape (B, T, D) = {(B, T, D)}, got {tuple(u.shape)}")
         checks.check_finite("u_init", u)
         u = u.clone()
-    counts = residual.problem_counts() if hasattr(residual, "problem_counts") else {}
-    wrong = [f"{name} (given for {n})" for name, n in counts.items() if n != B]
-    if wrong:
-        raise ValueError(f"the residual's per-problem inputs {', '.join(wrong)} must have B = {B} problems, those of q0")
     q = rollout(q0, u, dt)
     with torch.no_grad():
         f = residual(q)
@@ -513,6 +509,7 @@ def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, j
     if q0.dim() != 2:
         raise ValueError(f"q0 must have shape (B, D), got {tuple(q0.shape)}")
     checks.check_linalg_dtype("q0", q0)  # the solver's dtype: its steps are Cholesky solves
+    _check_problem_counts(residual, q0.shape[0])  # before the starts' take() repeats the problems
     T = _integer("horizon", horizon, 1)
     dt = checks.check_positive("dt", dt)
     starts = _starts(residual, q0, T, dt, joint_limits, u_init, n_starts, start_spread)
@@ -537,6 +534,15 @@ def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, j
                       iterations=many.iterations[rows], converged=many.converged[rows],
                       reason=[many.reason[r] for r in rows_list],
                       gains=None if many.gains is None else many.gains[rows], start=best)
+
+
+def _check_problem_counts(residual, B: int) -> None:
+    """Refuse a residual whose per-problem inputs (``residual.problem_counts()``) are not for
+    the ``B`` problems of ``q0``, naming them."""
+    counts = residual.problem_counts() if hasattr(residual, "problem_counts") else {}
+    wrong = [f"{name} (given for {n})" for name, n in counts.items() if n != B]
+    if wrong:
+        raise ValueError(f"the residual's per-problem inputs {', '.join(wrong)} must have B = {B} problems, those of q0")
 
 
 def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, start, joint_limits, limit_weight,
@@ -611,7 +617,9 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
         # Stopping test before the line search: nothing left to gain.
         linear, quadratic = problem.model_terms(H, g, u_lin, du)
         pred = -(2.0 * linear + quadratic)
-        at_precision = pred <= 100 * eps * cost.abs()  # no decrease left at working precision
+        # No decrease left at working precision; judged, like the tests below, with the damping
+        # undone, since a large damping shrinks the step and its prediction alike.
+        at_precision = (1 + lam) * pred <= 100 * eps * cost.abs()
         if early_stop:
             u_norm = u.flatten(1).norm(dim=1)
             small = (((1 + lam) * pred <= tol * cost.abs())
@@ -637,6 +645,9 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
             failed = failed & (lam >= _DAMPING_MAX)
         freeze(failed, "line search failed")
 
+        # A step accepted without changing the cost, while the model still predicts a decrease,
+        # is a damped step below the cost's rounding: no progress, not convergence.
+        freeze(running & ~pending & ~at_precision & (new_cost >= cost), "line search failed")
         accepted = running & ~pending
         if not early_stop:
             accepted = accepted & ~at_precision  # kept its commands: not a step
