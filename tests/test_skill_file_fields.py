@@ -92,3 +92,21 @@ def test_optional_fields_may_be_none(saved, tmp_path):
     skill, payload = saved
     loaded = _load_with(tmp_path, payload, "joint_states", None)
     assert loaded.joint_states is None and torch.equal(loaded.selected, skill.selected)
+
+
+def test_a_file_from_before_anchors_loads_and_reports(saved, tmp_path):
+    """Skill files written before anchors existed lack both anchor fields: a skill without anchors."""
+    skill, payload = saved
+    state = {k: v for k, v in payload["state"].items() if k not in ("anchors", "anchor_gaussians")}
+    path = tmp_path / "old.pt"
+    torch.save({**payload, "state": state}, path)
+    loaded = Skill.load(path)
+    assert loaded.anchors == [] and loaded.anchor_gaussians is None
+    assert loaded.report() == skill.report()
+
+
+@pytest.mark.parametrize("value", ["garbage", [(25, 2)], [(3,)], [(1.5, 2)]])
+def test_mangled_anchors_are_named(saved, tmp_path, value):
+    _, payload = saved
+    with pytest.raises(ValueError, match=r"mangled\.pt: state\.anchors: expected a list of pairs \(step, n\)"):
+        _load_with(tmp_path, payload, "anchors", encode(value, "x"))

@@ -196,6 +196,13 @@ def _check_state(state: dict[str, Any]) -> None:
             lambda v: isinstance(v, tuple) and len(v) == 2 and _is_tensor(v[0], 3) and v[0].shape[1] == T,
         ),
         "joint_states": (f"None or a floating tensor (M, {T}, D)", lambda v: v is None or (_is_tensor(v, 3) and v.shape[1] == T)),
+        "anchors": (
+            f"a list of pairs (step, n) of ints, 0 <= step < {T}",
+            lambda v: isinstance(v, list) and all(
+                isinstance(a, (tuple, list)) and len(a) == 2 and all(type(x) is int for x in a) and 0 <= a[0] < T
+                for a in v),
+        ),
+        "anchor_gaussians": (f"None or a list of {N} ManifoldGaussian", lambda v: v is None or _is_list_of(v, ManifoldGaussian, N)),
     }
     for name, (description, ok) in expected.items():
         if name not in state:
@@ -212,6 +219,9 @@ def _check_state(state: dict[str, Any]) -> None:
 
 
 def _skill_from_state(state: dict[str, Any]) -> Skill:
+    # Files written before anchors existed hold skills without them.
+    state.setdefault("anchors", [])
+    state.setdefault("anchor_gaussians", None)
     _check_state(state)
     skill = Skill.__new__(Skill)
     skill.__dict__.update(state)
