@@ -20,6 +20,7 @@ from torchgeom import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path, solve_ik
 from torchgeom.sim import Perturbation, filmstrip, load_object, run_trial, run_trials
 from torchgeom.sim import execute
+from torchgeom.sim.execute import physics_steps
 from torchgeom.sim.families import GRASP_DEPTH, axis_rotations
 
 pytestmark = pytest.mark.pybullet
@@ -304,11 +305,17 @@ def test_a_grasp_failed_at_closing_ends_there_with_the_scorers_reason() -> None:
         assert (verdict.reason == "missed") == (not collided and not all(verdict.details["contacts_closed"]))
 
 
-def test_dt_must_be_whole_physics_steps() -> None:
+def test_a_plan_keeps_its_timing_at_any_dt() -> None:
+    h = 1 / 240
+    assert physics_steps(5, 0.05, h) == [12] * 5  # whole steps: as before, every step alike
+    for dt in (0.051, 0.01, 1 / 30 + 1e-6, h):
+        counts = physics_steps(100, dt, h)
+        assert set(counts) <= {math.floor(dt / h), math.ceil(dt / h)}
+        ends = np.cumsum(counts)
+        assert np.abs(ends * h - dt * np.arange(1, 101)).max() <= h / 2 + 1e-12  # never half a step off
     plan = grasp_plan("baseball", "good")
-    with pytest.raises(ValueError, match="whole number"):
-        run_trial("baseball", plan, 0.051, q_start=HOME)
-    with pytest.raises(ValueError, match="whole number"):
+    assert run_trial("baseball", plan, 0.051, q_start=HOME).success  # 12.24 physics steps per plan step
+    with pytest.raises(ValueError, match="at least one physics step"):
         run_trial("baseball", plan, 1e-3, q_start=HOME)
 
 

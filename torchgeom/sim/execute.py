@@ -35,7 +35,7 @@ from torchgeom.sim.scene import Scene
 from torchgeom.sim.world import TIME_STEP
 from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, knocked, score_grasp, score_lid
 
-__all__ = ["run_trial", "run_trials", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
+__all__ = ["run_trial", "run_trials", "physics_steps", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
 
 SETTLE_TIME = 0.3  # s, the object comes to rest on the table before the plan starts
 CLOSE_TIME = 0.8  # s, fingers closing at the scene's finger force, arm holding still
@@ -113,12 +113,8 @@ def _as_plan(plan: object, q_start: object, dt: float, close_step: int | None) -
         raise ValueError("plan and q_start must be finite")
     if not (isinstance(dt, (int, float)) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-    steps = dt / TIME_STEP
-    if round(steps) < 1 or abs(steps - round(steps)) > 1e-6 * steps:
-        # A plan step is tracked over whole physics steps: a rounded dt would run the plan
-        # at another speed than it was planned for.
-        raise ValueError(f"dt must be a whole number (>= 1) of physics steps of {TIME_STEP:.6g} s, got {dt!r} "
-                         f"({steps:.4g} steps)")
+    if dt < TIME_STEP * (1 - 1e-9):
+        raise ValueError(f"dt must be at least one physics step of {TIME_STEP:.6g} s, got {dt!r}")
     T = plan.shape[0]
     close = T - 1 if close_step is None else close_step
     if not isinstance(close, (int, np.integer)) or not 0 <= close < T:
@@ -145,7 +141,8 @@ def run_trial(
     Args:
         spec: an :class:`ObjectSpec`, or a name or path for :func:`load_object`.
         plan: ``(T, 7)`` arm joint targets, one per ``dt`` seconds (tensor or array).
-        dt: seconds per plan step (``240 dt`` physics steps of 1/240 s each, at least one).
+        dt: seconds per plan step, at least one physics step of 1/240 s; a dt that is not a
+            whole number of physics steps keeps its timing on average (:func:`physics_steps`).
         q_start: ``(7,)`` the arm's configuration when the trial starts.
         close_step: the plan step after which the gripper closes (default: the last).
         object_position, object_yaw: the object frame's world pose (default: the spec's).
@@ -201,12 +198,20 @@ class _Recorder:
             self.frames[label] = render(self.scene)
 
 
+def physics_steps(T: int, dt: float, step_time: float) -> list[int]:
+    """Physics steps of each of ``T`` plan steps of ``dt`` seconds: plan step ``t`` ends at the
+    physics step nearest ``(t + 1) dt``, so the plan keeps its planned timing whether or not
+    ``dt`` is a whole number of physics steps (recorded rates rarely are); ``dt >= step_time``."""
+    ends = [round((t + 1) * dt / step_time) for t in range(T)]
+    return [b - a for a, b in zip([0] + ends[:-1], ends)]
+
+
 def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, close: int,
               position: np.ndarray, yaw: float, record_frames: bool) -> Verdict:  # fmt: skip
     scene = _scene()
     scene.reset(spec, q0, position, yaw, visuals=record_frames)
-    substeps = round(dt / scene.world.time_step)
     step_time = scene.world.time_step
+    substeps = physics_steps(plan.shape[0], dt, step_time)
     rec = _Recorder(scene, record_frames)
     scene.step(round(SETTLE_TIME / step_time))
     start = scene.object_pose()
@@ -219,8 +224,8 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
     details: dict[str, Any] = {}
     previous = q0
     for t in range(plan.shape[0]):
-        for k in range(1, substeps + 1):
-            scene.arm_targets(previous + (plan[t] - previous) * (k / substeps))
+        for k in range(1, substeps[t] + 1):
+            scene.arm_targets(previous + (plan[t] - previous) * (k / substeps[t]))
             scene.step()
             if t > close:
                 max_force = max(max_force, scene.max_contact_force())
