@@ -175,7 +175,7 @@ def one_grasp_orientation(rotations: torch.Tensor, step: int) -> torch.Tensor:
     turns the hand the other way where the wrist's limit stops it gives two clusters half a turn
     apart, and their mean, a quarter turn from both, closes the fingers along the wrong axis."""
     reference, key = rotations[0, step], rotations[:, step]
-    keep = (key - reference).square().sum((-1, -2)) <= (key @ HALF_TURN - reference).square().sum((-1, -2))
+    keep = (key - reference).square().sum((-1, -2)) <= (key @ HALF_TURN.to(key) - reference).square().sum((-1, -2))
     return torch.where(keep[:, None, None, None], rotations, rotations @ HALF_TURN.to(rotations))
 
 
