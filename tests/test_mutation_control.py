@@ -11,6 +11,7 @@ import torch
 
 from torchgeom import PlanarArm, systems_2d
 from torchgeom.control.dense import dense_step
+from torchgeom.control.riccati import riccati_step
 from torchgeom.control.residuals import PoseResidual, SelectedResidual, StackedResidual
 from torchgeom.control.warm_start import demonstration_commands
 
@@ -305,3 +306,18 @@ def test_a_failed_problem_gets_zero_gains_and_the_other_keeps_its_own():
     solo = ilqr(lambda q: q - 0.3, q0[:1], 4, 0.1, 0.1, precision, max_iter=5)
     assert (solo.gains != 0).any()
     torch.testing.assert_close(result.gains[:1], solo.gains, rtol=1e-10, atol=1e-12)
+
+
+def test_riccati_step_flags_only_the_problem_whose_step_overflows():
+    """As for the dense step: the overflowing problem's step and gains are flagged (zero), the
+    other problem keeps its solo step (the flags are per problem, not over the batch)."""
+    B, T, D = 2, 3, 2
+    H = torch.eye(D, dtype=F64).expand(B, T, D, D).clone()
+    g = torch.ones(B, T, D, dtype=F64)
+    g[1] = 1e308  # finite, but the value function's sums overflow
+    R = torch.eye(D, dtype=F64)
+    du, gains, ok = riccati_step(H, g, R, torch.zeros(B, T, D, dtype=F64), 0.1)
+    assert ok.tolist() == [True, False]
+    assert torch.isfinite(du).all() and (du[1] == 0).all() and (du[0] != 0).all()
+    alone, _, ok0 = riccati_step(H[:1], g[:1], R, torch.zeros(1, T, D, dtype=F64), 0.1)
+    assert bool(ok0) and torch.equal(du[:1], alone)
