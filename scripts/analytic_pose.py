@@ -12,16 +12,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchgeom.rotations import skew
+
 
 def _vee(m: Tensor) -> Tensor:
     return torch.stack((m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]), -1)
-
-
-def _skew(w: Tensor) -> Tensor:
-    zero = torch.zeros_like(w[..., 0])
-    x, y, z = w.unbind(-1)
-    return torch.stack((torch.stack((zero, -z, y), -1), torch.stack((z, zero, -x), -1),
-                        torch.stack((-y, x, zero), -1)), -2)
 
 
 def so3_log(M: Tensor) -> Tensor:
@@ -39,7 +34,7 @@ def inverse_right_jacobian(phi: Tensor) -> Tensor:
     small = theta < 1e-6
     t = torch.where(small, 1.0, theta)
     c = torch.where(small, 1.0 / 12 + theta.square() / 720, 1 / t**2 - (1 + torch.cos(t)) / (2 * t * torch.sin(t)))
-    K = _skew(phi)
+    K = skew(phi)
     eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
     return eye + 0.5 * K + c[..., None, None] * (K @ K)
 

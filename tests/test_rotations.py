@@ -104,3 +104,12 @@ def test_yaw_rotation_matches_scipy_and_follows_the_input_dtype():
     expected = Rotation.from_euler("z", yaw.reshape(-1, 1).numpy()).as_matrix().reshape(2, 2, 3, 3)
     np.testing.assert_allclose(yaw_rotation(yaw).numpy(), expected, atol=1e-15)
     assert yaw_rotation(yaw.float()).dtype == torch.float32
+
+
+def test_skew_is_the_cross_product_matrix():
+    g = torch.Generator().manual_seed(3)
+    w, v = torch.randn(2, 5, 3, dtype=torch.float64, generator=g)
+    from torchgeom.rotations import skew
+
+    torch.testing.assert_close((skew(w) @ v[..., None])[..., 0], torch.linalg.cross(w, v), rtol=0, atol=1e-15)
+    torch.testing.assert_close(skew(w).transpose(-1, -2), -skew(w), rtol=0, atol=0)

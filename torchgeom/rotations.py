@@ -74,6 +74,14 @@ def quaternion_to_matrix(q: Tensor) -> Tensor:
     return torch.stack([torch.stack(row, -1) for row in rows], -2)
 
 
+def skew(w: Tensor) -> Tensor:
+    """The cross-product matrix ``[w]x (..., 3, 3)`` of ``w (..., 3)``: ``[w]x v = w x v``."""
+    zero = torch.zeros_like(w[..., 0])
+    x, y, z = w.unbind(-1)
+    rows = ((zero, -z, y), (z, zero, -x), (-y, x, zero))
+    return torch.stack([torch.stack(r, -1) for r in rows], -2)
+
+
 def rot_z(cos: Tensor, sin: Tensor) -> Tensor:
     """Rotations about z ``(..., 3, 3)`` from ``cos``, ``sin`` of the angle ``(...)``."""
     zero, one = torch.zeros_like(cos), torch.ones_like(cos)

@@ -24,16 +24,9 @@ from torchgeom.coordinates import Cartesian2D, Cartesian3D, CoordinateSystem, Cy
 from torchgeom.manifolds import Euclidean, Product, Sphere, UnitQuaternion
 from torchgeom.manifolds.base import Manifold
 from torchgeom.manifolds.quaternion import _hemisphere
+from torchgeom.rotations import skew
 
 __all__ = ["residual_and_jacobian"]
-
-
-def _skew(w: Tensor) -> Tensor:
-    """``[w]x (..., 3, 3)`` of ``w (..., 3)``."""
-    zero = torch.zeros_like(w[..., 0])
-    x, y, z = w.unbind(-1)
-    return torch.stack((torch.stack((zero, -z, y), -1), torch.stack((z, zero, -x), -1),
-                        torch.stack((-y, x, zero), -1)), -2)
 
 
 def _quaternion_rate(q: Tensor) -> Tensor:
@@ -99,8 +92,8 @@ def _spherical(system: Spherical, x: Tensor) -> Blocks:
     c = (o * n).sum(-1)[..., None, None]
     # The base frame B = minimal_rotation(o, n) turns at beta = M dn (from its quaternion
     # (1 + o.n, o x n)): beta = dk + (k x dk - (o . dn) k) / (1 + o . n), dk = o x dn.
-    so = _skew(o)
-    M = so + (_skew(k) @ so - k[..., :, None] * o) / (1 + c)
+    so = skew(o)
+    M = so + (skew(k) @ so - k[..., :, None] * o) / (1 + c)
     Bt = system.base_frame(n).transpose(-1, -2)
     rate = torch.cat((-(Bt @ M @ dn), Bt), -1)  # local = B^T R turns at B^T (omega - beta)
     return [(dn, 0), (n[..., None, :], 0), (_quaternion_rate(ql) @ rate, 0)]

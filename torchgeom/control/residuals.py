@@ -19,7 +19,7 @@ from torch import Tensor
 from torchgeom import checks
 from torchgeom.control.pose_jacobian import residual_and_jacobian
 from torchgeom.coordinates import CoordinateSystem
-from torchgeom.rotations import check_rotation
+from torchgeom.rotations import check_rotation, skew
 
 
 class Robot(Protocol):
@@ -37,13 +37,6 @@ class Robot(Protocol):
     def fk(self, q: Tensor, *, check: bool = True) -> tuple[Tensor, Tensor]: ...
 
     def fk_jacobian(self, q: Tensor, *, check: bool = True) -> tuple[Tensor, Tensor, Tensor]: ...
-
-
-def _skew(w: Tensor) -> Tensor:
-    zero = torch.zeros_like(w[..., 0])
-    x, y, z = w.unbind(-1)
-    rows = ((zero, -z, y), (z, zero, -x), (-y, x, zero))
-    return torch.stack([torch.stack(r, -1) for r in rows], -2)
 
 
 def object_frame(position: Tensor, orientation: Tensor, object_position: Tensor, object_rotation: Tensor) -> tuple[Tensor, Tensor]:
@@ -213,7 +206,7 @@ class PoseResidual:
 
         def perturbed(delta: Tensor) -> Tensor:
             if spatial == 3:
-                R = orientation + _skew(delta[..., 3:]) @ orientation
+                R = orientation + skew(delta[..., 3:]) @ orientation
                 return self.from_pose(position + delta[..., :3], R)
             return self.from_pose(position + delta[..., :2], orientation + delta[..., 2])
 
