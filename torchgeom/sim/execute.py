@@ -33,7 +33,7 @@ from torchgeom.rotations import rotation_error
 from torchgeom.sim.objects import ObjectSpec, load_object
 from torchgeom.sim.scene import Scene
 from torchgeom.sim.world import TIME_STEP
-from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, knocked, score_grasp, score_lid
+from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
 
 __all__ = ["run_trial", "run_trials", "physics_steps", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
 
@@ -251,11 +251,11 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
             details["contacts_closed"] = scene.finger_contacts(link=0 if lid else None)
             details["finger_gap_closed"] = scene.finger_gap()
             rec.frame("grasp")
-            if not lid and (knocked(spec.success, details["displacement"], details["rotation"])
-                            or not all(details["contacts_closed"])):  # fmt: skip
-                # Decided: the grasp has failed (collision or missed, as score_grasp says);
-                # the lift and the hold would change nothing but the time spent.
-                return _ended(spec, details, max_force, rec)
+            # Decided already if the scorer fails the grasp as it stands at closing (collision
+            # or missed): the lift and the hold would change nothing but the time spent.
+            decided = None if lid else _closing_verdict(spec, details)
+            if decided in ("collision", "missed"):
+                return _ended(details, max_force, rec, decided)
     if lid:
         details |= {"lid_angle": scene.lid_angle(), "max_force": max_force,
                     "contact_fraction": on_lid / opening_steps if opening_steps else 0.0}  # fmt: skip
@@ -270,7 +270,7 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
             lift, lift_errors = _lift_path(plan[-1])
         except IKFailure as error:
             details["lift_error"] = f"no straight lift from the plan's last pose: {error}"
-            return _ended(spec, details, max_force, rec, "unreachable")
+            return _ended(details, max_force, rec, "unreachable")
         details |= lift_errors
         _lift(scene, plan[-1], lift, rec)
         scene.step(round(spec.success["hold_time"] / step_time))
@@ -289,12 +289,14 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
     return Verdict(success, reason, details, rec.frames)
 
 
-def _ended(spec: ObjectSpec, details: dict[str, Any], max_force: float, rec: _Recorder, reason: str | None = None) -> Verdict:
-    """The verdict of a grasp trial stopped before its lift: ``reason``, or what
-    :func:`score_grasp` says of the grasp as it stands (collision or missed)."""
-    if reason is None:
-        record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"], (False, False), 0.0)
-        _, reason = score_grasp(spec.success, record)
+def _closing_verdict(spec: ObjectSpec, details: dict[str, Any]) -> str:
+    """:func:`score_grasp`'s reason for the grasp as it stands at closing (nothing lifted)."""
+    record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"], (False, False), 0.0)
+    return score_grasp(spec.success, record)[1]
+
+
+def _ended(details: dict[str, Any], max_force: float, rec: _Recorder, reason: str) -> Verdict:
+    """The failed verdict of a grasp trial stopped before its lift, for ``reason``."""
     details |= {"max_force": max_force, "object_trajectory": np.stack(rec.poses)}
     return Verdict(False, reason, details, rec.frames)
 
