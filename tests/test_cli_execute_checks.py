@@ -66,3 +66,18 @@ def test_empty_or_mistimed_plans_are_refused_by_field(tmp_path, capsys, fields, 
 
     code, err = _execute(tmp_path, capsys, fields)
     assert code == 2 and re.search(r"plan\.npz: " + message, err), err
+
+
+def test_a_float32_time_axis_passes_and_an_uneven_one_does_not(tmp_path, capsys):
+    # float32 stamps summed step by step drift by ulps (about 1e-6 of a step at T = 100); the
+    # object-name refusal, checked after the time axis, shows the plan got past that check.
+    T = 100
+    summed = np.concatenate([[0.0], np.cumsum(np.full(T, 0.05, np.float32))]).astype(np.float32)
+    assert not np.allclose(np.diff(summed), np.diff(summed)[0], rtol=1e-6, atol=0)  # premise: not exactly even
+    fields = _plan(T=T, time=summed, object_name=np.array("baseball"))
+    code, err = _execute(tmp_path, capsys, fields)
+    assert code == 2 and "object_name 'baseball'" in err, err
+    uneven = summed.copy()
+    uneven[50:] += np.float32(0.01 * 0.05)  # one step longer by 1 %
+    code, err = _execute(tmp_path, capsys, _plan(T=T, time=uneven, object_name=np.array("baseball")))
+    assert code == 2 and "time must run from 0 by one positive step dt" in err, err

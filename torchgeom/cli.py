@@ -352,8 +352,10 @@ def _load_plan(path: Path) -> dict[str, np.ndarray]:
         raise CommandError(f"{path}: time has {sizes['T1']} entries but commands {sizes['T']} steps (expected one more)")
     if sizes["B"] < 1 or sizes["T"] < 1:
         raise CommandError(f"{path}: holds {sizes['B']} plan(s) of {sizes['T']} step(s); execute needs at least one plan of one step")
-    steps = np.diff(plan_data["time"])
-    if plan_data["time"][0] != 0 or not steps[0] > 0 or not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
+    time = plan_data["time"]
+    dt = float(time[-1]) / sizes["T"]
+    # Uniform to a thousandth of a step: float32 stamps (a few ulps off) pass, uneven ones do not.
+    if time[0] != 0 or not dt > 0 or not np.allclose(time, dt * np.arange(sizes["T1"]), rtol=0, atol=1e-3 * dt):
         raise CommandError(f"{path}: time must run from 0 by one positive step dt, got {plan_data['time'][:4].tolist()}...")
     name = plan_data["object_name"]
     if name.shape != () or name.dtype.kind != "U":
@@ -379,7 +381,7 @@ def execute(args: argparse.Namespace) -> None:
         raise CommandError(f"{args.plan}: the plan is for object_name {str(data['object_name'])!r}, but {given}; "
                            "execute it with the object it was planned for")  # fmt: skip
     time_stamps, q = data["time"], data["joint_positions"]
-    dt = float(time_stamps[1] - time_stamps[0])
+    dt = float(time_stamps[-1]) / (time_stamps.shape[0] - 1)
     closed = np.flatnonzero(data["gripper"] >= 0.5)
     close = int(closed[0]) - 1 if closed.size else None  # run_trial counts plan steps after the start
     yaw = _yaw(args.plan, data["object_quaternion"])
