@@ -147,3 +147,20 @@ def test_zero_spread_names_the_floor_and_the_way_out():
     ang = torch.zeros(2, 10, dtype=F64)
     with pytest.raises(ValueError, match="object's origin.*floor=None"):
         Skill.fit(pos, ang, systems_2d(), 2)
+
+
+def test_counts_read_from_numpy_arrays_are_ints_and_bools_are_not(generator):
+    import numpy as np
+
+    pos, ang = _reach_grasp_retreat(generator)
+    plain = Skill.fit(pos, ang, systems_2d(), 3, anchors=[(KEY, 5)], terminal_steps=2)
+    steps = np.array([KEY, 5, 2, 3])  # e.g. a close step read from a recording
+    skill = Skill.fit(pos, ang, systems_2d(), steps[3], anchors=[(steps[0], steps[1])], terminal_steps=steps[2])
+    assert skill.anchors == [(KEY, 5)] and all(type(v) is int for v in skill.anchors[0])
+    assert type(skill.phases.n_phases) is int
+    for a, b in zip(skill.references, plain.references):
+        torch.testing.assert_close(a.means, b.means, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="anchors must be pairs"):
+        Skill.fit(pos, ang, systems_2d(), 3, anchors=[(KEY, True)])
+    with pytest.raises(ValueError, match="terminal_steps must be an int"):
+        Skill.fit(pos, ang, systems_2d(), 3, terminal_steps=np.bool_(True))

@@ -7,6 +7,7 @@ once, where user data enters; hot loops (the iLQR) skip them.
 
 from __future__ import annotations
 
+import numbers
 from typing import Sequence
 
 import torch
@@ -120,13 +121,18 @@ def check_nonnegative(name: str, value: float) -> float:
     return value
 
 
+def is_int(value: object) -> bool:
+    """True for Python and NumPy integers (a count read from an array is one); bools are not."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
 def check_int(name: str, value: object, low: int, high: int, high_name: str = "") -> int:
-    """``value`` as an int in ``[low, high]`` (bools refused), or ``ValueError`` naming ``name``
-    (and the upper bound as ``high_name``, e.g. ``"T"``)."""
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+    """``value`` as an int in ``[low, high]`` (NumPy integers accepted, bools refused), or
+    ``ValueError`` naming ``name`` (and the upper bound as ``high_name``, e.g. ``"T"``)."""
+    if not is_int(value) or not low <= value <= high:
         upper = f"{high_name} = {high}" if high_name else f"{high}"
         raise ValueError(f"{name} must be an int in [{low}, {upper}], got {value!r}")
-    return value
+    return int(value)
 
 
 def symmetry_tolerance(x: Tensor) -> Tensor:

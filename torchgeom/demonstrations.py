@@ -56,8 +56,9 @@ def prepare(
         if x.shape[0] < 2:
             raise ValueError(f"positions[{m}] must have at least 2 time steps, got {x.shape[0]}")
     n_steps = max(x.shape[0] for x in pos_list) if n_steps is None else n_steps
-    if not isinstance(n_steps, int) or n_steps < 2:
+    if not checks.is_int(n_steps) or n_steps < 2:
         raise ValueError(f"n_steps must be an int >= 2, got {n_steps!r}")
+    n_steps = int(n_steps)
     positions = torch.stack([_resample(x, n_steps) for x in pos_list])
     if p == 3:
         orientations = torch.stack([_resample_rotations(o, n_steps) for o in ori_list])

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchgeom import checks
 from torchgeom.rotations import quaternion_to_matrix
 
 __all__ = [
@@ -243,8 +244,9 @@ def sample_starts(
     A draw closer than ``min_distance`` (rad, max over joints) to a demonstration's start, or
     outside ``joint_limits``, is drawn again.
     """
-    if not isinstance(n, int) or n < 1:
+    if not checks.is_int(n) or n < 1:
         raise ValueError(f"n must be an int >= 1, got {n!r}")
+    n = int(n)
     mean, cov = start_gaussian(recordings, reg)
     demo_starts = np.stack([r.start for r in recordings])
     chol = np.linalg.cholesky(cov)

@@ -251,10 +251,11 @@ class Skill:
                 f"got {tuple(positions.shape)}"
             )
         M, T, _ = positions.shape
-        if n_phases != "bic" and (isinstance(n_phases, bool) or not isinstance(n_phases, int) or not 1 <= n_phases <= T):
-            raise ValueError(f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}")
-        if isinstance(terminal_steps, bool) or not isinstance(terminal_steps, int) or not 0 <= terminal_steps <= T:
-            raise ValueError(f"terminal_steps must be an int in [0, T = {T}], got {terminal_steps!r}")
+        if n_phases != "bic":
+            if not checks.is_int(n_phases) or not 1 <= n_phases <= T:
+                raise ValueError(f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}")
+            n_phases = int(n_phases)
+        terminal_steps = checks.check_int("terminal_steps", terminal_steps, 0, T, "T")
         if anchor_cov not in ("phase", "key"):
             raise ValueError(f"anchor_cov must be 'phase' or 'key', got {anchor_cov!r}")
         if terminal_cov not in ("phase", "final"):
@@ -546,7 +547,7 @@ def _check_anchors(anchors: Sequence[tuple[int, int]], T: int, terminal_steps: i
     out, taken = [], torch.zeros(T, dtype=torch.bool)
     taken[T - terminal_steps :] = terminal_steps > 0
     for a in anchors:
-        ok = isinstance(a, (tuple, list)) and len(a) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in a)
+        ok = isinstance(a, (tuple, list)) and len(a) == 2 and all(checks.is_int(v) for v in a)
         if not ok or not (0 <= a[0] < T and 1 <= a[1] <= a[0] + 1):
             raise ValueError(f"anchors must be pairs (step, n) of ints with 0 <= step < T = {T} and 1 <= n <= step + 1, got {a!r}")
         window = slice(a[0] - a[1] + 1, a[0] + 1)
