@@ -1,9 +1,10 @@
 """The 3-DoF planar arm experiments of the paper (sec. IV-A/B): shared set-up and trial loop.
 
 A task supplies demonstrations (end-effector trajectories in the object frame, made by a
-scripted teacher), object poses for the trials and a scorer; this module fits the skill,
-reproduces it with the iLQR from random initial configurations (never a demonstration's:
-demonstrations are task-space trajectories with no joint state) for each method, scores every
+scripted teacher), the object pose they were shown at, object poses for the trials and a
+scorer; this module gives the demonstrations their joint states (the teacher's arm following
+them at that pose, :func:`teach`), fits the skill, reproduces it with the iLQR from random
+initial configurations (never a demonstration's own start) for each method, scores every
 trial, logs it, and draws the figures.
 
 Two scales (``--scale``), geometrically similar set-ups:
@@ -38,6 +39,7 @@ from tqdm import tqdm
 from experiments.common import TrialLog, fingerprint, print_summary, versions
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
+from torchgeom.robots.ik import cartesian_path, solve_ik
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
 
 F64 = torch.float64
@@ -51,6 +53,11 @@ JOINT_LIMITS = {"none": None, "pi": ([-math.pi] * 3, [math.pi] * 3)}
 #: Options that do not change any trial's result: left out of the fingerprint, so changing
 #: them never blocks a resume. Every other option (including ones added later) counts.
 NEUTRAL_OPTIONS = ("trials", "seeds", "out", "methods", "batch", "no_plots", "threads", "shown")
+#: The configuration the teacher's inverse kinematics starts from (it picks the elbow's branch).
+TEACHER_HOME = (math.pi / 2, -math.pi / 2, 0.0)
+#: A trial start closer than this (rad, largest joint difference modulo a turn) to a
+#: demonstration's start is drawn again, as ``torchgeom.recordings.sample_starts`` does.
+MIN_START_DISTANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -93,6 +100,8 @@ class Task:
         object_poses: ``generator -> (position (2,), angle ())`` of the object in the robot frame.
         score: the scorer (its fields are the constants the fingerprint records).
         outline: the object in its frame for the figures: ``(points (n, 2), matplotlib line style)``.
+        demo_pose: ``(position (2,), angle ())`` of the object in the robot frame when the teacher
+            showed the demonstrations (the centre of ``object_poses``).
     """
 
     name: str
@@ -102,6 +111,7 @@ class Task:
     object_poses: Callable[[torch.Generator], tuple[Tensor, Tensor]]
     score: Scorer
     outline: list[tuple[Tensor, str]]
+    demo_pose: tuple[Tensor, Tensor]
 
 
 def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
@@ -131,6 +141,11 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
         help="starts besides the zero commands: joint-space lines of random direction, the same for every "
         "trial (see start_commands); each trial keeps its start of least cost (default 0)",
     )  # fmt: skip
+    parser.add_argument(
+        "--warm-starts", choices=("demos", "none"), default="demos",
+        help="demos (default): also start from each demonstration's joint motion, replayed from the trial's start "
+        "(Skill.warm_start, shift fade) beside the zero commands; none: no such starts",
+    )  # fmt: skip
     parser.add_argument("--batch", type=int, default=25, help="trials solved at once (default 25)")
     parser.add_argument(
         "--criterion", choices=("logdet", "likelihood"), default="logdet",
@@ -153,6 +168,15 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
         help="covariance of the terminal steps: the phase references' (default) or the final states' own",
     )  # fmt: skip
     parser.add_argument(
+        "--anchor", type=int, nargs=2, action="append", default=None, metavar=("STEP", "N"),
+        help="a dwell reference: the N steps up to STEP hold the demonstrations' state at STEP (Skill.fit "
+        "anchors; repeatable; default none)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--anchor-cov", choices=("phase", "key"), default="phase",
+        help="covariance of the anchored steps: the phase references' (default) or the key states' own",
+    )  # fmt: skip
+    parser.add_argument(
         "--fade", type=float, default=None,
         help="fade length of residuals near singular charts, relative to the demonstrations' scale "
         f"(default {FUSION_FADE:g} for fusion, 0 otherwise)",
@@ -167,11 +191,33 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     return parser
 
 
-def initial_state(g: torch.Generator) -> Tensor:
-    """A random joint configuration ``(3,)``: shoulder in [0, pi], elbow and wrist in [-pi/2, pi/2]."""
+def initial_state(g: torch.Generator, avoid: Tensor | None = None) -> Tensor:
+    """A random joint configuration ``(3,)``: shoulder in [0, pi], elbow and wrist in [-pi/2, pi/2]
+    (the paper's planar trials start from random configurations), drawn again while it lies within
+    :data:`MIN_START_DISTANCE` of one of the configurations ``avoid (M, 3)`` (the demonstrations' starts)."""
     low = torch.tensor([0.0, -math.pi / 2, -math.pi / 2], dtype=F64)
     high = torch.tensor([math.pi, math.pi / 2, math.pi / 2], dtype=F64)
-    return low + (high - low) * torch.rand(3, dtype=F64, generator=g)
+    while True:
+        q = low + (high - low) * torch.rand(3, dtype=F64, generator=g)
+        if avoid is None or wrap(q - avoid).abs().amax(-1).min() >= MIN_START_DISTANCE:
+            return q
+
+
+def teach(arm: PlanarArm, task: Task) -> Tensor:
+    """The demonstrations' joint states ``(M, T, 3)``: the scripted teacher's arm following each
+    demonstration with the object at ``task.demo_pose``, by inverse kinematics from
+    :data:`TEACHER_HOME` at the first step, then along the path on that branch."""
+    position, angle = task.demo_pose
+    c, s = torch.cos(angle), torch.sin(angle)
+    rotation = torch.stack((torch.stack((c, -s)), torch.stack((s, c))))
+    world, heading = task.positions @ rotation.T + position, task.angles + angle
+    home = torch.tensor([TEACHER_HOME], dtype=F64)
+    paths = []
+    for p, a in zip(world, heading):
+        first = solve_ik(arm, p[:1], a[:1], home, generator=torch.Generator().manual_seed(0))
+        # The wrist passes near the base in some grasp approaches, where the shoulder turns fast.
+        paths.append(cartesian_path(arm, first.q[0], p, a, max_joint_jump=math.pi / 2))
+    return torch.stack(paths)
 
 
 def trial_generator(seed: int, trial: int) -> torch.Generator:
@@ -180,12 +226,13 @@ def trial_generator(seed: int, trial: int) -> torch.Generator:
     return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") >> 1)
 
 
-def trial_setups(task: Task, seed: int, n: int) -> tuple[Tensor, Tensor, Tensor]:
-    """Initial configurations ``(n, 3)``, object positions ``(n, 2)`` and angles ``(n,)`` of trials ``0..n-1``."""
+def trial_setups(task: Task, seed: int, n: int, avoid: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Initial configurations ``(n, 3)`` (none within :data:`MIN_START_DISTANCE` of ``avoid (M, 3)``,
+    the demonstrations' starts), object positions ``(n, 2)`` and angles ``(n,)`` of trials ``0..n-1``."""
     q0, pos, ang = [], [], []
     for i in range(n):
         g = trial_generator(seed, i)
-        q0.append(initial_state(g))
+        q0.append(initial_state(g, avoid))
         p, a = task.object_poses(g)
         pos.append(p)
         ang.append(a)
@@ -218,10 +265,12 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
     reports = [f"{scale.describe()}; joint limits: {args.joint_limits}"]
     for seed in dict.fromkeys(args.seeds):  # in order, without repeats
         task = make_task(scale, seed)
+        joints = teach(arm, task)
         skill = Skill.fit(
             task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references,
             floor=None if args.no_floor else tuple(args.floor), reg=args.reg, terminal_steps=args.terminal_steps,
-            terminal_cov=args.terminal_cov,
+            terminal_cov=args.terminal_cov, anchors=[tuple(x) for x in args.anchor or ()], anchor_cov=args.anchor_cov,
+            joint_states=joints,
         )  # fmt: skip
         reports.append(f"seed {seed}\n{skill.report()}")
         print(reports[-1])
@@ -229,9 +278,9 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
         log.register(
             f"{task.name} seed {seed}",
             {**config, "seed": seed},
-            fingerprint(config, seed, task.positions, task.angles, constants, versions()),
+            fingerprint(config, seed, task.positions, task.angles, joints, constants, versions()),
         )
-        q0, obj_pos, obj_angle = trial_setups(task, seed, args.trials)
+        q0, obj_pos, obj_angle = trial_setups(task, seed, args.trials, avoid=joints[:, 0])
         for method in args.methods:
             todo = sorted(set(range(args.trials)) - log.done(task=task.name, method=method, seed=seed))
             chunks = [todo[i : i + args.batch] for i in range(0, len(todo), args.batch)]
@@ -258,8 +307,19 @@ def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor
     return ilqr(
         residual, q0, skill.n_steps, args.dt, args.control_weight, precision,
         start=args.start, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False,
-        u_init=start_commands(q0, skill.n_steps, args.dt, args.starts) if args.starts else None,
+        u_init=initial_commands(skill, q0, args),
     )  # fmt: skip
+
+
+def initial_commands(skill: Skill, q0: Tensor, args: argparse.Namespace) -> Tensor | None:
+    """The starts ``(B, S, T, 3)`` of every trial: the zero commands, ``--starts`` joint-space lines
+    (:func:`start_commands`), then with ``--warm-starts demos`` each demonstration's joint motion
+    from the trial's start (:meth:`Skill.warm_start`); None for the zero commands alone."""
+    warm = args.warm_starts == "demos"
+    if not (args.starts or warm):
+        return None
+    commands = start_commands(q0, skill.n_steps, args.dt, args.starts)
+    return torch.cat((commands, skill.warm_start(q0, args.dt)), 1) if warm else commands
 
 
 def start_commands(q0: Tensor, horizon: int, dt: float, n: int, spread: float = 1.0) -> Tensor:

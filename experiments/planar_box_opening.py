@@ -4,14 +4,17 @@ and holds the lid open (three thirds: reach, open, hold; the hold makes the last
 reference the open lid, since stepwise references are phase means).
 
 Success is the handle's capture and the lid's opening. The handle is a 4 cm tab across the lid's
-edge, 25 cm from the hinge; the gripper holds it while the end effector stays within 2 cm (half
-the tab) of the edge's radius about the hinge. It must hold it from the end of the reach, after
-``GRASP_STEPS`` steps to close on it, to the last step. While held, the lid turns with the
-handle, so the handle's angle about the hinge is the lid's: it must stay between closed (the box
-stops the lid at 0) and open, within ``ANGLE_TOL``, and end at the demonstrated 100 degrees
-within ``ANGLE_TOL``. (A plan that keeps the radius but swings round the hinge the other way
-would push the lid through the box.) Lengths are metres at ``--scale metre`` and 4 times these
-values at ``--scale paper``.
+edge, 25 cm from the hinge, on the closed lid at polar angle 0 about the hinge. The gripper (the
+grasp task's, 8 cm open) captures it when the end effector is within 2 cm (half the tab) of the
+edge's radius and within half the opening, 4 cm, of the tab along the arc (9.2 degrees,
+``capture_tol``). It must capture it at some step up to ``held_from`` (the end of the reach plus
+``GRASP_STEPS`` steps to close on it) and hold it from there to the last step: the radius
+within 2 cm. While held, the lid turns with the handle, so the handle's angle about the hinge
+is the lid's: it must stay between closed (the box stops the lid at 0) and open, within
+``ANGLE_TOL``, and end at the demonstrated 100 degrees within ``ANGLE_TOL``. (A plan that
+keeps the radius but swings round the hinge the other way would push the lid through the
+box; one that meets the arc away from the closed lid's handle opens nothing.) Lengths are
+metres at ``--scale metre`` and 4 times these values at ``--scale paper``.
 
     python -m experiments.planar_box_opening --trials 50 --seeds 0 1 2 3 4 --out results/planar_box_opening
 """
@@ -25,6 +28,7 @@ import torch
 from torch import Tensor
 
 from experiments import planar
+from experiments.planar_grasp import GRIPPER_OPENING
 
 F64 = torch.float64
 N_STEPS = 60
@@ -39,6 +43,8 @@ GRASP_STEPS = 2  # steps (0.2 s at dt 0.1) after the reach to close the gripper 
 #: local minimum no Gauss-Newton step leaves, since unwinding crosses the hinge), so every
 #: method is solved from the zero commands and 8 joint-space lines, keeping the cheapest.
 BOX_STARTS = 8
+
+CENTRE = (0.25, 0.3)  # m, the object's mean position in the robot frame, where the teacher showed it (turned by 0)
 
 
 def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
@@ -64,7 +70,7 @@ def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tenso
 def object_pose(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
     """A box with its hinge around ``(0.25, 0.3) unit`` (+-0.05 unit), turned by up to +-20 degrees
     (the wrist stays within the arm's reach along the whole opening)."""
-    position = unit * (torch.tensor([0.25, 0.3], dtype=F64) + 0.05 * (2 * torch.rand(2, dtype=F64, generator=g) - 1))
+    position = unit * (torch.tensor(CENTRE, dtype=F64) + 0.05 * (2 * torch.rand(2, dtype=F64, generator=g) - 1))
     return position, math.radians(20) * (2 * torch.rand((), dtype=F64, generator=g) - 1)
 
 
@@ -74,36 +80,49 @@ class BoxScorer:
 
     Attributes:
         lid: hinge-to-handle radius; radius_tol: half the handle's width.
-        held_from: first step at which the handle must be held.
+        capture_tol: half the gripper's opening along the arc, as an angle about the hinge: the
+            closed lid's handle (polar angle 0) lies between the open fingers within it.
+        held_from: the last step at which the handle may be captured; it is held from the
+            capture on.
         open_angle, angle_tol: the demonstrated opening angle and the tolerance (radians) of the
             final angle and of the lid's range ``[0, open_angle]`` while held.
     """
 
     lid: float
     radius_tol: float
+    capture_tol: float
     held_from: int
     open_angle: float
     angle_tol: float
 
     @classmethod
     def at(cls, unit: float) -> "BoxScorer":
-        return cls(unit * LID, unit * HANDLE / 2, N_REACH + GRASP_STEPS, OPEN, ANGLE_TOL)
+        return cls(unit * LID, unit * HANDLE / 2, GRIPPER_OPENING / 2 / LID, N_REACH + GRASP_STEPS, OPEN, ANGLE_TOL)
 
     def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor) -> dict:
-        """Radius and lid angle kept from ``held_from`` to the end, and the final opening angle
-        (see :class:`planar.Scorer`)."""
+        """The capture of the closed lid's handle by step ``held_from``, the radius and lid angle
+        kept from the capture to the end, and the final opening angle (see :class:`planar.Scorer`).
+        ``capture_step`` is the last step up to ``held_from`` at which the end effector is within
+        the handle's capture range (None: never; the window is then the default ``held_from`` on)."""
         p, _ = planar.object_frame(position, angle, object_position, object_angle)
-        held = p[self.held_from :]
-        radius_error = (held.norm(dim=-1) - self.lid).abs().max().item()
-        # The lid's angle, continuous from the closed lid (0) on: a swing the other way round
-        # the hinge reads as negative angles, not as wrapped ones near +180 degrees.
-        lid = torch.atan2(held[:, 1], held[:, 0])
+        radius = p.norm(dim=-1)
+        polar = torch.atan2(p[:, 1], p[:, 0])
+        at_handle = ((radius - self.lid).abs() <= self.radius_tol) & (polar.abs() <= self.capture_tol)
+        steps = at_handle[: self.held_from + 1].nonzero()
+        capture = None if steps.numel() == 0 else int(steps[-1])
+        held = slice(self.held_from if capture is None else capture, None)
+        radius_error = (radius[held] - self.lid).abs().max().item()
+        # The lid's angle, continuous from the capture on: a swing the other way round the
+        # hinge reads as negative angles, not as wrapped ones near +180 degrees.
+        lid = polar[held]
         lid = lid[0] + torch.cat((lid.new_zeros(1), planar.wrap(lid.diff()).cumsum(0)))
         low, high = lid.min().item(), lid.max().item()
         final_angle = lid[-1].item()
         in_range = low >= -self.angle_tol and high <= self.open_angle + self.angle_tol
+        opened = radius_error <= self.radius_tol and in_range and abs(final_angle - self.open_angle) <= self.angle_tol
         return {
-            "success": radius_error <= self.radius_tol and in_range and abs(final_angle - self.open_angle) <= self.angle_tol,
+            "success": capture is not None and opened,
+            "capture_step": capture,
             "max_radius_error": radius_error,
             "lid_range_deg": [math.degrees(low), math.degrees(high)],
             "final_angle_deg": math.degrees(final_angle),
@@ -117,7 +136,8 @@ def make_task(scale: planar.Scale, seed: int) -> planar.Task:
     box = unit * torch.tensor([[0.0, 0.0], [LID, 0.0], [LID, -BOX_DEPTH], [0.0, -BOX_DEPTH], [0.0, 0.0]], dtype=F64)
     lid_open = unit * torch.tensor([[0.0, 0.0], [LID * math.cos(OPEN), LID * math.sin(OPEN)]], dtype=F64)
     outline = [(box, "-"), (lid_open, "-"), (planar.circle(unit * LID, 0.0, OPEN), "--")]
-    return planar.Task("planar_box_opening", positions, angles, 3, lambda g: object_pose(g, unit), BoxScorer.at(unit), outline)
+    demo_pose = (unit * torch.tensor(CENTRE, dtype=F64), torch.tensor(0.0, dtype=F64))
+    return planar.Task("planar_box_opening", positions, angles, 3, lambda g: object_pose(g, unit), BoxScorer.at(unit), outline, demo_pose)
 
 
 def main(argv: list[str] | None = None) -> dict:

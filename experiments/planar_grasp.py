@@ -29,6 +29,8 @@ OBJECT_RADIUS = 0.025  # m
 GRIPPER_OPENING = 0.08  # m, between the open fingers
 FINGER_PAD = 0.04  # m, length of the finger pads along the approach axis
 
+CENTRE = (0.0, 0.8)  # m, the object's mean position in the robot frame, where the teacher showed it (turned by 0)
+
 
 def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
     """``(positions (6, T, 2), angles (6, T))`` in the object frame, from a scripted teacher;
@@ -53,7 +55,7 @@ def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tenso
 
 def object_pose(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
     """An object around ``(0, 0.8) unit`` (+-0.1 unit), turned by up to +-30 degrees."""
-    position = unit * (torch.tensor([0.0, 0.8], dtype=F64) + 0.1 * (2 * torch.rand(2, dtype=F64, generator=g) - 1))
+    position = unit * (torch.tensor(CENTRE, dtype=F64) + 0.1 * (2 * torch.rand(2, dtype=F64, generator=g) - 1))
     return position, math.radians(30) * (2 * torch.rand((), dtype=F64, generator=g) - 1)
 
 
@@ -94,7 +96,8 @@ def make_task(scale: planar.Scale, seed: int) -> planar.Task:
     unit = scale.unit
     positions, angles = demonstrations(torch.Generator().manual_seed(seed), unit)
     outline = [(planar.circle(unit * OBJECT_RADIUS), "-")]
-    return planar.Task("planar_grasp", positions, angles, 3, lambda g: object_pose(g, unit), GraspScorer.at(unit), outline)
+    demo_pose = (unit * torch.tensor(CENTRE, dtype=F64), torch.tensor(0.0, dtype=F64))
+    return planar.Task("planar_grasp", positions, angles, 3, lambda g: object_pose(g, unit), GraspScorer.at(unit), outline, demo_pose)
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -92,6 +92,8 @@ def test_scorer_constants_follow_the_task_and_scale():
     assert (b1.lid, b1.radius_tol, b4.lid, b4.radius_tol) == pytest.approx((0.25, 0.02, 1.0, 0.08))
     assert b1.held_from == b4.held_from == planar_box_opening.N_REACH + planar_box_opening.GRASP_STEPS
     assert b1.open_angle == pytest.approx(math.radians(100)) and b1.angle_tol == pytest.approx(math.radians(10))
+    # Half the grasp task's 8 cm opening along the lid's 25 cm arc, the same angle at both scales.
+    assert b1.capture_tol == b4.capture_tol == pytest.approx(0.04 / 0.25)
 
 
 def lid_path(
@@ -171,3 +173,43 @@ def test_demonstrations_pass_their_own_scorer_at_both_scales():
             for position, angle in zip(task.positions, task.angles):
                 world, heading = to_robot(position.numpy(), angle.numpy(), obj_pos.numpy(), 0.4)
                 assert task.score(world, heading, obj_pos, obj_angle)["success"], (scale.name, task.name)
+
+
+def meet_arc_at(scorer: BoxScorer, meet: float, at_step: int) -> tuple[np.ndarray, np.ndarray]:
+    """A box opening whose reach meets the lid's arc at polar angle ``meet`` at step ``at_step``
+    (straight from the demonstrated start), then follows the arc to the open lid and holds it."""
+    T = planar_box_opening.N_STEPS
+    s = np.linspace(0, 1, at_step + 1)[:, None]
+    start, met = np.array([1.8 * scorer.lid, 0.6 * scorer.lid]), scorer.lid * np.array([math.cos(meet), math.sin(meet)])
+    reach = (1 - s) * start + s * met
+    phi = np.r_[np.linspace(meet, scorer.open_angle, 20)[1:], np.full(T - at_step - 20, scorer.open_angle)]
+    arc = scorer.lid * np.c_[np.cos(phi), np.sin(phi)]
+    return np.r_[reach, arc], np.r_[np.full(at_step + 1, math.pi / 2), phi + math.pi / 2]
+
+
+@pytest.mark.parametrize("obj", OBJECTS)
+def test_box_scorer_needs_the_closed_lids_handle_captured(obj):
+    """A plan that meets the arc away from the closed lid's handle opens nothing, however well it
+    then follows the arc; one that meets it within the gripper's reach of the handle succeeds."""
+    s = BoxScorer.at(4.0)
+    pose = (torch.tensor(obj[0], dtype=F64), torch.tensor(obj[1], dtype=F64))
+    for meet, ok in [(0.0, True), (0.9 * s.capture_tol, True), (-0.9 * s.capture_tol, True),
+                     (1.1 * s.capture_tol, False), (math.radians(18), False), (math.radians(46), False)]:  # fmt: skip
+        result = s(*to_robot(*meet_arc_at(s, meet, 19), *obj), *pose)
+        assert result["success"] is ok, (meet, result)
+        assert result["max_radius_error"] < 1e-9 and result["final_angle_deg"] == pytest.approx(100.0)
+        assert (result["capture_step"] is not None) is ok
+    # Captured exactly at the last step allowed, or arriving three steps late.
+    assert s(*to_robot(*meet_arc_at(s, 0.0, s.held_from), *obj), *pose)["capture_step"] == s.held_from
+    late = s(*to_robot(*meet_arc_at(s, 0.0, s.held_from + 3), *obj), *pose)
+    assert late["capture_step"] is None and not late["success"]
+
+
+def test_box_scorer_holds_the_handle_from_the_capture_on():
+    """Captured at step 19, then off the arc at step 20 (before ``held_from``): the handle slipped."""
+    s = BoxScorer.at(4.0)
+    position, angle = meet_arc_at(s, 0.0, 19)
+    assert s(*to_robot(position, angle, (0.0, 0.0), 0.0), torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64))["success"]
+    position[20] *= 1.5
+    result = s(*to_robot(position, angle, (0.0, 0.0), 0.0), torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64))
+    assert result["capture_step"] == 19 and not result["success"] and result["max_radius_error"] > s.radius_tol

@@ -2,7 +2,7 @@
 
 import torch
 
-from experiments import planar, planar_box_opening
+from experiments import planar, planar_box_opening, planar_grasp
 from torchgeom import Skill, systems_2d
 
 F64 = torch.float64
@@ -23,11 +23,58 @@ def test_start_commands_are_zero_then_lines_shared_by_every_trial(generator):
 def test_a_trials_plan_does_not_depend_on_its_batch():
     scale = planar.SCALES["paper"]
     task = planar_box_opening.make_task(scale, 0)
-    skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases)
+    arm = scale.arm()
+    skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, joint_states=planar.teach(arm, task))
     args = planar.arguments("", "unused").parse_args(["--starts", "3", "--max-iter", "5"])
     q0, pos, ang = planar.trial_setups(task, 0, 3)
-    arm = scale.arm()
     together = planar.solve(skill, arm, "M2", q0, pos, ang, args)
     alone = planar.solve(skill, arm, "M2", q0[2:], pos[2:], ang[2:], args)
     torch.testing.assert_close(alone.q[0], together.q[2], rtol=0, atol=1e-12)
     assert alone.start[0] == together.start[2]
+
+
+def test_the_teachers_joint_states_follow_the_demonstrations_at_the_demo_pose():
+    """Forward kinematics of the taught joint states, carried into the object frame by scipy's
+    rotation (an independent transform), gives back every demonstration."""
+    from scipy.spatial.transform import Rotation
+
+    scale = planar.SCALES["paper"]
+    arm = scale.arm()
+    for module in (planar_grasp, planar_box_opening):
+        task = module.make_task(scale, 1)
+        task.demo_pose = (task.demo_pose[0] + torch.tensor([0.1, -0.2], dtype=F64), torch.tensor(0.2, dtype=F64))  # turned
+        joints = planar.teach(arm, task)
+        assert joints.shape == (*task.angles.shape, 3)
+        position, angle = arm.fk(joints)
+        local = Rotation.from_euler("z", -0.2).apply(
+            torch.cat((position - task.demo_pose[0], torch.zeros(*position.shape[:-1], 1, dtype=F64)), -1).reshape(-1, 3).numpy()
+        )[:, :2].reshape(position.shape)
+        torch.testing.assert_close(torch.from_numpy(local), task.positions, rtol=0, atol=1e-3)
+        torch.testing.assert_close(planar.wrap(angle - 0.2 - task.angles), torch.zeros_like(angle), rtol=0, atol=1e-2)
+        assert (joints.diff(dim=1).abs() < torch.pi / 2).all()  # one branch along the path, no jumps
+
+
+def test_trial_starts_are_never_a_demonstrations_start():
+    g = planar.trial_generator(0, 0)
+    first = planar.initial_state(g)
+    again = planar.initial_state(planar.trial_generator(0, 0), avoid=torch.stack((first + 2 * torch.pi, first + 1.0)))
+    assert (planar.wrap(again - first).abs().max() >= planar.MIN_START_DISTANCE) and not torch.equal(again, first)
+    torch.testing.assert_close(planar.initial_state(planar.trial_generator(0, 0), avoid=first[None] + 1.0), first)
+
+
+def test_every_trial_starts_from_zero_lines_and_each_demonstrations_motion():
+    scale = planar.SCALES["paper"]
+    task = planar_grasp.make_task(scale, 0)
+    arm = scale.arm()
+    skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, joint_states=planar.teach(arm, task))
+    q0 = planar.trial_setups(task, 0, 2)[0]
+    parse = planar.arguments("", "unused").parse_args
+    u = planar.initial_commands(skill, q0, parse(["--starts", "2"]))
+    assert u.shape == (2, 1 + 2 + 6, 60, 3)
+    torch.testing.assert_close(u[:, :3], planar.start_commands(q0, 60, 0.1, 2), rtol=0, atol=0)
+    torch.testing.assert_close(u[:, 3:], skill.warm_start(q0, 0.1), rtol=0, atol=0)
+    # The replay starts at the trial's start and ends at the demonstration's final state.
+    end = q0[:, None] + 0.1 * u[:, 3:].sum(2)
+    torch.testing.assert_close(end, skill.joint_states[:, -1].expand(2, 6, 3), rtol=0, atol=1e-9)
+    assert planar.initial_commands(skill, q0, parse(["--warm-starts", "none"])) is None
+    assert planar.initial_commands(skill, q0, parse(["--warm-starts", "none", "--starts", "1"])).shape == (2, 2, 60, 3)
