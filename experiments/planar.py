@@ -170,11 +170,12 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--anchor", type=int, nargs=2, action="append", default=None, metavar=("STEP", "N"),
         help="a dwell reference: the N steps up to STEP hold the demonstrations' state at STEP (Skill.fit "
-        "anchors; repeatable; default none)",
+        "anchors; repeatable; default the task's: none for the grasp, the handle for the box)",
     )  # fmt: skip
+    parser.add_argument("--no-anchor", action="store_true", help="no dwell references (not even a task's default)")
     parser.add_argument(
         "--anchor-cov", choices=("phase", "key"), default="phase",
-        help="covariance of the anchored steps: the phase references' (default) or the key states' own",
+        help="covariance of the anchored steps: the phase references' (default; the box: key) or the key states' own",
     )  # fmt: skip
     parser.add_argument(
         "--fade", type=float, default=None,
@@ -269,7 +270,7 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
         skill = Skill.fit(
             task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references,
             floor=None if args.no_floor else tuple(args.floor), reg=args.reg, terminal_steps=args.terminal_steps,
-            terminal_cov=args.terminal_cov, anchors=[tuple(x) for x in args.anchor or ()], anchor_cov=args.anchor_cov,
+            terminal_cov=args.terminal_cov, anchors=anchors(args), anchor_cov=args.anchor_cov,
             joint_states=joints,
         )  # fmt: skip
         reports.append(f"seed {seed}\n{skill.report()}")
@@ -299,6 +300,11 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
     print(reports[0])
     print_summary({task.name: summary[task.name]})
     return summary
+
+
+def anchors(args: argparse.Namespace) -> list[tuple[int, int]]:
+    """The ``(step, n)`` dwell references of ``--anchor`` (none with ``--no-anchor``)."""
+    return [] if args.no_anchor else [(step, n) for step, n in args.anchor or ()]
 
 
 def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, args: argparse.Namespace):

@@ -16,6 +16,10 @@ keeps the radius but swings round the hinge the other way would push the lid thr
 box; one that meets the arc away from the closed lid's handle opens nothing.) Lengths are
 metres at ``--scale metre`` and 4 times these values at ``--scale paper``.
 
+Defaults of this task, the same for every method: a dwell reference at the handle
+(:data:`HANDLE_ANCHOR`) and, as starts, the zero commands, :data:`BOX_STARTS` joint-space lines
+and the demonstration's joint motion replayed from the trial's start (``--warm-starts demos``).
+
     python -m experiments.planar_box_opening --trials 50 --seeds 0 1 2 3 4 --out results/planar_box_opening
 """
 
@@ -43,6 +47,12 @@ GRASP_STEPS = 2  # steps (0.2 s at dt 0.1) after the reach to close the gripper 
 #: local minimum no Gauss-Newton step leaves, since unwinding crosses the hinge), so every
 #: method is solved from the zero commands and 8 joint-space lines, keeping the cheapest.
 BOX_STARTS = 8
+#: Default ``--anchor`` and ``--anchor-cov``: the stepwise phase means never hold the hand at the
+#: handle (the reach's mean lies short of it, the opening's mean halfway round the arc), so the
+#: plans met the arc away from it. As in the Panda box opening, a dwell reference at the closing
+#: holds the demonstration's state where it reaches the handle (the reach's last step) for the
+#: steps the gripper needs to close, with that state's own covariance (the floor, one demonstration).
+HANDLE_ANCHOR = (N_REACH - 1, GRASP_STEPS + 1)
 
 CENTRE = (0.25, 0.3)  # m, the object's mean position in the robot frame, where the teacher showed it (turned by 0)
 
@@ -140,11 +150,18 @@ def make_task(scale: planar.Scale, seed: int) -> planar.Task:
     return planar.Task("planar_box_opening", positions, angles, 3, lambda g: object_pose(g, unit), BoxScorer.at(unit), outline, demo_pose)
 
 
-def main(argv: list[str] | None = None) -> dict:
+def parse(argv: list[str] | None = None):
+    """The command line with the box's defaults: :data:`BOX_STARTS` and :data:`HANDLE_ANCHOR`."""
     parser = planar.arguments(__doc__.split("\n\n")[0], "results/planar_box_opening")
-    parser.set_defaults(starts=BOX_STARTS)
+    parser.set_defaults(starts=BOX_STARTS, anchor_cov="key")
     args = parser.parse_args(argv)
-    return planar.run(make_task, args)
+    if args.anchor is None and not args.no_anchor:
+        args.anchor = [list(HANDLE_ANCHOR)]
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict:
+    return planar.run(make_task, parse(argv))
 
 
 if __name__ == "__main__":

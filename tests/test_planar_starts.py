@@ -78,3 +78,16 @@ def test_every_trial_starts_from_zero_lines_and_each_demonstrations_motion():
     torch.testing.assert_close(end, skill.joint_states[:, -1].expand(2, 6, 3), rtol=0, atol=1e-9)
     assert planar.initial_commands(skill, q0, parse(["--warm-starts", "none"])) is None
     assert planar.initial_commands(skill, q0, parse(["--warm-starts", "none", "--starts", "1"])).shape == (2, 2, 60, 3)
+
+
+def test_the_box_holds_the_handle_while_the_gripper_closes_by_default():
+    anchor = planar_box_opening.HANDLE_ANCHOR
+    # The demonstration reaches the handle (the closed lid's edge) at the anchor's step.
+    task = planar_box_opening.make_task(planar.SCALES["metre"], 0)
+    torch.testing.assert_close(task.positions[0, anchor[0]], torch.tensor([0.25, 0.0], dtype=F64), rtol=0, atol=0.01)
+    assert anchor[1] == planar_box_opening.GRASP_STEPS + 1
+    args = planar_box_opening.parse([])
+    assert planar.anchors(args) == [anchor] and args.anchor_cov == "key" and args.starts == planar_box_opening.BOX_STARTS
+    assert planar.anchors(planar_box_opening.parse(["--no-anchor"])) == []
+    assert planar.anchors(planar_box_opening.parse(["--anchor", "30", "2"])) == [(30, 2)]
+    assert planar.anchors(planar.arguments("", "unused").parse_args([])) == []  # the grasp: none
