@@ -62,6 +62,40 @@ def test_damping_rises_after_a_failed_line_search_instead_of_stopping():
     assert torch.all(damped.cost_history[1:] <= damped.cost_history[:-1])  # never a worse cost
 
 
+class _CountingJacobian(_ScaledJacobian):
+    """Records the states of every linearisation."""
+
+    def __init__(self, target):
+        super().__init__(target)
+        self.states = []
+
+    def jacobian(self, q):
+        self.states.append(q.clone())
+        return super().jacobian(q)
+
+
+@pytest.mark.parametrize("max_iter", [10, 20])
+def test_a_retry_reuses_its_model_and_counts_against_max_iter(max_iter):
+    residual = _CountingJacobian(torch.tensor([0.5, 1.6], dtype=F64))
+    precision = torch.zeros(10, 2, 2, dtype=F64)
+    precision[-1] = 1e2 * torch.eye(2, dtype=F64)
+    result = ilqr(residual, torch.tensor([[0.3, 0.9]], dtype=F64), 10, 0.1, 1e-3, precision, damping=1e-3,
+                  ls_max_steps=1, max_iter=max_iter, compute_gains=False)
+    history = result.cost_history[:, 0]
+    rounds = len(history) - 1
+    retries = rounds - int(result.iterations)
+    assert retries >= 5  # the problem does retry
+    # Every round, retries included, is one of max_iter: this solve runs them all.
+    assert result.reason == ["max_iter"] and rounds == max_iter
+    # One linearisation per distinct state: at the start, and after each accepted step that
+    # another round follows; none at a retry.
+    moved = int((history[1:rounds] < history[: rounds - 1]).sum())
+    assert len(residual.states) == 1 + moved < rounds
+    for i, a in enumerate(residual.states):
+        assert all(not torch.equal(a, b) for b in residual.states[:i])
+    assert torch.all(history[1:] <= history[:-1])  # the damped retries never accept a worse cost
+
+
 def test_half_precision_is_refused_naming_the_dtype():
     residual, q0, precision = _panda_problem(2, spread=0.1)
     with pytest.raises(TypeError, match="float16"):

@@ -50,9 +50,11 @@ class ILQRResult:
         u: commands ``u_0 .. u_{T-1}``, ``(B, T, D)``.
         q: states ``q_1 .. q_T`` they reach, ``(B, T, D)``.
         cost: final true cost per problem, ``(B,)``.
-        cost_history: cost after each global iteration, ``(iterations_run + 1, B)``;
-            a frozen or converged problem repeats its value.
-        iterations: accepted Gauss-Newton steps per problem, ``(B,)`` int64.
+        cost_history: cost after each round (linearise or reuse, solve, line search),
+            ``(rounds_run + 1, B)``; a frozen or converged problem, and a retry after a
+            failed line search, repeats its value.
+        iterations: accepted Gauss-Newton steps per problem, ``(B,)`` int64 (the retries
+            of a damped solve are rounds, not iterations).
         converged: per-problem flag, ``(B,)`` bool.
         reason: one string per problem: ``"converged"``, ``"max_iter"``,
             ``"non-finite cost"``, ``"non-finite jacobian"``, ``"indefinite precision"``,
@@ -433,7 +435,9 @@ def ilqr(
             All starts are solved together in one batch; each problem keeps its start of
             least final cost (``ILQRResult.start`` says which).
         start_spread: half-width in radians of the generated lines' joint displacement.
-        max_iter: maximum number of Gauss-Newton iterations.
+        max_iter: maximum number of rounds; a damped retry after a failed line search is a
+            round (it reuses the round's linearisation, with a larger damping), so a problem
+            has at most ``max_iter`` accepted steps and usually fewer.
         tol: stop when the predicted or achieved relative cost decrease is below it
             (default 1e-9 in float64, ``100 eps`` otherwise).
         step_tol: stop when ``||du|| <= step_tol (1 + ||u||)`` (default: ``tol``).
@@ -595,11 +599,21 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
     # A precision with a negative eigenvalue makes the cost unbounded below: fail that problem.
     freeze(running & ~_positive_semidefinite(problem.Q), "indefinite precision")
 
+    # The model H, g of each problem at its current states; "moved": the problems whose states
+    # changed since it was computed. A Levenberg-Marquardt retry stays at the same states, so it
+    # reuses its model (only the damping changes) and costs no linearisation.
+    H = g = None
+    moved = torch.ones(B, dtype=torch.bool, device=q0.device)
     for _ in range(max_iter):
         if not bool(running.any()):
             break
         clock.lap("other")
-        H, g = problem.linearise(q)
+        if bool((running & moved).any()):
+            fresh_H, fresh_g = problem.linearise(q)
+            if H is not None:
+                fresh_H = torch.where(_per_problem(H, moved), fresh_H, H)
+                fresh_g = torch.where(_per_problem(g, moved), fresh_g, g)
+            H, g = fresh_H, fresh_g
         clock.lap("jacobian")
         freeze(running & ~_finite_model(H, g), "non-finite jacobian")
         H, g = _neutral_elsewhere(H, g, running)
@@ -662,6 +676,7 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
                                | (scale * step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
             converged |= done
             freeze(done, "converged")
+        moved = (new_u != u).flatten(1).any(1)
         u, q, cost = new_u, new_q, new_cost
         history.append(cost.clone())
 
