@@ -143,7 +143,7 @@ def test_autograd_jacobian_matches_analytic(gen):
 
 
 # -- the solver ------------------------------------------------------------------------
-@pytest.mark.parametrize("solver", ["riccati", "dense"])
+@pytest.mark.parametrize("solver", ["riccati", "cyclic", "dense"])
 def test_batched_solve_equals_one_by_one(solver):
     B = 4
     scale = torch.tensor([1.0, 2.0, 0.5, 1.0], dtype=torch.float64)
@@ -223,7 +223,7 @@ class Sqrt:
         return torch.cat((self.reach(q), 0.0 * torch.sqrt(self.scale[:, None, None] * (q[..., :1] ** 2 + 1))), -1)
 
 
-@pytest.mark.parametrize("solver", ["riccati", "dense"])
+@pytest.mark.parametrize("solver", ["riccati", "cyclic", "dense"])
 @pytest.mark.parametrize("mode", ["nan residual", "nan jacobian", "indefinite precision", "wrong jacobian"])
 def test_a_failing_problem_does_not_affect_the_others(mode, solver):
     good = [0, 2, 3]
@@ -423,7 +423,7 @@ def test_backtracking_with_several_candidates_accepts_the_sequential_step():
         assert new_u[2].item() == 0.0 and (new_cost <= cost).all()
 
 
-@pytest.mark.parametrize("solver", ["riccati", "dense"])
+@pytest.mark.parametrize("solver", ["riccati", "cyclic", "dense"])
 def test_multi_candidate_line_search_follows_the_sequential_one(solver):
     args = (TakeReach(FAR), q0_batch(4), T, DT, 1e-3, reach_precision())
     sequential = ilqr(*args, solver=solver, ls_candidates=1, max_iter=40)

@@ -28,7 +28,7 @@ def test_the_full_step_overshoots():
 
 
 @pytest.mark.parametrize("armijo", [1e-4, 0.5, 0.9])
-@pytest.mark.parametrize("solver", ["riccati", "dense"])
+@pytest.mark.parametrize("solver", ["riccati", "cyclic", "dense"])
 def test_line_search_backtracks_and_never_accepts_a_cost_increase(armijo, solver):
     q0 = torch.zeros(3, 1, dtype=F64)
     q0[1] = -0.3  # three problems with different overshoots

@@ -4,10 +4,12 @@
 - :mod:`~torchgeom.control.line_search`: backtracking with several step sizes per round.
 - :mod:`~torchgeom.control.dense`: the step as a dense ``(DT x DT)`` Cholesky solve.
 - :mod:`~torchgeom.control.riccati`: the same step by an ``O(T D^3)`` Riccati pass.
+- :mod:`~torchgeom.control.cyclic`: the same step by block cyclic reduction (``log2 T`` batched levels).
 - :mod:`~torchgeom.control.residuals`: pose residuals in coordinate systems, per-step
   selection and fusion of systems.
 """
 
+from torchgeom.control.cyclic import cyclic_step
 from torchgeom.control.dense import dense_step, dense_system
 from torchgeom.control.ilqr import ILQRResult, ilqr, residual_jacobian, rollout
 from torchgeom.control.residuals import PoseResidual, SelectedResidual, StackedResidual
@@ -18,6 +20,7 @@ __all__ = [
     "ilqr",
     "rollout",
     "residual_jacobian",
+    "cyclic_step",
     "dense_step",
     "dense_system",
     "riccati_step",

@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 
 from torchgeom import checks
+from torchgeom.control.cyclic import cyclic_step
 from torchgeom.control.dense import dense_step
 from torchgeom.control.line_search import backtracking
 from torchgeom.control.riccati import riccati_step
@@ -266,8 +267,8 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
     like = dict(dtype=q0.dtype, device=q0.device)
     T = _integer("horizon", horizon, 1)
     dt = checks.check_positive("dt", dt)
-    if solver not in ("riccati", "dense"):
-        raise ValueError(f"solver must be 'riccati' or 'dense', got {solver!r}")
+    if solver not in _STEPS:
+        raise ValueError(f"solver must be one of {', '.join(map(repr, _STEPS))}, got {solver!r}")
     max_iter = _integer("max_iter", max_iter, 0)
 
     R = checks.as_float_tensor("control_weight", control_weight).detach().to(**like)
@@ -441,7 +442,10 @@ def ilqr(
         tol: stop when the predicted or achieved relative cost decrease is below it
             (default 1e-9 in float64, ``100 eps`` otherwise).
         step_tol: stop when ``||du|| <= step_tol (1 + ||u||)`` (default: ``tol``).
-        solver: ``"riccati"`` (O(T D^3)) or ``"dense"`` (the ``(DT x DT)`` system of eq. 8).
+        solver: the step's linear solve, all giving the same step: ``"riccati"`` (the LQR
+            recursion, T sequential steps), ``"cyclic"`` (block cyclic reduction of the
+            block-tridiagonal state system: ``log2 T`` batched levels) or ``"dense"`` (the
+            ``(DT x DT)`` system of eq. 8).
         damping: ``lambda_0 > 0`` (default 1e-3) for Levenberg-Marquardt steps, whose
             command weight in the step is ``(1 + lambda) R``, ``lambda`` per problem starting
             at ``lambda_0`` and adapted by the ratio of actual to predicted decrease (Nielsen's
@@ -620,10 +624,7 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
         u_lin = torch.where(_per_problem(u, running), u, zero)
         clock.lap("other")
         step_damping = None if damping is None else lam
-        if solver == "dense":
-            du, ok = dense_step(H, g, problem.R, u_lin, dt, step_damping)
-        else:
-            du, _, ok = riccati_step(H, g, problem.R, u_lin, dt, step_damping)
+        du, ok = _STEPS[solver](H, g, problem.R, u_lin, dt, step_damping)
         clock.lap("solve")
         freeze(running & ~ok, "singular step")
         du = torch.where(_per_problem(du, running), du, zero)
@@ -695,6 +696,17 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
 
 
 _DAMPING_MIN, _DAMPING_MAX = 1e-12, 1e12
+
+
+
+def _riccati_du(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float, damping: Tensor | None) -> tuple[Tensor, Tensor]:
+    """:func:`riccati_step` without its gains: ``(du, ok)``."""
+    du, _, ok = riccati_step(H, g, R, u, dt, damping)
+    return du, ok
+
+
+#: ``solver`` name -> ``(H, g, R, u, dt, damping) -> (du, ok)``.
+_STEPS = {"riccati": _riccati_du, "cyclic": cyclic_step, "dense": dense_step}
 
 
 def _raise_damping(lam: Tensor, nu: Tensor, failed: Tensor) -> tuple[Tensor, Tensor]:
