@@ -7,7 +7,8 @@ from its own random configuration near the start (seeded, inside the joint limit
 count from step ``--start`` on (the paper switches references on at the 20th step), joint
 limits enter as residuals. Every solve runs exactly ``--iterations`` Gauss-Newton iterations
 (``ilqr(..., early_stop=False)``), for each solver (``dense``: the (DT x DT) Cholesky solve of
-eq. 8, at B <= ``--dense-max``; ``riccati``: the O(T D^3) recursion), once batched over B
+eq. 8, at B <= ``--dense-max``; ``riccati``: the O(T D^3) recursion; ``cyclic``: block cyclic
+reduction, log2 T batched levels), once batched over B
 problems and once one problem at a time (B = 1 solves; ``--loop-max`` caps how many are looped,
 the rest is extrapolated from their mean time and marked so). The time split comes from
 ``ilqr(..., timings=...)``.
@@ -21,23 +22,24 @@ Rows measured in the same process and run:
   that a crash of its binary wheels only skips the row; skipped with a note when missing;
 - ``selected`` / ``fusion``: the project on a skill fitted to synthetic demonstrations (six
   approaches around a vertical axis, three systems), B = ``--skill-batch``;
-- ``lean``: the project (Riccati, batched) on the numpy reference's own problem, whose residual
+- ``lean``: the project (its default solver, batched) on the numpy reference's own problem, whose residual
   (``scripts.analytic_pose``: position error and SO(3) rotation vector, closed-form Jacobian)
   costs little beside the kinematics: the solver's own share of the time.
 
     python -m scripts.benchmark_ilqr                       # B in {1, 50, 200, 1200}, T = 100, 20 iterations
     python -m scripts.benchmark_ilqr --quick --out /tmp/bench.json   # a smoke run of a few seconds
 
-Targets, as ratios measured in the same run (Riccati solver): 50 problems of 20 iterations in
+Targets, as ratios measured in the same run (the library's default solver): 50 problems of 20 iterations in
 < 0.5 s on the Cartesian problem and on the skill's selected and fusion residuals; per problem
 >= 100x faster than the numpy reference; 1200 problems in < 10 s; batched B = 50 per problem
->= 10x faster than the loop of B = 1 solves; Riccati and dense plans equal to 1e-8.
+>= 10x faster than the loop of B = 1 solves; the Riccati, cyclic and dense steps equal to 1e-8.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import json
 import math
 import os
@@ -59,6 +61,8 @@ SPLIT = ("jacobian", "solve", "line_search", "other")  # "gains" is off: compute
 Q_START = (0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8)
 Q_GOAL = (0.8, 0.3, 0.2, -1.5, 0.1, 1.9, 0.4)
 TARGET_B, TARGET_T, TARGET_ITERATIONS, TARGET_LARGE_B = 50, 100, 20, 1200
+SOLVERS = ("dense", "riccati", "cyclic")
+MAIN = inspect.signature(ilqr).parameters["solver"].default  # the solver of the lean, skill and target rows
 
 
 class Benchmark:
@@ -213,10 +217,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--horizon", type=int, default=TARGET_T, help="T (default 100)")
     parser.add_argument("--iterations", type=int, default=TARGET_ITERATIONS,
                         help="Gauss-Newton iterations per solve (default 20)")
-    parser.add_argument("--solvers", nargs="+", choices=("dense", "riccati"), default=["dense", "riccati"])
+    parser.add_argument("--solvers", nargs="+", choices=SOLVERS, default=list(SOLVERS),
+                        help=f"default: all; the lean and skill rows and the targets use the library's default, {MAIN!r}")
     parser.add_argument("--dense-max", type=int, default=1,
                         help="the dense solver is timed at B <= this only (its system is (B, 700, 700); default 1); "
-                             "its first step is compared with Riccati's at B = 50 whatever this is")
+                             "its first step is compared with the others' at B = 50 whatever this is")
     parser.add_argument("--loop-max", type=int, default=3,
                         help="at most this many problems are solved one at a time; the loop time of larger B is "
                              "extrapolated from their mean (default 3)")
@@ -305,25 +310,25 @@ def main(argv: list[str] | None = None) -> dict:
                          **_summary([r for _, _, r in single[:n]], args.iterations)})
             print(f"  {solver} B = {B}: batched {wall:.3f} s, loop {runs[-1]['wall_s']:.3f} s"
                   f"{' (extrapolated)' if n < B else ''}", flush=True)
-    if {"riccati", "dense"} <= set(args.solvers):  # the first Gauss-Newton step of the same problems
+    if "dense" in args.solvers and len(args.solvers) > 1:  # the first Gauss-Newton step of the same problems
         B = min(TARGET_B, max(sizes))
-        plans = {solver: bench.solve(bench.q0[:B], solver, 1)[2].u for solver in ("riccati", "dense")}
-    if "riccati" in args.solvers:
+        plans = {solver: bench.solve(bench.q0[:B], solver, 1)[2].u for solver in args.solvers}
+    if MAIN in args.solvers:
         lean = LeanPoseResidual(bench.robot, *bench.reference_pose)
-        bench.solve(bench.q0[:1], "riccati", 1, residual=lean)
+        bench.solve(bench.q0[:1], MAIN, 1, residual=lean)
         for B in sizes:
-            wall, timings, result = bench.fastest(bench.q0[:B], "riccati", args.iterations, residual=lean)
-            runs.append(_batched("riccati", "lean", B, wall, timings, result, args.iterations))
+            wall, timings, result = bench.fastest(bench.q0[:B], MAIN, args.iterations, residual=lean)
+            runs.append(_batched(MAIN, "lean", B, wall, timings, result, args.iterations))
             if B == 1:
                 lean_cost = float(result.cost[0])
-            print(f"  riccati lean B = {B}: batched {wall:.3f} s", flush=True)
-    if args.skill_batch and "riccati" in args.solvers:
+            print(f"  {MAIN} lean B = {B}: batched {wall:.3f} s", flush=True)
+    if args.skill_batch and MAIN in args.solvers:
         for name, (residual, precision) in skill_problems(bench.robot, args.horizon, device).items():
             q0 = bench.q0[: args.skill_batch]
-            bench.solve(q0[:1], "riccati", 1, residual=residual.take(torch.tensor([0])), precision=precision)
-            wall, timings, result = bench.fastest(q0, "riccati", args.iterations, residual=residual, precision=precision)
-            runs.append(_batched("riccati", name, args.skill_batch, wall, timings, result, args.iterations))
-            print(f"  riccati {name} B = {args.skill_batch}: batched {wall:.3f} s", flush=True)
+            bench.solve(q0[:1], MAIN, 1, residual=residual.take(torch.tensor([0])), precision=precision)
+            wall, timings, result = bench.fastest(q0, MAIN, args.iterations, residual=residual, precision=precision)
+            runs.append(_batched(MAIN, name, args.skill_batch, wall, timings, result, args.iterations))
+            print(f"  {MAIN} {name} B = {args.skill_batch}: batched {wall:.3f} s", flush=True)
 
     peers = []
     if args.numpy_problems:
@@ -354,31 +359,32 @@ def main(argv: list[str] | None = None) -> dict:
 
     full = args.horizon == TARGET_T and args.iterations == TARGET_ITERATIONS
     nan = float("nan")
-    ric_b, ric_l = find("riccati", "batched", TARGET_B), find("riccati", "loop", TARGET_B)
-    large = find("riccati", "batched", TARGET_LARGE_B)
+    ric_b, ric_l = find(MAIN, "batched", TARGET_B), find(MAIN, "loop", TARGET_B)
+    large = find(MAIN, "batched", TARGET_LARGE_B)
     numpy_row = next((p for p in peers if p["name"] == "numpy-rcfs"), None)
     targets = [
-        _target(f"{TARGET_B} Panda problems, {args.iterations} iterations, wall time [s] (riccati, batched)",
+        _target(f"{TARGET_B} Panda problems, {args.iterations} iterations, wall time [s] ({MAIN}, batched)",
                 ric_b["wall_s"] if ric_b else nan, 0.5, False, full, "seconds"),
     ]
     for name in ("selected", "fusion"):
-        row = find("riccati", "batched", TARGET_B, name)
+        row = find(MAIN, "batched", TARGET_B, name)
         targets.append(_target(f"{TARGET_B} problems on a skill's {name} residual, wall time [s]",
                                row["wall_s"] if row else nan, 0.5, False, full, "seconds"))
     targets += [
-        _target(f"per problem vs the numpy reference (riccati, B={TARGET_B})",
+        _target(f"per problem vs the numpy reference ({MAIN}, B={TARGET_B})",
                 numpy_row["per_problem_s"] / ric_b["per_problem_s"] if ric_b and numpy_row else nan, 100.0, True, full,
                 "numpy per-problem time / batched per-problem time"),
-        _target(f"{TARGET_LARGE_B} Panda problems, wall time [s] (riccati, batched)",
+        _target(f"{TARGET_LARGE_B} Panda problems, wall time [s] ({MAIN}, batched)",
                 large["wall_s"] if large else nan, 10.0, False, full, "seconds"),
-        _target(f"batched B={TARGET_B} vs loop of B=1 solves, per problem (riccati)",
+        _target(f"batched B={TARGET_B} vs loop of B=1 solves, per problem ({MAIN})",
                 ric_l["per_problem_s"] / ric_b["per_problem_s"] if ric_b and ric_l else nan, 10.0, True, full,
                 "loop per-problem time / batched per-problem time"),
-        _target("riccati vs dense first step, max |u difference|",
-                float((plans["riccati"] - plans["dense"]).abs().max()) if len(plans) == 2 else nan, 1e-8, False, full,
-                "one Gauss-Newton iteration from zero commands, the same B problems"),
     ]
-    lean_50, lean_large = find("riccati", "batched", TARGET_B, "lean"), find("riccati", "batched", TARGET_LARGE_B, "lean")
+    targets += [_target(f"{solver} vs dense first step, max |u difference|",
+                        float((plans[solver] - plans["dense"]).abs().max()) if plans else nan, 1e-8, False, full,
+                        "one Gauss-Newton iteration from zero commands, the same B problems")
+                for solver in SOLVERS if solver != "dense" and solver in args.solvers]
+    lean_50, lean_large = find(MAIN, "batched", TARGET_B, "lean"), find(MAIN, "batched", TARGET_LARGE_B, "lean")
     notes = [
         _target(f"(lean residual) {TARGET_B} problems, wall time [s]", lean_50["wall_s"] if lean_50 else nan,
                 0.5, False, full, "seconds, the numpy reference's problem"),
@@ -392,7 +398,7 @@ def main(argv: list[str] | None = None) -> dict:
     for t in targets + notes:
         value = "not measured" if t["value"] is None else f"{t['value']:.3g}"
         print(f"{t['status']:4s}  {t['name']}: {value} (target {t['comparison']} {t['target']:g})")
-    if numpy_row and "riccati" in args.solvers and 1 in sizes:
+    if numpy_row and MAIN in args.solvers and 1 in sizes:
         print(f"same problem, problem 0: numpy final cost {numpy_row['first_cost']:.6g}, project (lean) {lean_cost:.6g}")
     if not full:
         print(f"(targets are judged at T = {TARGET_T}, {TARGET_ITERATIONS} iterations; this configuration differs: n/a)")

@@ -19,11 +19,13 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
     assert saved["machine"]["threads"] >= 1
 
     runs = saved["runs"]
+    main = benchmark_ilqr.MAIN
+    assert main in ("riccati", "cyclic")
     sizes = saved["config"]["batch_sizes"]
     assert {(r["solver"], r["problem"], r["mode"], r["batch_size"]) for r in runs} == {
-        (s, "cartesian", m, b) for s in ("dense", "riccati") for m in ("batched", "loop") for b in sizes
-    } | {("riccati", name, "batched", 2) for name in ("selected", "fusion")} | {
-        ("riccati", "lean", "batched", b) for b in sizes
+        (s, "cartesian", m, b) for s in ("dense", "riccati", "cyclic") for m in ("batched", "loop") for b in sizes
+    } | {(main, name, "batched", 2) for name in ("selected", "fusion")} | {
+        (main, "lean", "batched", b) for b in sizes
     }
     for run in runs:
         assert run["wall_s"] > 0 and run["per_problem_s"] > 0
@@ -37,10 +39,11 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
             assert run["max_abs_u_difference_to_batched"] < 1e-8
 
     assert saved["peers"] == []  # --quick runs no peer
-    assert len(saved["targets"]) == 7
+    assert len(saved["targets"]) == 8
     for target in saved["targets"]:
         assert target["status"] == "n/a"  # the quick setting is not the target's
         assert target["value"] is None or target["value"] >= 0
-    assert saved["targets"][-1]["value"] < 1e-8  # riccati and dense plans agree
+    assert [t["name"].split()[0] for t in saved["targets"][-2:]] == ["riccati", "cyclic"]
+    assert all(t["value"] < 1e-8 for t in saved["targets"][-2:])  # their steps equal the dense one
     printed = capsys.readouterr().out
-    assert "per prob." in printed and "riccati vs dense" in printed and "numpy reference" in printed
+    assert "per prob." in printed and "riccati vs dense" in printed and "cyclic vs dense" in printed and "numpy reference" in printed

@@ -222,12 +222,14 @@ class _Problem:
         f, J = self._masked(f), self._masked(J)
         QJ = self.Q @ J
         H = J.transpose(-1, -2) @ QJ
+        H = 0.5 * (H + H.transpose(-1, -2))
         g = (QJ.transpose(-1, -2) @ f.unsqueeze(-1)).squeeze(-1)
         if self.limits is not None:
             value, slope = self._limit_residual(q)
-            H = H + self.limit_weight * torch.diag_embed(slope.square())
+            # The limit residuals' Hessian is diagonal: added in place, not as a (B, T, D, D) matrix.
+            H.diagonal(dim1=-2, dim2=-1).add_(slope.square(), alpha=self.limit_weight)
             g = g + self.limit_weight * slope * value
-        return 0.5 * (H + H.transpose(-1, -2)), g
+        return H, g
 
     def model_terms(self, H: Tensor, g: Tensor, u: Tensor, du: Tensor) -> tuple[Tensor, Tensor]:
         """``(linear, quadratic)`` terms ``(B,)`` of the Gauss-Newton model along ``du``: the
