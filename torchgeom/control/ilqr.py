@@ -8,7 +8,7 @@ summed over time, plus optional joint-limit residuals)::
 
 with ``a_t`` the mask of active time steps and ``l(q) = relu(q - upper) + relu(lower - q)``.
 Every iteration linearises the residuals, computes the Gauss-Newton step of eq. 8
-(dense Cholesky solve or Riccati recursion: the same step) and runs a backtracking
+(cyclic reduction, Riccati recursion or dense Cholesky solve: the same step) and runs a backtracking
 line search on the true cost (:mod:`~torchgeom.control.line_search`), with a step size,
 a stopping test and a failure flag per problem. A problem that fails is frozen with its
 reason; the others go on, and nothing of the failed problem (NaN included) reaches them.
@@ -402,7 +402,7 @@ def ilqr(
     max_iter: int = 100,
     tol: float | None = None,
     step_tol: float | None = None,
-    solver: str = "riccati",
+    solver: str = "cyclic",
     damping: float | None = 1e-3,
     ls_factor: float = 0.5,
     ls_max_steps: int = 30,
@@ -444,10 +444,11 @@ def ilqr(
         tol: stop when the predicted or achieved relative cost decrease is below it
             (default 1e-9 in float64, ``100 eps`` otherwise).
         step_tol: stop when ``||du|| <= step_tol (1 + ||u||)`` (default: ``tol``).
-        solver: the step's linear solve, all giving the same step: ``"riccati"`` (the LQR
-            recursion, T sequential steps), ``"cyclic"`` (block cyclic reduction of the
-            block-tridiagonal state system: ``log2 T`` batched levels) or ``"dense"`` (the
-            ``(DT x DT)`` system of eq. 8).
+        solver: the step's linear solve, all giving the same step: ``"cyclic"`` (default:
+            block cyclic reduction of the block-tridiagonal state system, ``log2 T`` batched
+            levels; the fastest at B = 1, 50 and 1200 in docs/solver.md), ``"riccati"`` (the LQR
+            recursion, T sequential steps; it also gives the feedback gains, whatever the
+            solver) or ``"dense"`` (the ``(DT x DT)`` system of eq. 8).
         damping: ``lambda_0 > 0`` (default 1e-3) for Levenberg-Marquardt steps, whose
             command weight in the step is ``(1 + lambda) R``, ``lambda`` per problem starting
             at ``lambda_0`` and adapted by the ratio of actual to predicted decrease (Nielsen's
@@ -616,13 +617,14 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
         clock.lap("other")
         if bool((running & moved).any()):
             fresh_H, fresh_g = problem.linearise(q)
-            if H is not None:
+            if H is not None and not bool((moved | ~running).all()):  # some retry: keep its model
                 fresh_H = torch.where(_per_problem(H, moved), fresh_H, H)
                 fresh_g = torch.where(_per_problem(g, moved), fresh_g, g)
             H, g = fresh_H, fresh_g
         clock.lap("jacobian")
         freeze(running & ~_finite_model(H, g), "non-finite jacobian")
-        H, g = _neutral_elsewhere(H, g, running)
+        if not bool(running.all()):
+            H, g = _neutral_elsewhere(H, g, running)
         u_lin = torch.where(_per_problem(u, running), u, zero)
         clock.lap("other")
         step_damping = None if damping is None else lam
