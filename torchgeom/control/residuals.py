@@ -244,11 +244,13 @@ def _poses(residuals: list[PoseResidual], q: Tensor) -> list[Tensor]:
     return [r.from_pose(*pose) for r in residuals]
 
 
-def _jacobians(residuals: list[PoseResidual], q: Tensor) -> tuple[list[Tensor], list[Tensor]]:
-    """Each residual and its Jacobian at ``q``, from one kinematics-and-Jacobian pass."""
+def _twist_jacobians(residuals: list[PoseResidual], q: Tensor) -> tuple[list[Tensor], list[Tensor], Tensor]:
+    """Each residual ``(B, T, dim_n)`` and its twist Jacobian ``(B, T, dim_n, 6 or 3)`` at ``q``,
+    and the robot's Jacobian ``(B, T, 6 or 3, D)``, from one kinematics-and-Jacobian pass: the
+    callers combine the twist Jacobians first and multiply by the robot's once."""
     position, orientation, J_robot = residuals[0].robot.fk_jacobian(q, check=False)
     fs, Js = zip(*(r.twist_jacobian(position, orientation) for r in residuals))
-    return list(fs), [J @ J_robot for J in Js]
+    return list(fs), list(Js), J_robot
 
 
 class SelectedResidual:
@@ -290,8 +292,8 @@ class SelectedResidual:
         return self._pick(torch.stack(_poses(self._used, q)))
 
     def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
-        fs, Js = _jacobians(self._used, q)
-        return self._pick(torch.stack(fs)), self._pick(torch.stack(Js))
+        fs, Js, J_robot = _twist_jacobians(self._used, q)
+        return self._pick(torch.stack(fs)), self._pick(torch.stack(Js)) @ J_robot  # one product: the selected rows
 
 
 class StackedResidual:
@@ -318,5 +320,5 @@ class StackedResidual:
         return torch.cat(_poses(self.residuals, q), -1)
 
     def jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
-        fs, Js = _jacobians(self.residuals, q)
-        return torch.cat(fs, -1), torch.cat(Js, -2)
+        fs, Js, J_robot = _twist_jacobians(self.residuals, q)
+        return torch.cat(fs, -1), torch.cat(Js, -2) @ J_robot  # the systems' rows stacked, then one product
