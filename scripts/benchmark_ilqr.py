@@ -289,13 +289,20 @@ def main(argv: list[str] | None = None) -> dict:
     bench = Benchmark(args.horizon, max(sizes + [args.skill_batch]), args, device)
     runs: list[dict] = []
     plans: dict[str, torch.Tensor] = {}
-    for solver in args.solvers:
-        solver_sizes = [B for B in sizes if solver != "dense" or B <= args.dense_max]
-        if not solver_sizes:
-            continue
+    # The solvers take turns at each size (and each looped problem), so that a change in the
+    # machine's load during the run falls on all of them alike.
+    timed = [solver for solver in args.solvers if solver != "dense" or min(sizes) <= args.dense_max]
+    for solver in timed:
         bench.solve(bench.q0[:1], solver, 1)  # warm-up: caches, lazy initialisation
-        single = [bench.fastest(bench.q0[i : i + 1], solver, args.iterations) for i in range(n_loop)]
-        for B in solver_sizes:
+    singles = {solver: [] for solver in timed}
+    for i in range(n_loop):
+        for solver in timed:
+            singles[solver].append(bench.fastest(bench.q0[i : i + 1], solver, args.iterations))
+    for B in sizes:
+        for solver in timed:
+            if solver == "dense" and B > args.dense_max:
+                continue
+            single = singles[solver]
             wall, timings, result = bench.fastest(bench.q0[:B], solver, args.iterations)
             runs.append(_batched(solver, "cartesian", B, wall, timings, result, args.iterations))
             n = min(B, n_loop)

@@ -486,10 +486,16 @@ def ilqr(
     Raises:
         ValueError / TypeError: on invalid inputs, naming the argument.
     """
+    begin = time.perf_counter()
+    charged = 0.0 if timings is None else sum(timings.get(key, 0.0) for key in _Clock.KEYS)
     with _thread_setting(None if threads is None else _integer("threads", threads, 1)):
-        return _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
-                     u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps,
-                     ls_candidates, armijo, compute_gains, early_stop, timings)
+        result = _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
+                       u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor,
+                       ls_max_steps, ls_candidates, armijo, compute_gains, early_stop, timings)
+    if timings is not None:  # what the phases' clock did not see (checks, starts, the best start's pick)
+        charged = sum(timings[key] for key in _Clock.KEYS) - charged
+        timings["other"] += time.perf_counter() - begin - charged
+    return result
 
 
 @contextlib.contextmanager
