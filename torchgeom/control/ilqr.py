@@ -8,7 +8,7 @@ summed over time, plus optional joint-limit residuals)::
 
 with ``a_t`` the mask of active time steps and ``l(q) = relu(q - upper) + relu(lower - q)``.
 Every iteration linearises the residuals, computes the Gauss-Newton step of eq. 8
-(cyclic reduction, Riccati recursion or dense Cholesky solve: the same step) and runs a backtracking
+(Riccati recursion, cyclic reduction or dense Cholesky solve: the same step) and runs a backtracking
 line search on the true cost (:mod:`~torchgeom.control.line_search`), with a step size,
 a stopping test and a failure flag per problem. A problem that fails is frozen with its
 reason; the others go on, and nothing of the failed problem (NaN included) reaches them.
@@ -402,7 +402,7 @@ def ilqr(
     max_iter: int = 100,
     tol: float | None = None,
     step_tol: float | None = None,
-    solver: str = "cyclic",
+    solver: str = "riccati",
     damping: float | None = 1e-3,
     ls_factor: float = 0.5,
     ls_max_steps: int = 30,
@@ -444,11 +444,12 @@ def ilqr(
         tol: stop when the predicted or achieved relative cost decrease is below it
             (default 1e-9 in float64, ``100 eps`` otherwise).
         step_tol: stop when ``||du|| <= step_tol (1 + ||u||)`` (default: ``tol``).
-        solver: the step's linear solve, all giving the same step: ``"cyclic"`` (default:
-            block cyclic reduction of the block-tridiagonal state system, ``log2 T`` batched
-            levels; the fastest at B = 1, 50 and 1200 in docs/solver.md), ``"riccati"`` (the LQR
-            recursion, T sequential steps; it also gives the feedback gains, whatever the
-            solver) or ``"dense"`` (the ``(DT x DT)`` system of eq. 8).
+        solver: the step's linear solve, all giving the same step: ``"riccati"`` (default: the
+            LQR recursion, T sequential steps; it also gives the feedback gains, whatever the
+            solver), ``"cyclic"`` (block cyclic reduction of the block-tridiagonal state
+            system, ``log2 T`` batched levels: 1.6x faster solves at B = 1, the same time at
+            B = 50 to 1200 within the measurements' noise, docs/solver.md) or ``"dense"``
+            (the ``(DT x DT)`` system of eq. 8).
         damping: ``lambda_0 > 0`` (default 1e-3) for Levenberg-Marquardt steps, whose
             command weight in the step is ``(1 + lambda) R``, ``lambda`` per problem starting
             at ``lambda_0`` and adapted by the ratio of actual to predicted decrease (Nielsen's
