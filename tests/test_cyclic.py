@@ -79,10 +79,13 @@ def test_cyclic_in_float32_follows_the_float64_step():
     assert error < 10 * (riccati32.double() - reference).abs().max() / reference.abs().max() + 1e-6
 
 
-def test_an_indefinite_model_fails_its_problem_only():
-    H, g, R, u = _model(5, 3, 9, 3)
+# With T = 9, step 1 is eliminated at the first level, 4 at the third, 8 at the fourth, and 0
+# is the last block left: every flag of the reduction is needed.
+@pytest.mark.parametrize("T, t", [(9, 0), (9, 1), (9, 4), (9, 8), (1, 0)])
+def test_an_indefinite_model_fails_its_problem_only(T, t):
+    H, g, R, u = _model(5, 3, T, 3)
     broken = H.clone()
-    broken[1, 4] = -1e3 * torch.eye(3, dtype=F64)  # negative curvature far beyond R's
+    broken[1, t] = -1e3 * torch.eye(3, dtype=F64)  # negative curvature far beyond R's
     du, ok = cyclic_step(broken, g, R, u, 0.1)
     assert ok.tolist() == [True, False, True]
     assert (du[1] == 0).all()
@@ -91,6 +94,10 @@ def test_an_indefinite_model_fails_its_problem_only():
     nan = H.clone()
     nan[2, 0, 0, 0] = float("nan")
     assert cyclic_step(nan, g, R, u, 0.1)[1].tolist() == [True, True, False]
+    huge = g.clone()
+    huge[2] *= 1e308  # positive pivots, but the step overflows
+    du, ok = cyclic_step(H, huge, R, u, 0.1)
+    assert ok.tolist() == [True, True, False] and torch.isfinite(du).all()
 
 
 def test_a_panda_solve_with_the_cyclic_step_follows_the_riccati_one():
