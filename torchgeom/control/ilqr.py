@@ -8,7 +8,7 @@ summed over time, plus optional joint-limit residuals)::
 
 with ``a_t`` the mask of active time steps and ``l(q) = relu(q - upper) + relu(lower - q)``.
 Every iteration linearises the residuals, computes the Gauss-Newton step of eq. 8
-(dense Cholesky solve or Riccati recursion: the same step) and runs a backtracking
+(Riccati recursion, cyclic reduction or dense Cholesky solve: the same step) and runs a backtracking
 line search on the true cost (:mod:`~torchgeom.control.line_search`), with a step size,
 a stopping test and a failure flag per problem. A problem that fails is frozen with its
 reason; the others go on, and nothing of the failed problem (NaN included) reaches them.
@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 
 from torchgeom import checks
+from torchgeom.control.cyclic import cyclic_step
 from torchgeom.control.dense import dense_step
 from torchgeom.control.line_search import backtracking
 from torchgeom.control.riccati import riccati_step
@@ -50,9 +51,11 @@ class ILQRResult:
         u: commands ``u_0 .. u_{T-1}``, ``(B, T, D)``.
         q: states ``q_1 .. q_T`` they reach, ``(B, T, D)``.
         cost: final true cost per problem, ``(B,)``.
-        cost_history: cost after each global iteration, ``(iterations_run + 1, B)``;
-            a frozen or converged problem repeats its value.
-        iterations: accepted Gauss-Newton steps per problem, ``(B,)`` int64.
+        cost_history: cost after each round (linearise or reuse, solve, line search),
+            ``(rounds_run + 1, B)``; a frozen or converged problem, and a retry after a
+            failed line search, repeats its value.
+        iterations: accepted Gauss-Newton steps per problem, ``(B,)`` int64 (the retries
+            of a damped solve are rounds, not iterations).
         converged: per-problem flag, ``(B,)`` bool.
         reason: one string per problem: ``"converged"``, ``"max_iter"``,
             ``"non-finite cost"``, ``"non-finite jacobian"``, ``"indefinite precision"``,
@@ -219,12 +222,14 @@ class _Problem:
         f, J = self._masked(f), self._masked(J)
         QJ = self.Q @ J
         H = J.transpose(-1, -2) @ QJ
+        H = 0.5 * (H + H.transpose(-1, -2))
         g = (QJ.transpose(-1, -2) @ f.unsqueeze(-1)).squeeze(-1)
         if self.limits is not None:
             value, slope = self._limit_residual(q)
-            H = H + self.limit_weight * torch.diag_embed(slope.square())
+            # The limit residuals' Hessian is diagonal: added in place, not as a (B, T, D, D) matrix.
+            H.diagonal(dim1=-2, dim2=-1).add_(slope.square(), alpha=self.limit_weight)
             g = g + self.limit_weight * slope * value
-        return 0.5 * (H + H.transpose(-1, -2)), g
+        return H, g
 
     def model_terms(self, H: Tensor, g: Tensor, u: Tensor, du: Tensor) -> tuple[Tensor, Tensor]:
         """``(linear, quadratic)`` terms ``(B,)`` of the Gauss-Newton model along ``du``: the
@@ -264,8 +269,8 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
     like = dict(dtype=q0.dtype, device=q0.device)
     T = _integer("horizon", horizon, 1)
     dt = checks.check_positive("dt", dt)
-    if solver not in ("riccati", "dense"):
-        raise ValueError(f"solver must be 'riccati' or 'dense', got {solver!r}")
+    if solver not in _STEPS:
+        raise ValueError(f"solver must be one of {', '.join(map(repr, _STEPS))}, got {solver!r}")
     max_iter = _integer("max_iter", max_iter, 0)
 
     R = checks.as_float_tensor("control_weight", control_weight).detach().to(**like)
@@ -433,11 +438,18 @@ def ilqr(
             All starts are solved together in one batch; each problem keeps its start of
             least final cost (``ILQRResult.start`` says which).
         start_spread: half-width in radians of the generated lines' joint displacement.
-        max_iter: maximum number of Gauss-Newton iterations.
+        max_iter: maximum number of rounds; a damped retry after a failed line search is a
+            round (it reuses the round's linearisation, with a larger damping), so a problem
+            has at most ``max_iter`` accepted steps and usually fewer.
         tol: stop when the predicted or achieved relative cost decrease is below it
             (default 1e-9 in float64, ``100 eps`` otherwise).
         step_tol: stop when ``||du|| <= step_tol (1 + ||u||)`` (default: ``tol``).
-        solver: ``"riccati"`` (O(T D^3)) or ``"dense"`` (the ``(DT x DT)`` system of eq. 8).
+        solver: the step's linear solve, all giving the same step: ``"riccati"`` (default: the
+            LQR recursion, T sequential steps; it also gives the feedback gains, whatever the
+            solver), ``"cyclic"`` (block cyclic reduction of the block-tridiagonal state
+            system, ``log2 T`` batched levels: 1.6x faster solves at B = 1, the same time at
+            B = 50 to 1200 within the measurements' noise, docs/solver.md) or ``"dense"``
+            (the ``(DT x DT)`` system of eq. 8).
         damping: ``lambda_0 > 0`` (default 1e-3) for Levenberg-Marquardt steps, whose
             command weight in the step is ``(1 + lambda) R``, ``lambda`` per problem starting
             at ``lambda_0`` and adapted by the ratio of actual to predicted decrease (Nielsen's
@@ -475,10 +487,16 @@ def ilqr(
     Raises:
         ValueError / TypeError: on invalid inputs, naming the argument.
     """
+    begin = time.perf_counter()
+    charged = 0.0 if timings is None else sum(timings.get(key, 0.0) for key in _Clock.KEYS)
     with _thread_setting(None if threads is None else _integer("threads", threads, 1)):
-        return _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
-                     u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps,
-                     ls_candidates, armijo, compute_gains, early_stop, timings)
+        result = _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
+                       u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor,
+                       ls_max_steps, ls_candidates, armijo, compute_gains, early_stop, timings)
+    if timings is not None:  # what the phases' clock did not see (checks, starts, the best start's pick)
+        charged = sum(timings[key] for key in _Clock.KEYS) - charged
+        timings["other"] += time.perf_counter() - begin - charged
+    return result
 
 
 @contextlib.contextmanager
@@ -595,21 +613,29 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
     # A precision with a negative eigenvalue makes the cost unbounded below: fail that problem.
     freeze(running & ~_positive_semidefinite(problem.Q), "indefinite precision")
 
+    # The model H, g of each problem at its current states; "moved": the problems whose states
+    # changed since it was computed. A Levenberg-Marquardt retry stays at the same states, so it
+    # reuses its model (only the damping changes) and costs no linearisation.
+    H = g = None
+    moved = torch.ones(B, dtype=torch.bool, device=q0.device)
     for _ in range(max_iter):
         if not bool(running.any()):
             break
         clock.lap("other")
-        H, g = problem.linearise(q)
+        if bool((running & moved).any()):
+            fresh_H, fresh_g = problem.linearise(q)
+            if H is not None and not bool((moved | ~running).all()):  # some retry: keep its model
+                fresh_H = torch.where(_per_problem(H, moved), fresh_H, H)
+                fresh_g = torch.where(_per_problem(g, moved), fresh_g, g)
+            H, g = fresh_H, fresh_g
         clock.lap("jacobian")
         freeze(running & ~_finite_model(H, g), "non-finite jacobian")
-        H, g = _neutral_elsewhere(H, g, running)
+        if not bool(running.all()):
+            H, g = _neutral_elsewhere(H, g, running)
         u_lin = torch.where(_per_problem(u, running), u, zero)
         clock.lap("other")
         step_damping = None if damping is None else lam
-        if solver == "dense":
-            du, ok = dense_step(H, g, problem.R, u_lin, dt, step_damping)
-        else:
-            du, _, ok = riccati_step(H, g, problem.R, u_lin, dt, step_damping)
+        du, ok = _STEPS[solver](H, g, problem.R, u_lin, dt, step_damping)
         clock.lap("solve")
         freeze(running & ~ok, "singular step")
         du = torch.where(_per_problem(du, running), du, zero)
@@ -662,6 +688,7 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
                                | (scale * step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
             converged |= done
             freeze(done, "converged")
+        moved = (new_u != u).flatten(1).any(1)
         u, q, cost = new_u, new_q, new_cost
         history.append(cost.clone())
 
@@ -680,6 +707,17 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
 
 
 _DAMPING_MIN, _DAMPING_MAX = 1e-12, 1e12
+
+
+
+def _riccati_du(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float, damping: Tensor | None) -> tuple[Tensor, Tensor]:
+    """:func:`riccati_step` without its gains: ``(du, ok)``."""
+    du, _, ok = riccati_step(H, g, R, u, dt, damping)
+    return du, ok
+
+
+#: ``solver`` name -> ``(H, g, R, u, dt, damping) -> (du, ok)``.
+_STEPS = {"riccati": _riccati_du, "cyclic": cyclic_step, "dense": dense_step}
 
 
 def _raise_damping(lam: Tensor, nu: Tensor, failed: Tensor) -> tuple[Tensor, Tensor]:
