@@ -4,7 +4,7 @@
 
 Runs the geometry table (synthetic grasp poses), the planar Table II at both scales, and the
 planar grasping and box-opening experiments at the paper's scale (50 trials per method and
-seed, seeds 0-4: about 2.5 minutes of CPU, one thread), then a quick Table I and Panda box opening
+seed, seeds 0-4: about 9 minutes of CPU, one thread), then a quick Table I and Panda box opening
 in PyBullet (``QUICK_TRIALS`` trials per object and method). Interrupted runs resume where they stopped.
 """
 
