@@ -1,0 +1,173 @@
+"""Skill behaviour that no other test pinned down (found by mutation testing of skill.py): the
+numbers that ``report()`` prints, ``stability()``'s margins and flip factors against an
+independent scan, the regularisation each decision column carries, and the per-step helpers."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import pytest
+import torch
+
+from torchgeom import PlanarArm, Skill, systems_2d
+from torchgeom.control.residuals import SelectedResidual
+from torchgeom.control.warm_start import demonstration_commands
+from torchgeom.regularisation import physical_floor
+from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, LIKELIHOOD_TIE_MARGIN
+
+F64 = torch.float64
+M, T, KEY, END = 6, 40, 20, 3  # demonstrations, steps, the anchored step, terminal steps
+ARM = PlanarArm([0.5, 0.4, 0.3])
+
+
+def _arcs(seed=0, spread=1.2):
+    """Planar approaches along arcs about the object, pointing at it, the radius shrinking."""
+    g = torch.Generator().manual_seed(seed)
+    phi = spread * torch.rand(M, 1, dtype=F64, generator=g) + torch.linspace(0, 0.3, T, dtype=F64)
+    rho = torch.linspace(0.45, 0.15, T, dtype=F64) + 0.003 * torch.randn(M, T, dtype=F64, generator=g)
+    pos = rho[..., None] * torch.stack((phi.cos(), phi.sin()), -1)
+    return pos, phi + math.pi + 0.02 * torch.randn(M, T, dtype=F64, generator=g)
+
+
+def _every_column(criterion="likelihood", **kw):
+    """A skill with every kind of decision column: 3 phases, a key-state anchor, a final terminal."""
+    pos, ang = _arcs()
+    kw.setdefault("joint_states", torch.stack((pos[..., 0], ang, pos[..., 1]), -1))  # any (M, T, D)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # P3 and a20 flip inside the sane range
+        skill = Skill.fit(pos, ang, systems_2d(), 3, criterion=criterion, anchors=[(KEY, 3)], anchor_cov="key",
+                          terminal_steps=END, terminal_cov="final", **kw)  # fmt: skip
+    return skill, pos
+
+
+def _columns(skill, pos, criterion, floor=DEFAULT_FLOOR):
+    """Independently: per system ``(covs (C, d, d), regularisation (C, d, d), volume terms (C,))``
+    of the columns P1..PK, the anchor, the end; the floor built at each column's mean."""
+    length = floor[0] * float(pos.square().sum(-1).mean().sqrt())  # relative to the RMS distance
+    rho = pos.norm(dim=-1)  # the polar chart's volume factor
+    w = skill.h / skill.h.sum(-1, keepdim=True)  # (K, T), every demonstration alike
+    out = []
+    for n, system in enumerate(skill.systems):
+        parts = [skill.gaussians[n], skill.anchor_gaussians[n], skill.terminal[n]]
+        covs = torch.cat([g.cov for g in parts])
+        floors = torch.cat([physical_floor(system, g.mean, length, floor[1]) for g in parts])
+        volume = torch.cat((2 * w @ rho.log().mean(0), 2 * rho[:, KEY].log().mean()[None], 2 * rho[:, -1].log().mean()[None]))
+        out.append((covs, floors, volume if (criterion == "likelihood" and n == 1) else torch.zeros_like(volume)))
+    return out
+
+
+def _winner(scores, margin):
+    """The first system within ``margin`` of the best, per column of ``scores (N, C)``."""
+    best = scores.min(0).values
+    return torch.tensor([next(n for n in range(len(col)) if col[n] <= best[c] + margin) for c, col in enumerate(scores.T)])
+
+
+def _flip(columns, c, margin):
+    """The factor nearest 1 on the floor's standard deviations at which column ``c``'s winner
+    changes, by a scan of [1e-3, 1e3] and a bisection of its own; inf where it does not."""
+
+    def winners(factors):
+        s2 = torch.tensor(factors, dtype=F64)[:, None, None] ** 2
+        scores = torch.stack([torch.logdet(covs[c] - P[c] + s2 * P[c]) + v[c] for covs, P, v in columns])
+        return _winner(scores, margin).tolist()
+
+    grid = torch.logspace(-3, 3, 241, dtype=F64).tolist()
+    at_one, scan = winners([1.0])[0], winners(grid)
+    changed = [i for i, w in enumerate(scan) if w != at_one]
+    if not changed:
+        return math.inf
+    i = min(changed, key=lambda i: abs(math.log(grid[i])))
+    lo, f = grid[i + (-1 if grid[i] > 1 else 1)], grid[i]  # lo: the same winner as at 1
+    for _ in range(50):
+        mid = (lo * f) ** 0.5
+        lo, f = (mid, f) if winners([mid])[0] == at_one else (lo, mid)
+    return f
+
+
+# The floor scaled by k moves every flip factor to 1/k of its value (the data's own covariances
+# do not change): flips at 6.4 and 8.2 (k = 1), below 1 (k = 10), past the searched [1e-3, 1e3]
+# above (k = 2e-3) and below (k = 2e4), where they must read inf.
+@pytest.mark.parametrize(
+    "criterion, k", [("likelihood", 1.0), ("logdet", 1.0), ("likelihood", 10.0), ("likelihood", 2e-3), ("likelihood", 2e4)]
+)
+def test_regularisation_and_stability_against_an_independent_scan(criterion, k):
+    floor = (k * DEFAULT_FLOOR[0], k * DEFAULT_FLOOR[1])
+    skill, pos = _every_column(criterion, floor=floor)
+    columns = _columns(skill, pos, criterion, floor)
+    margin = LIKELIHOOD_TIE_MARGIN if criterion == "likelihood" else 0.0
+    for (covs, floors, volume), P, v in zip(columns, skill.regularisation, skill._volumes):
+        torch.testing.assert_close(P, floors, rtol=1e-10, atol=0)
+        torch.testing.assert_close(v, volume, rtol=0, atol=1e-12)
+    scores = torch.stack([torch.linalg.slogdet(covs).logabsdet + v for covs, _, v in columns])
+    winner = _winner(scores, margin)
+    stability = skill.stability()
+    assert stability.labels == ["P1", "P2", "P3", f"a{KEY}", "end"]
+    assert torch.equal(stability.selected, winner)
+    runner_up = torch.stack([scores[1 - w, c] for c, w in enumerate(winner.tolist())])
+    torch.testing.assert_close(stability.margin, runner_up - scores[winner, range(5)], rtol=0, atol=1e-9)
+    flips = [_flip(columns, c, margin) for c in range(5)]
+    torch.testing.assert_close(stability.flip_factor, torch.tensor(flips, dtype=F64), rtol=1e-6, atol=0)
+    if criterion == "likelihood" and k == 1:  # premises: flips and no flips; a simpler system won within the margin
+        assert any(math.isinf(f) for f in flips) and any(not math.isinf(f) for f in flips)
+        assert (stability.margin < 0).any()
+    if k == 10:
+        assert any(f < 1 for f in flips)
+    if k != 1 and k != 10:  # the flips at 6.4 / k and 8.2 / k lie outside the searched range
+        assert all(math.isinf(f) for f in flips)
+
+
+def test_report_prints_the_determinants_scores_margins_and_flips():
+    """Each number of the table, read back from the text, is the independent value (within the
+    printed digits); the selected system carries the star."""
+    skill, pos = _every_column()
+    columns = _columns(skill, pos, "likelihood")
+    stability = skill.stability()
+    rows = {" ".join(line.split()[:2]) if line.startswith("M") else line.split()[0]: line.split() for line in skill.report().splitlines()}
+    lines = skill.report().splitlines()
+    assert lines[0].startswith("|Sigma| per phase (likelihood criterion")
+    assert lines[1].split() == ["system", "P1", "P2", "P3", f"a{KEY}", "end"]
+    for n, (covs, _, volume) in enumerate(columns):
+        name = f"M{n + 1} {skill.systems[n].name}"
+        cells = lines[2 + n].split()
+        assert " ".join(cells[:2]) == name
+        for c, (cell, det) in enumerate(zip(cells[2:], torch.linalg.det(covs).tolist(), strict=True)):
+            assert cell.startswith("*") == (stability.selected[c] == n)
+            assert abs(float(cell.lstrip("*")) - det) <= 0.051 * det
+        scores = lines[lines.index("criterion log|Sigma| + 2 E[log|det J|] per phase:") + 1 + n].split()
+        assert " ".join(scores[:2]) == name
+        expected = torch.linalg.slogdet(covs).logabsdet + volume
+        assert [float(s) for s in scores[2:]] == pytest.approx(expected.tolist(), abs=0.0051)
+    assert [float(m) for m in rows["margin"][1:]] == pytest.approx(stability.margin.tolist(), abs=0.0051)
+    flips = rows["flips"][2:]
+    assert len(flips) == 5
+    for printed, f in zip(flips, stability.flip_factor.tolist()):
+        assert printed == "none" if math.isinf(f) else float(printed.removeprefix("x")) == pytest.approx(f, rel=0.051)
+
+
+def test_residual_defaults_select_and_fade_only_the_fusion():
+    """``residual(robot)`` is the selected strategy; only the fusion fades by default (by
+    FUSION_FADE times the demonstrations' scale); an explicit fade applies to any strategy."""
+    skill, pos = _every_column()
+    scale = float(pos.square().sum(-1).mean().sqrt())
+    q = (torch.tensor([0.3, 0.9, 1.2], dtype=F64) + 0.5 * torch.linspace(0, 1, T, dtype=F64)[:, None])[None]  # (1, T, 3)
+    default, precision = skill.residual(ARM)
+    selected, selected_precision = skill.residual(ARM, "selected")
+    assert isinstance(default, SelectedResidual) and torch.equal(precision, selected_precision)
+    torch.testing.assert_close(default(q), selected(q), rtol=0, atol=0)
+    assert [r.fade_length for r in default.residuals] == [0.0, 0.0]
+    assert skill.residual(ARM, "system:1")[0].fade_length == 0.0
+    fused = skill.residual(ARM, "fusion")[0]
+    assert [r.fade_length for r in fused.residuals] == pytest.approx([FUSION_FADE * scale] * 2, rel=1e-12)
+    assert [r.fade_length for r in skill.residual(ARM, "selected", fade=0.1)[0].residuals] == pytest.approx([0.1 * scale] * 2)
+    with pytest.raises(ValueError, match="fade must be None or a finite number >= 0, got inf"):
+        skill.residual(ARM, fade=float("inf"))
+
+
+@pytest.mark.parametrize("shift", ["fade", "offset"])
+def test_warm_start_passes_its_shift_on(shift):
+    skill, _ = _every_column()
+    q0 = torch.tensor([[0.1, 2.0, 0.2]], dtype=F64)
+    expected = demonstration_commands(skill.joint_states, q0, 0.1, shift=shift)
+    assert not torch.allclose(expected, demonstration_commands(skill.joint_states, q0, 0.1, shift={"fade": "offset", "offset": "fade"}[shift]))
+    torch.testing.assert_close(skill.warm_start(q0, 0.1, shift=shift), expected, rtol=0, atol=0)
