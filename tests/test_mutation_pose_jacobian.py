@@ -34,9 +34,11 @@ def _poses(system, shape, g):
 @pytest.mark.parametrize("system", SYSTEMS, ids=IDS)
 def test_any_batch_shape_gives_the_rows_of_single_poses(system, fade):
     """Poses ``(2, 3, ...)``, ``(6, ...)`` and one at a time ``(...)``: the same residuals and
-    Jacobians (a batch axis counted from the front, or a fixed rank assumed, breaks this)."""
+    Jacobians (a batch axis counted from the front, or a fixed rank assumed, breaks this), with
+    one column per twist coordinate (3 in 2D)."""
     means, position, orientation = _poses(system, (2, 3), torch.Generator().manual_seed(0))
     f, J = residual_and_jacobian(system, means, fade, position, orientation)
+    assert J.shape == (2, 3, f.shape[-1], 6 if system.spatial_dim == 3 else 3)  # (..., dim, twist)
     flat = residual_and_jacobian(system, means.flatten(0, 1), fade, position.flatten(0, 1), orientation.flatten(0, 1))
     torch.testing.assert_close(flat[0], f.flatten(0, 1), rtol=0, atol=1e-14)
     torch.testing.assert_close(flat[1], J.flatten(0, 1), rtol=0, atol=1e-14)

@@ -86,13 +86,13 @@ def _flip(columns, c, margin):
 
 
 # The floor scaled by k moves every flip factor to 1/k of its value (the data's own covariances
-# do not change): flips at 6.4 and 8.2 (k = 1), below 1 (k = 10), past the searched [1e-3, 1e3]
-# above (k = 2e-3) and below (k = 2e4), where they must read inf.
+# do not change): flips at 3.6 and 4.1 (k = 1), below 1 (k = 10), past the searched [1e-3, 1e3]
+# above (k = 2e-3: 1.8e3) and below (k = 2e4: 1.8e-4), where they must read inf.
 @pytest.mark.parametrize(
     "criterion, k", [("likelihood", 1.0), ("logdet", 1.0), ("likelihood", 10.0), ("likelihood", 2e-3), ("likelihood", 2e4)]
 )
 def test_regularisation_and_stability_against_an_independent_scan(criterion, k):
-    floor = (k * DEFAULT_FLOOR[0], k * DEFAULT_FLOOR[1])
+    floor = (2 * k * DEFAULT_FLOOR[0], k * DEFAULT_FLOOR[1])  # unequal: neither can stand for the other
     skill, pos = _every_column(criterion, floor=floor)
     columns = _columns(skill, pos, criterion, floor)
     margin = LIKELIHOOD_TIE_MARGIN if criterion == "likelihood" else 0.0
@@ -171,3 +171,52 @@ def test_warm_start_passes_its_shift_on(shift):
     expected = demonstration_commands(skill.joint_states, q0, 0.1, shift=shift)
     assert not torch.allclose(expected, demonstration_commands(skill.joint_states, q0, 0.1, shift={"fade": "offset", "offset": "fade"}[shift]))
     torch.testing.assert_close(skill.warm_start(q0, 0.1, shift=shift), expected, rtol=0, atol=0)
+
+
+def test_fusion_of_a_single_system_is_that_system():
+    """One system: the fused residual and its block-diagonal precision are the system's own."""
+    pos, ang = _arcs()
+    skill = Skill.fit(pos, ang, systems_2d()[1:], 3)
+    q = (torch.tensor([0.3, 0.9, 1.2], dtype=F64) + 0.5 * torch.linspace(0, 1, T, dtype=F64)[:, None])[None]
+    fused, precision = skill.residual(ARM, "fusion", fade=0.0)
+    alone, own = skill.residual(ARM, "system:0")
+    torch.testing.assert_close(precision, own, rtol=0, atol=0)
+    torch.testing.assert_close(fused(q), alone(q), rtol=0, atol=0)
+
+
+def test_the_constructors_terminal_cov_defaults_to_phase():
+    skill, _ = _every_column()
+    state = {k: getattr(skill, k) for k in ("systems", "phases", "h", "gaussians", "terminal", "references",
+                                            "regularisation", "scores", "criterion", "tie_margin", "demonstrations", "joint_states")}  # fmt: skip
+    assert Skill(volumes=skill._volumes, **state).terminal_cov == "phase"
+
+
+def test_a_ridge_without_floor_is_reg_times_the_identity_per_column():
+    """``floor=None, reg=r``: each column's regularisation is ``r I`` in the data's dtype, shaped
+    ``(C, d, d)`` like the floor's, and the Gaussians' covariances are the data's plus exactly it."""
+    pos, ang = _arcs()
+    with pytest.warns(UserWarning, match="regularisation alone"):  # a ridge this large decides
+        skill = Skill.fit(pos, ang, systems_2d(), 3, floor=None, reg=0.1, anchors=[(KEY, 3)], anchor_cov="key")
+    eye = torch.eye(3, dtype=F64)
+    for P in skill.regularisation:
+        assert P.dtype == F64 and torch.equal(P, 0.1 * eye.expand(4, 3, 3))
+    plain = Skill.fit(pos, ang, systems_2d(), 3, floor=None, reg=1e-9)
+    for g, h in zip(skill.gaussians, plain.gaussians):
+        torch.testing.assert_close(g.cov - 0.1 * eye, h.cov - 1e-9 * eye, rtol=0, atol=1e-15)
+
+
+def test_terminal_steps_range_is_checked_both_ends():
+    pos, ang = _arcs()
+    assert Skill.fit(pos, ang, systems_2d(), 3, terminal_steps=T).terminal is not None  # every step: allowed
+    for bad in (-1, T + 1, True):
+        with pytest.raises(ValueError, match=rf"terminal_steps must be an int in \[0, T = {T}\]"):
+            Skill.fit(pos, ang, systems_2d(), 3, terminal_steps=bad)
+
+
+def test_joint_states_are_resampled_to_n_steps():
+    pos, ang = _arcs()
+    joints = torch.stack((pos[..., 0], ang, pos[..., 1]), -1)
+    skill = Skill.fit(pos, ang, systems_2d(), 3, n_steps=25, joint_states=joints)
+    assert skill.joint_states.shape == (M, 25, 3) and skill.n_steps == 25
+    # The ends are kept by the resampling.
+    torch.testing.assert_close(skill.joint_states[:, [0, -1]], joints[:, [0, -1]], rtol=0, atol=1e-12)
