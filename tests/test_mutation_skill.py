@@ -13,6 +13,7 @@ import torch
 from torchgeom import PlanarArm, Skill, systems_2d
 from torchgeom.control.residuals import SelectedResidual
 from torchgeom.control.warm_start import demonstration_commands
+from torchgeom.phases import suggest_n_phases
 from torchgeom.regularisation import physical_floor
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, LIKELIHOOD_TIE_MARGIN
 
@@ -220,3 +221,17 @@ def test_joint_states_are_resampled_to_n_steps():
     assert skill.joint_states.shape == (M, 25, 3) and skill.n_steps == 25
     # The ends are kept by the resampling.
     torch.testing.assert_close(skill.joint_states[:, [0, -1]], joints[:, [0, -1]], rtol=0, atol=1e-12)
+
+
+def test_bic_searches_one_to_six_phases_with_the_phase_ridge():
+    """``n_phases="bic"``: the number in 1..6 whose BIC is lowest, the GMM fitted with
+    ``phase_reg``; seven dwells, where BIC would take 7 if it could."""
+    g = torch.Generator().manual_seed(0)
+    centres = torch.stack((0.3 + 0.05 * torch.arange(7, dtype=F64), 0.1 * (-1.0) ** torch.arange(7, dtype=F64)), -1)
+    pos = centres.repeat_interleave(5, 0)[None] + 0.002 * torch.randn(2, 35, 2, dtype=F64, generator=g)
+    ang = 0.02 * torch.randn(2, 35, dtype=F64, generator=g)
+    bics = suggest_n_phases(pos.mean(0, keepdim=True), range(1, 8))[1]
+    assert min(bics, key=bics.get) == 7  # premise
+    skill = Skill.fit(pos, ang, systems_2d(), "bic")
+    assert skill.phases.n_phases == min(range(1, 7), key=bics.get)
+    assert skill.phases.n_phases > 1 and Skill.fit(pos, ang, systems_2d(), "bic", phase_reg=1e-2).phases.n_phases == 1
