@@ -235,3 +235,28 @@ def test_bic_searches_one_to_six_phases_with_the_phase_ridge():
     skill = Skill.fit(pos, ang, systems_2d(), "bic")
     assert skill.phases.n_phases == min(range(1, 7), key=bics.get)
     assert skill.phases.n_phases > 1 and Skill.fit(pos, ang, systems_2d(), "bic", phase_reg=1e-2).phases.n_phases == 1
+
+
+def test_the_regularisation_warning_names_each_unstable_column_and_its_winners():
+    """Its cells: each column whose winner changes over the sane range's 9 factors, with the
+    winners in order (``M1`` the first system), from an independent evaluation."""
+    pos, ang = _arcs()
+    floor = (2 * DEFAULT_FLOOR[0], DEFAULT_FLOOR[1])
+    with pytest.warns(UserWarning, match="regularisation alone") as caught:
+        skill = Skill.fit(pos, ang, systems_2d(), 3, criterion="likelihood", anchors=[(KEY, 3)], anchor_cov="key",
+                          terminal_steps=END, terminal_cov="final", floor=floor)  # fmt: skip
+    columns = _columns(skill, pos, "likelihood", floor)
+    cells = []
+    for c, label in enumerate(["P1", "P2", "P3", f"a{KEY}", "end"]):
+        winners = []
+        for f in torch.logspace(-1, 1, 9, dtype=F64).tolist():
+            scores = torch.stack([torch.logdet(covs[c] - P[c] + f**2 * P[c]) + v[c] for covs, P, v in columns])
+            w = int(_winner(scores[:, None], LIKELIHOOD_TIE_MARGIN)[0])
+            winners += [w] if not winners or winners[-1] != w else []
+        if len(winners) > 1:
+            cells.append(f"{label}: " + " -> ".join(f"M{w + 1}" for w in winners))
+    assert len(cells) == 2  # premise: P3 and a20 flip inside the range
+    messages = [str(w.message) for w in caught if "regularisation alone" in str(w.message)]
+    assert messages == [f"the selected system changes with the regularisation alone ({', '.join(cells)}, as its "
+                        "standard deviations go from x0.1 to x10): the demonstrations do not decide it there; "
+                        "see Skill.stability()"]  # fmt: skip
