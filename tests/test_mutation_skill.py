@@ -15,7 +15,7 @@ from torchgeom.control.residuals import SelectedResidual
 from torchgeom.control.warm_start import demonstration_commands
 from torchgeom.phases import suggest_n_phases
 from torchgeom.regularisation import physical_floor
-from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, LIKELIHOOD_TIE_MARGIN
+from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, LIKELIHOOD_TIE_MARGIN, _warn_if_not_temporal
 
 F64 = torch.float64
 M, T, KEY, END = 6, 40, 20, 3  # demonstrations, steps, the anchored step, terminal steps
@@ -107,6 +107,10 @@ def test_regularisation_and_stability_against_an_independent_scan(criterion, k):
     assert torch.equal(stability.selected, winner)
     runner_up = torch.stack([scores[1 - w, c] for c, w in enumerate(winner.tolist())])
     torch.testing.assert_close(stability.margin, runner_up - scores[winner, range(5)], rtol=0, atol=1e-9)
+    # Per step: the phase column of the step's largest weight, the anchor's in its window, the end's.
+    column = skill.h.argmax(0)
+    column[KEY - 2 : KEY + 1], column[-END:] = 3, 4
+    torch.testing.assert_close(skill.scores, scores[:, column], rtol=0, atol=1e-9)
     flips = [_flip(columns, c, margin) for c in range(5)]
     torch.testing.assert_close(stability.flip_factor, torch.tensor(flips, dtype=F64), rtol=1e-6, atol=0)
     if criterion == "likelihood" and k == 1:  # premises: flips and no flips; a simpler system won within the margin
@@ -260,3 +264,25 @@ def test_the_regularisation_warning_names_each_unstable_column_and_its_winners()
     assert messages == [f"the selected system changes with the regularisation alone ({', '.join(cells)}, as its "
                         "standard deviations go from x0.1 to x10): the demonstrations do not decide it there; "
                         "see Skill.stability()"]  # fmt: skip
+
+
+@pytest.mark.parametrize("vague_steps, warns", [(0, False), (1, False), (2, False), (3, True), (8, True)])
+def test_the_separation_warning_fires_past_a_quarter_of_vague_steps(vague_steps, warns):
+    """Weights ``h (3, 8)``: steps without a phase of weight >= 0.5 ("vague"), the others
+    dominated by phase 0. It warns when more than 2 of the 8 steps (a quarter) are vague."""
+    h = torch.tensor([0.9, 0.05, 0.05], dtype=F64)[:, None].repeat(1, 8)
+    h[:, :vague_steps] = torch.tensor([0.4, 0.3, 0.3], dtype=F64)[:, None]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _warn_if_not_temporal(h, "mean")
+    assert [str(w.message) for w in caught] == (
+        [f"the phases are not separated in time: at {vague_steps / 8:.0%} of the steps no phase has weight >= 0.5, "
+         "so the GMM grouped the samples by position rather than by time"] if warns else []
+    )  # fmt: skip
+
+
+def test_a_step_split_evenly_between_two_phases_has_a_dominant_phase():
+    """Weight 0.5 is ``>= 0.5``: two phases sharing every step evenly do not warn."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        _warn_if_not_temporal(torch.full((2, 8), 0.5, dtype=F64), "demonstrations")
