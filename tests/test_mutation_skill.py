@@ -286,3 +286,14 @@ def test_a_step_split_evenly_between_two_phases_has_a_dominant_phase():
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         _warn_if_not_temporal(torch.full((2, 8), 0.5, dtype=F64), "demonstrations")
+
+
+def test_anchor_windows_at_the_edges_and_side_by_side_are_accepted():
+    """The first step, a window reaching back to step 0, windows that touch, and an anchor just
+    before the terminal steps are valid; one on the single terminal step is not."""
+    pos, ang = _arcs()
+    anchors = [(0, 1), (5, 5), (7, 2), (10, 3), (T - 2, 1)]  # steps 0, 1..5, 6..7, 8..10, T - 2
+    skill = Skill.fit(pos, ang, systems_2d(), 3, anchors=anchors, terminal_steps=1)
+    assert skill.anchors == anchors
+    with pytest.raises(ValueError, match=r"anchors: the window of \(39, 1\) overlaps another anchor's or the terminal steps"):
+        Skill.fit(pos, ang, systems_2d(), 3, anchors=[(T - 1, 1)], terminal_steps=1)
