@@ -100,7 +100,7 @@ def test_near_the_reference_and_the_antipode_the_derivative_follows_the_logs_own
     for j in range(6):
         e = torch.zeros(6, dtype=F64)
         e[j] = h
-        moved = [residual_and_jacobian(system, means, 0.0, position + s * e[:3], torch.linalg.matrix_exp(skew(s * e[3:])) @ rotation)[0]
-                 for s in (1, -1)]  # fmt: skip
+        turned = [torch.linalg.matrix_exp(skew(s * e[3:])) @ rotation for s in (1, -1)]
+        moved = [residual_and_jacobian(system, means, 0.0, position + s * e[:3], R)[0] for s, R in zip((1, -1), turned)]
         columns.append((moved[0] - moved[1]) / (2 * h))
     assert _scaled_error(J, torch.stack(columns, -1)) < 1e-8

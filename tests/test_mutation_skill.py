@@ -128,8 +128,8 @@ def test_report_prints_the_determinants_scores_margins_and_flips():
     skill, pos = _every_column()
     columns = _columns(skill, pos, "likelihood")
     stability = skill.stability()
-    rows = {" ".join(line.split()[:2]) if line.startswith("M") else line.split()[0]: line.split() for line in skill.report().splitlines()}
     lines = skill.report().splitlines()
+    rows = {line.split()[0]: line.split() for line in lines if line.startswith(("margin", "flips"))}
     assert lines[0].startswith("|Sigma| per phase (likelihood criterion")
     assert lines[1].split() == ["system", "P1", "P2", "P3", f"a{KEY}", "end"]
     for n, (covs, _, volume) in enumerate(columns):
@@ -174,7 +174,8 @@ def test_warm_start_passes_its_shift_on(shift):
     skill, _ = _every_column()
     q0 = torch.tensor([[0.1, 2.0, 0.2]], dtype=F64)
     expected = demonstration_commands(skill.joint_states, q0, 0.1, shift=shift)
-    assert not torch.allclose(expected, demonstration_commands(skill.joint_states, q0, 0.1, shift={"fade": "offset", "offset": "fade"}[shift]))
+    other = demonstration_commands(skill.joint_states, q0, 0.1, shift={"fade": "offset", "offset": "fade"}[shift])
+    assert not torch.allclose(expected, other)  # premise: the shift matters
     torch.testing.assert_close(skill.warm_start(q0, 0.1, shift=shift), expected, rtol=0, atol=0)
 
 
@@ -191,8 +192,9 @@ def test_fusion_of_a_single_system_is_that_system():
 
 def test_the_constructors_terminal_cov_defaults_to_phase():
     skill, _ = _every_column()
-    state = {k: getattr(skill, k) for k in ("systems", "phases", "h", "gaussians", "terminal", "references",
-                                            "regularisation", "scores", "criterion", "tie_margin", "demonstrations", "joint_states")}  # fmt: skip
+    names = ("systems", "phases", "h", "gaussians", "terminal", "references", "regularisation", "scores", "criterion",
+             "tie_margin", "demonstrations", "joint_states")  # fmt: skip
+    state = {k: getattr(skill, k) for k in names}
     assert Skill(volumes=skill._volumes, **state).terminal_cov == "phase"
 
 
