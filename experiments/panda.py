@@ -37,6 +37,7 @@ from tqdm import tqdm
 from experiments.common import TrialLog, fingerprint, versions
 from torchgeom import Panda, Skill, demonstrations, ilqr, systems_3d
 from torchgeom.control.ilqr import NO_PLAN
+from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
 from torchgeom.rotations import yaw_rotation
 from torchgeom.recordings import Recording, load_recordings, object_frame_poses, sample_starts
 from torchgeom.sim import ObjectSpec, Perturbation, load_object, run_trial
@@ -65,7 +66,21 @@ SETTINGS = {
     "start_step": 20,
     "max_iter": 100,
     "warm_start": "demonstrations (fade)",
+    "fusion_fade": FUSION_FADE,
+    "grasp_orientation": "one",
     "dt": DT,
+}
+#: The fixes that ``--undo`` takes back, one or more per run (an ablation), each with the
+#: settings it puts in place of :data:`SETTINGS`' (recorded in ``config.json``, so runs that undo
+#: different fixes never share a log). ``floor``: no physical floor, the ridge the library used
+#: before it (1e-6 in each system's own coordinates); ``fade``: fused residuals keep their full
+#: weight at their charts' singular sets; ``warm-start``: the solver starts from zero commands;
+#: ``grasp-orientation``: the demonstrations keep the finger order they were taught in.
+UNDO = {
+    "floor": {"floor": "none", "reg": 1e-6},
+    "fade": {"fusion_fade": 0.0},
+    "warm-start": {"warm_start": "zero commands"},
+    "grasp-orientation": {"grasp_orientation": "as taught"},
 }
 #: ``--object-noise``: the object's position uniform in a disc of this radius (m) about its
 #: nominal place, its yaw uniform within this many degrees of its nominal yaw.
@@ -85,7 +100,21 @@ def arguments(description: str, default_out: str, default_objects: Sequence[str]
     parser.add_argument("--object-noise", action="store_true", help=noise_help)
     parser.add_argument("--phases", type=int, default=SETTINGS["phases"], help=f"phases of the skill (default {SETTINGS['phases']}, the paper's)")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    parser.add_argument("--undo", action="append", choices=list(UNDO), default=[],
+                        help="take back one of the library's fixes (an ablation; repeatable): " + "; ".join(
+                            f"{k}: {', '.join(f'{a} {b}' for a, b in v.items())}" for k, v in UNDO.items()))  # fmt: skip
     return parser
+
+
+def settings(undo: Sequence[str] = ()) -> dict:
+    """:data:`SETTINGS` with the fixes named in ``undo`` (keys of :data:`UNDO`) taken back."""
+    unknown = [u for u in undo if u not in UNDO]
+    if unknown:
+        raise ValueError(f"undo: unknown {unknown}; choose from {list(UNDO)}")
+    out = dict(SETTINGS)
+    for u in undo:
+        out.update(UNDO[u])
+    return out
 
 
 def parse_lists(args: argparse.Namespace) -> tuple[list[ObjectSpec], list[str]]:
@@ -170,32 +199,44 @@ HALF_TURN = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
 
 
 def one_grasp_orientation(rotations: torch.Tensor, step: int) -> torch.Tensor:
-    """Hand rotations ``(M, T, 3, 3)`` with each demonstration turned by :data:`HALF_TURN` where
-    that brings its hand at ``step`` nearer (Frobenius) the first demonstration's. A teacher that
-    turns the hand the other way where the wrist's limit stops it gives two clusters half a turn
-    apart, and their mean, a quarter turn from both, closes the fingers along the wrong axis."""
-    reference, key = rotations[0, step], rotations[:, step]
-    keep = (key - reference).square().sum((-1, -2)) <= (key @ HALF_TURN.to(key) - reference).square().sum((-1, -2))
+    """Hand rotations ``(M, T, 3, 3)`` brought to one finger order at ``step``: each demonstration
+    is turned by :data:`HALF_TURN` where that brings its hand at ``step`` nearer (Frobenius) the
+    reference demonstration's, the reference being the one whose finger order the most
+    demonstrations share (the first of those on a tie), so that as few as possible are turned
+    away from the wrist's roll they were taught with. A teacher that turns the hand the other way
+    where the wrist's limit stops it gives two clusters half a turn apart, and their mean, a
+    quarter turn from both, closes the fingers along the wrong axis."""
+    key = rotations[:, step]  # (M, 3, 3)
+    turned = key @ HALF_TURN.to(key)
+    # kept[j, m]: demonstration m stays as it is with demonstration j as the reference
+    kept = (key[None] - key[:, None]).square().sum((-1, -2)) <= (turned[None] - key[:, None]).square().sum((-1, -2))
+    keep = kept[int(kept.sum(1).argmax())]  # argmax: the first of the largest counts
     return torch.where(keep[:, None, None, None], rotations, rotations @ HALF_TURN.to(rotations))
 
 
 def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int = SETTINGS["phases"],
-        frame: tuple[np.ndarray, np.ndarray] | None = None, close_anchor: dict | None = None) -> Skill:  # fmt: skip
-    """The skill of :data:`SETTINGS` fitted to the recordings' poses in ``frame`` (a
-    :func:`skill_frame`, default the object frame), aligned at the gripper's closing
-    (:func:`aligned`); ``skill.close_step`` is its close step, ``skill.frame`` the frame.
-    ``close_anchor`` ``{"steps": n, "cov": "phase" | "key"}``: the ``n`` steps up to the close
-    step hold the demonstrations' state at closing (``Skill.fit(anchors=...)``), and every
-    demonstration is brought to one grasp orientation (:func:`one_grasp_orientation`); default none."""
+        frame: tuple[np.ndarray, np.ndarray] | None = None, close_anchor: dict | None = None,
+        undo: Sequence[str] = ()) -> Skill:  # fmt: skip
+    """The skill of :data:`SETTINGS` (with the fixes in ``undo`` taken back, :func:`settings`)
+    fitted to the recordings' poses in ``frame`` (a :func:`skill_frame`, default the object
+    frame), aligned at the gripper's closing (:func:`aligned`), every demonstration brought to
+    one grasp orientation at closing (:func:`one_grasp_orientation`; a parallel gripper's grasp
+    is the same after a half turn about its approach); ``skill.close_step`` is its close step,
+    ``skill.frame`` the frame. ``close_anchor`` ``{"steps": n, "cov": "phase" | "key"}``: the
+    ``n`` steps up to the close step hold the demonstrations' state at closing
+    (``Skill.fit(anchors=...)``); default none."""
+    config = settings(undo)
     frame = (np.zeros(3), np.eye(3)) if frame is None else frame
     positions, rotations, joints, close = aligned(recordings, frame)
+    if config["grasp_orientation"] == "one":
+        rotations = one_grasp_orientation(rotations, close)
     anchor = {}
     if close_anchor is not None:
-        rotations = one_grasp_orientation(rotations, close)
         anchor = {"anchors": [(close, close_anchor["steps"])], "anchor_cov": close_anchor["cov"]}
     skill = Skill.fit(
-        positions, rotations, systems_3d(), phases, references=SETTINGS["references"],
-        reg=SETTINGS["reg"], terminal_steps=SETTINGS["terminal_steps"], criterion=criterion, joint_states=joints, **anchor,
+        positions, rotations, systems_3d(), phases, references=config["references"],
+        floor=None if config["floor"] == "none" else DEFAULT_FLOOR, reg=config["reg"],
+        terminal_steps=config["terminal_steps"], criterion=criterion, joint_states=joints, **anchor,
     )  # fmt: skip
     skill.close_step, skill.frame = close, frame
     return skill
@@ -226,17 +267,22 @@ def trial_setups(spec: ObjectSpec, recordings: Sequence[Recording], seed: int, t
 
 
 # -- planning ------------------------------------------------------------------------------
-def plan(skill: Skill, strategy: str, starts: np.ndarray, positions: np.ndarray, yaws: np.ndarray):
-    """One batched iLQR solve of every trial: ``ILQRResult`` with ``q (n, T, 7)``."""
+def plan(skill: Skill, strategy: str, starts: np.ndarray, positions: np.ndarray, yaws: np.ndarray,
+         undo: Sequence[str] = ()):  # fmt: skip
+    """One batched iLQR solve of every trial (with the fixes in ``undo`` taken back,
+    :func:`settings`): ``ILQRResult`` with ``q (n, T, 7)``."""
+    config = settings(undo)
     panda = Panda()
     q0 = torch.from_numpy(starts)
     origin, R = (torch.from_numpy(x) for x in skill.frame)
     rotations = yaw_rotation(torch.from_numpy(yaws))
-    residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions) + rotations @ origin, rotations @ R)
+    fade = config["fusion_fade"] if strategy == "fusion" else 0.0
+    residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions) + rotations @ origin, rotations @ R, fade=fade)
+    warm = None if config["warm_start"] == "zero commands" else skill.warm_start(q0, config["dt"])
     return ilqr(
-        residual, q0, skill.n_steps, SETTINGS["dt"], SETTINGS["control_weight"], precision,
-        start=SETTINGS["start_step"], joint_limits=panda.joint_limits, u_init=skill.warm_start(q0, SETTINGS["dt"]),
-        max_iter=SETTINGS["max_iter"], compute_gains=False,
+        residual, q0, skill.n_steps, config["dt"], config["control_weight"], precision,
+        start=config["start_step"], joint_limits=panda.joint_limits, u_init=warm,
+        max_iter=config["max_iter"], compute_gains=False,
     )  # fmt: skip
 
 
@@ -326,7 +372,7 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
             bar.set_description(f"{name} {cell.method}: planning {len(cell.todo)}")
             starts, positions, yaws = trial_setups(cell.spec, cell.recordings, args.seed, cell.todo, noise)
             started = time.perf_counter()
-            result = plan(cell.skill, cell.strategy, starts, positions, yaws)
+            result = plan(cell.skill, cell.strategy, starts, positions, yaws, args.undo)
             seconds = time.perf_counter() - started
             timing.planning += seconds
             close = cell.skill.close_step
@@ -405,12 +451,12 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float], 
         timing.teaching += seconds
         started = time.perf_counter()
         frame = skill_frame(spec)
-        skill = fit(recordings, phases=args.phases, frame=frame, close_anchor=close_anchor)
+        skill = fit(recordings, phases=args.phases, frame=frame, close_anchor=close_anchor, undo=args.undo)
         skills[spec.name] = {"logdet": skill, "recordings": recordings}
         chosen = {"selected": selection(skill)}
         object_methods = [(m, skill, STRATEGIES[m]) for m in methods]
         if "selected" in methods:
-            other = fit(recordings, "likelihood", args.phases, frame, close_anchor)
+            other = fit(recordings, "likelihood", args.phases, frame, close_anchor, args.undo)
             skills[spec.name]["likelihood"] = other
             chosen[LIKELIHOOD] = selection(other)
             if chosen[LIKELIHOOD] != chosen["selected"]:
@@ -418,7 +464,7 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float], 
         timing.fitting += time.perf_counter() - started
         selections[spec.name] = chosen
         reports.append(f"{spec.name}\n{skill.report()}\n(likelihood criterion selects {chosen.get(LIKELIHOOD)})")
-        config = {"task": task, **SETTINGS, "phases": args.phases, "seed": args.seed, "object_noise": noise, "source": spec.source}
+        config = {"task": task, **settings(args.undo), "undo": sorted(set(args.undo)), "phases": args.phases, "seed": args.seed, "object_noise": noise, "source": spec.source}
         if spec.hinge is not None:
             config["skill_frame"] = "hinge"
         if close_anchor is not None:

@@ -243,7 +243,9 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
     for entry in groups.values():
         spec = load_object(entry["config"]["source"])
         recordings = load_recordings(args.out / "demos" / spec.name, spec.name)
-        skill = panda.fit(recordings, phases=entry["config"]["phases"], frame=panda.skill_frame(spec))
+        config = entry["config"]
+        skill = panda.fit(recordings, phases=config["phases"], frame=panda.skill_frame(spec),
+                          close_anchor=config.get("close_anchor"), undo=config.get("undo", []))  # fmt: skip
         skills[spec.name] = {"logdet": skill, "recordings": recordings}
         selection[spec.name] = {"selected": panda.selection(skill)}
         specs.append(spec)

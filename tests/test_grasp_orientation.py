@@ -45,3 +45,14 @@ def test_mixed_finger_orders_put_the_mean_a_quarter_turn_off(generator):
 
     assert closing_axis_error(R) > 60
     assert closing_axis_error(panda.one_grasp_orientation(R, 8)) < 10
+
+
+def test_the_finger_order_most_demonstrations_share_is_kept(generator):
+    """Five of six taught in one order and the first in the other: the first is turned, not the
+    five (each keeps the wrist roll it was taught with where it can), in float32 too."""
+    pos, R, original, _ = _top_grasps(generator)
+    first_odd = torch.cat((original[:1] @ panda.HALF_TURN, original[1:]))
+    torch.testing.assert_close(panda.one_grasp_orientation(first_odd, 8), original, rtol=0, atol=1e-15)
+    out = panda.one_grasp_orientation(first_odd.float(), 8)
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out, original.float(), rtol=0, atol=1e-6)
