@@ -328,21 +328,26 @@ def execute(spec: ObjectSpec, entry: dict, solver_reason: str | None, record_fra
 
 
 def _execute_job(job):
+    """One trial in a worker: ``(success, reason, details, wall seconds, CPU seconds)``."""
     spec, entry, solver_reason = job
+    started = time.process_time()
     verdict, seconds = execute(spec, entry, solver_reason)
     details = {k: v for k, v in verdict.details.items() if isinstance(v, (int, float, str, bool, list))}
-    return verdict.success, verdict.reason, details, seconds
+    return verdict.success, verdict.reason, details, seconds, time.process_time() - started
 
 
 @dataclasses.dataclass
 class Timing:
-    """Wall time (s) of a run by stage."""
+    """Wall time (s) of a run by stage (simulation summed over the workers), and the CPU time
+    (s) of planning and simulation (they overlap with workers; the load shows in wall - CPU)."""
 
     teaching: float = 0.0
     fitting: float = 0.0
     planning: float = 0.0
     simulation: float = 0.0
     total: float = 0.0
+    planning_cpu: float = 0.0
+    simulation_cpu: float = 0.0
 
 
 @dataclasses.dataclass
@@ -359,11 +364,36 @@ class Cell:
 
 def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, timing: Timing) -> None:
     """Plan each cell in one batched solve, then execute all its trials (in ``--workers``
-    processes), logging each verdict as it finishes; a progress bar shows the running success."""
+    processes), logging each verdict as it finishes; a progress bar shows the running success.
+    With workers, the next cell is planned while they simulate the trials already planned (each
+    cell's plans are saved before its trials are submitted, so a sweep killed at any moment
+    loses only trials not yet logged, which the resume runs)."""
     total = sum(len(c.todo) for c in cells)
     bar = tqdm(total=total, desc="trials", unit="trial")
     wins = done = 0
     pool = ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"), initializer=_worker_init) if args.workers > 1 else None
+    pending: dict = {}  # future -> the trial's record fields
+
+    def record(fields: dict, outcome: tuple) -> None:
+        nonlocal wins, done
+        success, reason, details, sim_seconds, sim_cpu = outcome
+        timing.simulation += sim_seconds
+        timing.simulation_cpu += sim_cpu
+        log.append({**fields, "success": success, "reason": reason, "sim_seconds": sim_seconds,
+                    "sim_cpu_seconds": sim_cpu, "details": details})  # fmt: skip
+        wins += success
+        done += 1
+        bar.set_postfix_str(f"success {wins}/{done} ({100 * wins / done:.0f}%)")
+        bar.update()
+
+    def drain(block: bool) -> None:
+        while pending:
+            finished, _ = wait(pending, timeout=None if block else 0, return_when=FIRST_COMPLETED)
+            if not finished:
+                return
+            for future in finished:
+                record(pending.pop(future), future.result())
+
     try:
         for cell in cells:
             if not cell.todo:
@@ -371,10 +401,11 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
             name = cell.spec.name
             bar.set_description(f"{name} {cell.method}: planning {len(cell.todo)}")
             starts, positions, yaws = trial_setups(cell.spec, cell.recordings, args.seed, cell.todo, noise)
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             result = plan(cell.skill, cell.strategy, starts, positions, yaws, args.undo)
             seconds = time.perf_counter() - started
             timing.planning += seconds
+            timing.planning_cpu += time.process_time() - started_cpu
             close = cell.skill.close_step
             path = plan_file(args.out, name, cell.method)
             planned = {
@@ -384,42 +415,26 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
             }  # fmt: skip
             save_plans(path, planned)
             bar.set_description(f"{name} {cell.method}")
-            jobs = {}
             for j, i in enumerate(cell.todo):
                 entry = {k: v[j] for k, v in planned.items()}  # what the file now holds for trial i
-                reason = result.reason[j] if result.reason[j] in NO_PLAN else None
-                solve = {"solver": result.reason[j], "cost": float(result.cost[j]), "iterations": int(result.iterations[j]),
-                         "start": None if result.start is None else int(result.start[j])}  # fmt: skip
-                jobs[i] = ((cell.spec, entry, reason), solve)
-            for i, (success, reason, details, sim_seconds) in _results(jobs, pool):
-                timing.simulation += sim_seconds
-                log.append({
+                job = (cell.spec, entry, result.reason[j] if result.reason[j] in NO_PLAN else None)
+                fields = {
                     "task": name, "method": cell.method, "seed": args.seed, "trial": i, "id": f"{name}/{cell.method}/{i}",
-                    "success": success, "reason": reason, **jobs[i][1], "plan_file": str(path.relative_to(args.out)),
-                    "plan_seconds": seconds / len(cell.todo), "sim_seconds": sim_seconds,
-                    "object_noise": noise is not None, "details": details,
-                })  # fmt: skip
-                wins += success
-                done += 1
-                bar.set_postfix_str(f"success {wins}/{done} ({100 * wins / done:.0f}%)")
-                bar.update()
+                    "solver": result.reason[j], "cost": float(result.cost[j]), "iterations": int(result.iterations[j]),
+                    "start": None if result.start is None else int(result.start[j]),
+                    "plan_file": str(path.relative_to(args.out)), "plan_seconds": seconds / len(cell.todo),
+                    "object_noise": noise is not None,
+                }  # fmt: skip
+                if pool is None:
+                    record(fields, _execute_job(job))
+                else:
+                    pending[pool.submit(_execute_job, job)] = fields
+            drain(block=False)
+        drain(block=True)
     finally:
         bar.close()
         if pool is not None:
             pool.shutdown(cancel_futures=True)
-
-
-def _results(jobs: dict, pool):
-    """``(trial, result)`` of each job as it finishes (in order without a pool)."""
-    if pool is None:
-        for i, (job, _) in jobs.items():
-            yield i, _execute_job(job)
-        return
-    pending = {pool.submit(_execute_job, job): i for i, (job, _) in jobs.items()}
-    while pending:
-        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-        for future in finished:
-            yield pending.pop(future), future.result()
 
 
 # -- a whole experiment ---------------------------------------------------------------------
@@ -492,7 +507,8 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float], 
 def logged_timing(records: Sequence[dict]) -> dict:
     """Planning and simulation seconds summed over every logged trial (across resumed runs)."""
     return {"planning": sum(r.get("plan_seconds", 0.0) for r in records),
-            "simulation": sum(r.get("sim_seconds", 0.0) for r in records), "trials": len(records)}  # fmt: skip
+            "simulation": sum(r.get("sim_seconds", 0.0) for r in records),
+            "simulation_cpu": sum(r.get("sim_cpu_seconds", 0.0) for r in records), "trials": len(records)}  # fmt: skip
 
 
 # -- the table -------------------------------------------------------------------------------
@@ -535,7 +551,8 @@ def publish(result: dict, out: Path, filename: str, title: str, figures: bool) -
     print(table)
     t = result["timing"]
     print(f"wall {t.total:.0f} s: teaching {t.teaching:.0f}, fitting {t.fitting:.0f}, planning {t.planning:.0f}, "
-          f"simulation {t.simulation:.0f} (summed over workers)")  # fmt: skip
+          f"simulation {t.simulation:.0f} (summed over workers); CPU: planning {t.planning_cpu:.0f}, "
+          f"simulation {t.simulation_cpu:.0f}")  # fmt: skip
     if figures:
         from experiments import panda_figures  # matplotlib only when figures are asked for
 
