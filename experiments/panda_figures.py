@@ -9,7 +9,9 @@
   systems over time (solid, coloured by phase), one reproduction with ``selected`` (dashed),
   and the selected system per step;
 - ``paths.png`` (Fig. 13): reproduced grasp-point paths of ``selected`` against ``M1`` in the
-  object frame, successes solid, failures dotted.
+  object frame, successes solid, failures dotted;
+- ``orientations.png``: each demonstration's hand rotation angle from the skill's Cartesian
+  reference over time, as taught (dotted) and as fitted, brought to one finger order (solid).
 """
 
 from __future__ import annotations
@@ -212,6 +214,38 @@ def paths_figure(out: Path, skills: dict, specs: dict, records: Sequence[dict], 
     return path
 
 
+def _angle(R1: torch.Tensor, R2: torch.Tensor) -> np.ndarray:
+    """Rotation angles (rad) between rotation matrices ``(..., 3, 3)``."""
+    cos = ((R1.transpose(-1, -2) @ R2).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    return torch.arccos(cos.clamp(-1, 1)).numpy()
+
+
+def orientations_figure(skills: dict, path: Path) -> Path:
+    """Each demonstration's hand rotation from the skill's Cartesian (M1) reference per step:
+    as taught (dotted) and as fitted (solid, :func:`experiments.panda.one_grasp_orientation`);
+    a demonstration taught in the other finger order sits near pi at the closing as taught."""
+    fig, axes = _grid(len(skills), (4.2, 3.0))
+    for ax, (name, entry) in zip(axes, skills.items()):
+        skill: Skill = entry["logdet"]
+        _, taught, _, close = panda.aligned(entry["recordings"], skill.frame)
+        _, reference = skill.systems[0].decode(skill.references[0].means)  # (T, 3, 3)
+        fitted = skill.demonstrations[1]
+        for m in range(fitted.shape[0]):
+            colour = f"C{m}"
+            ax.plot(_angle(taught[m], reference), color=colour, ls=":", lw=1.0)
+            ax.plot(_angle(fitted[m], reference), color=colour, lw=1.2)
+        ax.axvline(close, color="k", lw=0.8)
+        ax.set(ylim=(0, math.pi), xlabel="time step")
+        ax.set_title(name, fontsize=9)
+    axes[0].set_ylabel("angle to the M1 reference (rad)")
+    fig.suptitle("Hand rotation of each demonstration from the Cartesian reference: as taught (dotted), "
+                 "as fitted, one finger order (solid);\nvertical line: the gripper closes", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def draw_all(result: dict, out: Path) -> list[Path]:
     """Every figure of a sweep, from :func:`experiments.panda.run`'s result."""
     skills, specs = result["skills"], {s.name: s for s in result["specs"]}
@@ -219,6 +253,7 @@ def draw_all(result: dict, out: Path) -> list[Path]:
         demonstrations_figure(skills, specs, out / "demonstrations.png"),
         determinants_figure(skills, result["selection"], out / "determinants.png"),
         paths_figure(out, skills, specs, result["records"], out / "paths.png"),
+        orientations_figure(skills, out / "orientations.png"),
     ]
     for name, entry in skills.items():
         reproduction = None
