@@ -362,17 +362,58 @@ class Cell:
     todo: list[int]
 
 
+def _plan_job(job) -> tuple[dict, float, float]:
+    """One cell's batched solve (in a worker or here): the solve's per-trial outcome as arrays
+    (``q``, ``reason``, ``cost``, ``iterations``, ``start``), its wall and CPU seconds."""
+    skill, strategy, starts, positions, yaws, undo = job
+    started, started_cpu = time.perf_counter(), time.process_time()
+    result = plan(skill, strategy, starts, positions, yaws, undo)
+    solve = {"q": result.q.numpy(), "reason": list(result.reason), "cost": result.cost.numpy(),
+             "iterations": result.iterations.numpy(), "start": None if result.start is None else result.start.numpy()}  # fmt: skip
+    return solve, time.perf_counter() - started, time.process_time() - started_cpu
+
+
 def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, timing: Timing) -> None:
-    """Plan each cell in one batched solve, then execute all its trials (in ``--workers``
-    processes), logging each verdict as it finishes; a progress bar shows the running success.
-    With workers, the next cell is planned while they simulate the trials already planned (each
-    cell's plans are saved before its trials are submitted, so a sweep killed at any moment
-    loses only trials not yet logged, which the resume runs)."""
+    """Plan each cell in one batched solve, then execute all its trials, logging each verdict as
+    it finishes; a progress bar shows the running success. With ``--workers``, the cells'
+    solves and then their trials run in the worker processes, each trial submitted as soon as
+    its cell's plans are saved (so a sweep killed at any moment loses only trials not yet
+    logged, which the resume runs); the plans and verdicts are those of one process."""
     total = sum(len(c.todo) for c in cells)
     bar = tqdm(total=total, desc="trials", unit="trial")
     wins = done = 0
     pool = ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"), initializer=_worker_init) if args.workers > 1 else None
-    pending: dict = {}  # future -> the trial's record fields
+    pending: dict = {}  # future -> ("plan", cell, set-ups) or ("trial", the trial's record fields)
+
+    def planned(cell: Cell, setups: tuple, outcome: tuple) -> None:
+        """Save a cell's plans, then run (or submit) its trials."""
+        solve, seconds, cpu = outcome
+        timing.planning += seconds
+        timing.planning_cpu += cpu
+        starts, positions, yaws = setups
+        name = cell.spec.name
+        path = plan_file(args.out, name, cell.method)
+        saved = {
+            "trial": np.array(cell.todo), "start": starts, "object_position": positions, "object_yaw": yaws,
+            "seed": np.array([args.seed * 1_000_003 + i for i in cell.todo]), "plan": solve["q"],
+            "close_step": np.full(len(cell.todo), cell.skill.close_step),
+        }  # fmt: skip
+        save_plans(path, saved)
+        for j, i in enumerate(cell.todo):
+            entry = {k: v[j] for k, v in saved.items()}  # what the file now holds for trial i
+            reason = solve["reason"][j]
+            job = (cell.spec, entry, reason if reason in NO_PLAN else None)
+            fields = {
+                "task": name, "method": cell.method, "seed": args.seed, "trial": i, "id": f"{name}/{cell.method}/{i}",
+                "solver": reason, "cost": float(solve["cost"][j]), "iterations": int(solve["iterations"][j]),
+                "start": None if solve["start"] is None else int(solve["start"][j]),
+                "plan_file": str(path.relative_to(args.out)), "plan_seconds": seconds / len(cell.todo),
+                "object_noise": noise is not None,
+            }  # fmt: skip
+            if pool is None:
+                record(fields, _execute_job(job))
+            else:
+                pending[pool.submit(_execute_job, job)] = ("trial", fields)
 
     def record(fields: dict, outcome: tuple) -> None:
         nonlocal wins, done
@@ -386,51 +427,26 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
         bar.set_postfix_str(f"success {wins}/{done} ({100 * wins / done:.0f}%)")
         bar.update()
 
-    def drain(block: bool) -> None:
-        while pending:
-            finished, _ = wait(pending, timeout=None if block else 0, return_when=FIRST_COMPLETED)
-            if not finished:
-                return
-            for future in finished:
-                record(pending.pop(future), future.result())
-
     try:
         for cell in cells:
             if not cell.todo:
                 continue
-            name = cell.spec.name
-            bar.set_description(f"{name} {cell.method}: planning {len(cell.todo)}")
-            starts, positions, yaws = trial_setups(cell.spec, cell.recordings, args.seed, cell.todo, noise)
-            started, started_cpu = time.perf_counter(), time.process_time()
-            result = plan(cell.skill, cell.strategy, starts, positions, yaws, args.undo)
-            seconds = time.perf_counter() - started
-            timing.planning += seconds
-            timing.planning_cpu += time.process_time() - started_cpu
-            close = cell.skill.close_step
-            path = plan_file(args.out, name, cell.method)
-            planned = {
-                "trial": np.array(cell.todo), "start": starts, "object_position": positions, "object_yaw": yaws,
-                "seed": np.array([args.seed * 1_000_003 + i for i in cell.todo]), "plan": result.q.numpy(),
-                "close_step": np.full(len(cell.todo), close),
-            }  # fmt: skip
-            save_plans(path, planned)
-            bar.set_description(f"{name} {cell.method}")
-            for j, i in enumerate(cell.todo):
-                entry = {k: v[j] for k, v in planned.items()}  # what the file now holds for trial i
-                job = (cell.spec, entry, result.reason[j] if result.reason[j] in NO_PLAN else None)
-                fields = {
-                    "task": name, "method": cell.method, "seed": args.seed, "trial": i, "id": f"{name}/{cell.method}/{i}",
-                    "solver": result.reason[j], "cost": float(result.cost[j]), "iterations": int(result.iterations[j]),
-                    "start": None if result.start is None else int(result.start[j]),
-                    "plan_file": str(path.relative_to(args.out)), "plan_seconds": seconds / len(cell.todo),
-                    "object_noise": noise is not None,
-                }  # fmt: skip
-                if pool is None:
-                    record(fields, _execute_job(job))
+            setups = trial_setups(cell.spec, cell.recordings, args.seed, cell.todo, noise)
+            job = (cell.skill, cell.strategy, *setups, list(args.undo))
+            if pool is None:
+                bar.set_description(f"{cell.spec.name} {cell.method}: planning {len(cell.todo)}")
+                planned(cell, setups, _plan_job(job))
+            else:
+                pending[pool.submit(_plan_job, job)] = ("plan", cell, setups)
+        bar.set_description(f"{args.workers} workers")
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                kind, *what = pending.pop(future)
+                if kind == "plan":
+                    planned(*what, future.result())
                 else:
-                    pending[pool.submit(_execute_job, job)] = fields
-            drain(block=False)
-        drain(block=True)
+                    record(*what, future.result())
     finally:
         bar.close()
         if pool is not None:

@@ -165,23 +165,19 @@ def test_undo_reaches_the_skill_and_the_solver_and_the_configuration(tmp_path, t
     assert any(config[k] != v for k, v in panda.SETTINGS.items()) == bool(undo)  # so is the fingerprint
 
 
-def test_with_workers_the_next_cell_is_planned_while_trials_run_and_verdicts_do_not_change(smoke, tmp_path, taught, monkeypatch):
+def test_with_workers_the_solves_run_in_the_workers_and_give_the_same_plans_and_verdicts(smoke, tmp_path, taught, monkeypatch):
     out = fresh(tmp_path, taught)
-    logged_when_planning = []
-    real_plan = panda.plan
 
     def plan(*args, **kwargs):
-        log = out / "trials.jsonl"
-        logged_when_planning.append(len(lines(log)) if log.exists() else 0)
-        return real_plan(*args, **kwargs)
+        raise AssertionError("planned in the main process")
 
-    monkeypatch.setattr(panda, "plan", plan)
+    monkeypatch.setattr(panda, "plan", plan)  # the spawned workers import their own
     table1.main(["--objects", ",".join(OBJECTS), *SMALL, "--workers", "2", "--out", str(out)])
-    # Four cells of one trial each: the spawned workers are still starting when the next cells are planned.
-    assert len(logged_when_planning) == 4 and logged_when_planning[1] == 0
     mine = {r["id"]: r for r in lines(out / "trials.jsonl")}
     reference = {r["id"]: r for r in lines(smoke / "trials.jsonl")}
     assert set(mine) == set(reference)
     for key, r in mine.items():
         assert (r["success"], r["reason"], r["cost"]) == (reference[key]["success"], reference[key]["reason"], reference[key]["cost"])
         assert r["details"].get("displacement") == reference[key]["details"].get("displacement")  # the same physics, bit for bit
+        a, b = (panda.load_plan(folder / r["plan_file"], r["trial"])["plan"] for folder in (out, smoke))
+        assert np.array_equal(a, b)
