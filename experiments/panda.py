@@ -376,9 +376,9 @@ def _plan_job(job) -> tuple[dict, float, float]:
 def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, timing: Timing) -> None:
     """Plan each cell in one batched solve, then execute all its trials, logging each verdict as
     it finishes; a progress bar shows the running success. With ``--workers``, the cells'
-    solves and then their trials run in the worker processes, each trial submitted as soon as
-    its cell's plans are saved (so a sweep killed at any moment loses only trials not yet
-    logged, which the resume runs); the plans and verdicts are those of one process."""
+    solves run in the worker processes too, one per worker at a time, each cell's trials
+    submitted as soon as its plans are saved (so a sweep killed at any moment loses only trials
+    not yet logged, which the resume runs); the plans and verdicts are those of one process."""
     total = sum(len(c.todo) for c in cells)
     bar = tqdm(total=total, desc="trials", unit="trial")
     wins = done = 0
@@ -427,17 +427,27 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
         bar.set_postfix_str(f"success {wins}/{done} ({100 * wins / done:.0f}%)")
         bar.update()
 
+    def submit_plan(queue: list[Cell]) -> None:
+        """Plan the next cell of ``queue`` here, or submit its solve to the pool."""
+        cell = queue.pop(0)
+        setups = trial_setups(cell.spec, cell.recordings, args.seed, cell.todo, noise)
+        job = (cell.skill, cell.strategy, *setups, list(args.undo))
+        if pool is None:
+            bar.set_description(f"{cell.spec.name} {cell.method}: planning {len(cell.todo)}")
+            planned(cell, setups, _plan_job(job))
+        else:
+            pending[pool.submit(_plan_job, job)] = ("plan", cell, setups)
+
+    queue = [c for c in cells if c.todo]
     try:
-        for cell in cells:
-            if not cell.todo:
-                continue
-            setups = trial_setups(cell.spec, cell.recordings, args.seed, cell.todo, noise)
-            job = (cell.skill, cell.strategy, *setups, list(args.undo))
-            if pool is None:
-                bar.set_description(f"{cell.spec.name} {cell.method}: planning {len(cell.todo)}")
-                planned(cell, setups, _plan_job(job))
-            else:
-                pending[pool.submit(_plan_job, job)] = ("plan", cell, setups)
+        if pool is None:
+            while queue:
+                submit_plan(queue)
+            return
+        # One solve per worker in flight: each finished solve queues its trials and then the
+        # next solve behind them, so solves and trials interleave and verdicts come early.
+        for _ in range(min(args.workers, len(queue))):
+            submit_plan(queue)
         bar.set_description(f"{args.workers} workers")
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -445,6 +455,8 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
                 kind, *what = pending.pop(future)
                 if kind == "plan":
                     planned(*what, future.result())
+                    if queue:
+                        submit_plan(queue)
                 else:
                     record(*what, future.result())
     finally:
