@@ -1,0 +1,50 @@
+"""Behaviours of the rewritten solver that no other test pinned down (found by mutation testing
+of ``torchgeom.control.ilqr`` after the Levenberg-Marquardt retry): the damping updates,
+checked element by element against their documented formulas."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchgeom.control.ilqr import _adapt_damping, _raise_damping
+
+F64 = torch.float64
+
+
+def _nielsen(lam, nu, accepted, alpha, rho):
+    """Nielsen's update of one problem, written out: ``(lam, nu)``."""
+    if not accepted:
+        return lam, nu
+    if alpha == 1:
+        return min(max(lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12), 1e12), 2.0
+    return min(max(lam * nu, 1e-12), 1e12), 2 * nu
+
+
+def test_adapt_damping_follows_nielsens_rule_problem_by_problem():
+    """Full steps with gain ratios where the cube, its sign and the floor 1/3 each matter; a
+    shortened step; problems not accepted (with a full and a short step size), left as they are;
+    the clamps at both ends."""
+    rho = [1.0, 0.9, 0.6, 0.3, -0.5, 0.7, 0.7, 0.7, 0.7, 0.5]
+    alpha = [1.0, 1.0, 1.0, 1.0, 1.0, 0.25, 1.0, 0.5, 1.0, 0.5]
+    accepted = [True, True, True, True, True, True, False, False, True, True]
+    lam = [1e-2, 1e-2, 1.0, 1e-3, 10.0, 1e-3, 0.5, 0.5, 3e-12, 1e12]
+    nu = [2.0, 4.0, 8.0, 2.0, 2.0, 8.0, 16.0, 16.0, 2.0, 4.0]
+    predicted = torch.tensor([0.5, 2.0, 1e-3, 3.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], dtype=F64)
+    actual = torch.tensor(rho, dtype=F64) * predicted
+    new_lam, new_nu = _adapt_damping(torch.tensor(lam, dtype=F64), torch.tensor(nu, dtype=F64),
+                                     torch.tensor(accepted), torch.tensor(alpha, dtype=F64), actual, predicted)
+    expected = [_nielsen(*args) for args in zip(lam, nu, accepted, alpha, rho)]
+    torch.testing.assert_close(new_lam, torch.tensor([e[0] for e in expected], dtype=F64), rtol=1e-12, atol=0)
+    torch.testing.assert_close(new_nu, torch.tensor([e[1] for e in expected], dtype=F64), rtol=0, atol=0)
+    # premises: the floor 1/3 at rho = 1, a growth at rho = 0.3, the ceiling of a shortened step
+    assert new_lam[0] == pytest.approx(lam[0] / 3) and new_lam[3] > lam[3] and new_lam[9] == 1e12
+
+
+def test_raise_damping_multiplies_by_nu_and_doubles_it_where_the_search_failed():
+    lam = torch.tensor([1e-3, 1e-3, 1e11], dtype=F64)
+    nu = torch.tensor([2.0, 8.0, 64.0], dtype=F64)
+    failed = torch.tensor([False, True, True])
+    new_lam, new_nu = _raise_damping(lam, nu, failed)
+    assert new_lam.tolist() == [1e-3, 8e-3, 1e12]  # the last at its ceiling
+    assert new_nu.tolist() == [2.0, 16.0, 128.0]
