@@ -7,9 +7,29 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchgeom import ilqr
 from torchgeom.control.ilqr import _adapt_damping, _raise_damping
 
 F64 = torch.float64
+T = 4
+
+
+class _Reach:
+    """``f = q - target`` with ``J = I``; ``extra`` adds a column to J or an entry to f."""
+
+    def __init__(self, extra=None):
+        self.extra = extra
+
+    def __call__(self, q):
+        return q - 0.5
+
+    def jacobian(self, q):
+        f, J = self(q), torch.eye(q.shape[-1], dtype=q.dtype).expand(*q.shape, q.shape[-1])
+        if self.extra == "J":
+            J = torch.cat((J, J[..., :1]), -1)
+        elif self.extra == "f":
+            f = torch.cat((f, f[..., :1]), -1)
+        return f, J
 
 
 def _nielsen(lam, nu, accepted, alpha, rho):
@@ -25,7 +45,7 @@ def test_adapt_damping_follows_nielsens_rule_problem_by_problem():
     """Full steps with gain ratios where the cube, its sign and the floor 1/3 each matter; a
     shortened step; problems not accepted (with a full and a short step size), left as they are;
     the clamps at both ends."""
-    rho = [1.0, 0.9, 0.6, 0.3, -0.5, 0.7, 0.7, 0.7, 0.7, 0.5]
+    rho = [1.0, 0.9, 0.6, 0.3, -0.5, 0.7, 0.7, 0.7, 1.0, 0.5]
     alpha = [1.0, 1.0, 1.0, 1.0, 1.0, 0.25, 1.0, 0.5, 1.0, 0.5]
     accepted = [True, True, True, True, True, True, False, False, True, True]
     lam = [1e-2, 1e-2, 1.0, 1e-3, 10.0, 1e-3, 0.5, 0.5, 3e-12, 1e12]
@@ -37,8 +57,9 @@ def test_adapt_damping_follows_nielsens_rule_problem_by_problem():
     expected = [_nielsen(*args) for args in zip(lam, nu, accepted, alpha, rho)]
     torch.testing.assert_close(new_lam, torch.tensor([e[0] for e in expected], dtype=F64), rtol=1e-12, atol=0)
     torch.testing.assert_close(new_nu, torch.tensor([e[1] for e in expected], dtype=F64), rtol=0, atol=0)
-    # premises: the floor 1/3 at rho = 1, a growth at rho = 0.3, the ceiling of a shortened step
-    assert new_lam[0] == pytest.approx(lam[0] / 3) and new_lam[3] > lam[3] and new_lam[9] == 1e12
+    # premises: the factor's floor 1/3 at rho = 1, a growth at rho = 0.3, lam's floor and ceiling
+    assert new_lam[0] == pytest.approx(lam[0] / 3) and new_lam[3] > lam[3]
+    assert new_lam[8] == 1e-12 and new_lam[9] == 1e12
 
 
 def test_raise_damping_multiplies_by_nu_and_doubles_it_where_the_search_failed():
@@ -48,3 +69,13 @@ def test_raise_damping_multiplies_by_nu_and_doubles_it_where_the_search_failed()
     new_lam, new_nu = _raise_damping(lam, nu, failed)
     assert new_lam.tolist() == [1e-3, 8e-3, 1e12]  # the last at its ceiling
     assert new_nu.tolist() == [2.0, 16.0, 128.0]
+
+
+@pytest.mark.parametrize("extra", ["J", "f"])
+def test_a_jacobian_of_the_wrong_shape_names_both_shapes(extra):
+    """Either shape wrong on its own is refused (a J one column too wide would otherwise reach
+    the step with a model of the wrong size)."""
+    q0 = torch.zeros(2, 3, dtype=F64)
+    with pytest.raises(ValueError, match=r"residual must give f of shape \(2, 4, 3\) and J of shape \(2, 4, 3, 3\)"):
+        ilqr(_Reach(extra), q0, T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3))
+    assert ilqr(_Reach(), q0, T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3)).converged.all()
