@@ -48,7 +48,7 @@ def test_adapt_damping_follows_nielsens_rule_problem_by_problem():
     rho = [1.0, 0.9, 0.6, 0.3, -0.5, 0.7, 0.7, 0.7, 1.0, 0.5]
     alpha = [1.0, 1.0, 1.0, 1.0, 1.0, 0.25, 1.0, 0.5, 1.0, 0.5]
     accepted = [True, True, True, True, True, True, False, False, True, True]
-    lam = [1e-2, 1e-2, 1.0, 1e-3, 10.0, 1e-3, 0.5, 0.5, 3e-12, 1e12]
+    lam = [1e-2, 1e-2, 1.0, 1e-3, 10.0, 1e-3, 0.5, 0.5, 2e-12, 1e12]
     nu = [2.0, 4.0, 8.0, 2.0, 2.0, 8.0, 16.0, 16.0, 2.0, 4.0]
     predicted = torch.tensor([0.5, 2.0, 1e-3, 3.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], dtype=F64)
     actual = torch.tensor(rho, dtype=F64) * predicted
