@@ -79,3 +79,23 @@ def test_a_jacobian_of_the_wrong_shape_names_both_shapes(extra):
     with pytest.raises(ValueError, match=r"residual must give f of shape \(2, 4, 3\) and J of shape \(2, 4, 3, 3\)"):
         ilqr(_Reach(extra), q0, T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3))
     assert ilqr(_Reach(), q0, T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3)).converged.all()
+
+
+def _reach_solve(**kwargs):
+    return ilqr(_Reach(), torch.zeros(2, 3, dtype=F64), T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3), **kwargs)
+
+
+def test_step_tol_is_the_one_given():
+    """A huge ``step_tol`` stops before the first step (``||du|| <= step_tol (1 + ||u||)``), whatever ``tol``."""
+    stopped = _reach_solve(tol=1e-15, step_tol=1e3)
+    assert stopped.iterations.tolist() == [0, 0] and stopped.reason == ["converged"] * 2
+    assert (stopped.u == 0).all()
+    moved = _reach_solve(tol=1e-15)
+    assert (moved.iterations >= 1).all() and (moved.cost < stopped.cost).all()
+
+
+def test_armijo_may_be_zero_and_must_be_below_one():
+    assert _reach_solve(armijo=0.0).converged.all()  # any decrease accepted
+    for armijo in (1.0, -1e-3):
+        with pytest.raises(ValueError, match=rf"armijo must lie in \[0, 1\), got {armijo}"):
+            _reach_solve(armijo=armijo)
