@@ -132,3 +132,37 @@ def test_the_step_test_undoes_the_damping_and_only_the_damping(damping):
     scaled = (1 + (damping or 0.0)) * first.u.flatten(1).norm(dim=1).max().item()
     assert _reach_solve(damping=damping, tol=1e-15, step_tol=1.2 * scaled).iterations.tolist() == [0, 0]
     assert (_reach_solve(damping=damping, tol=1e-15, step_tol=0.8 * scaled).iterations >= 1).all()
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e4, 1e8])
+@pytest.mark.parametrize("horizon", [1, 3])
+def test_a_solve_stalled_at_working_precision_is_converged(scale, horizon):
+    """With tolerances below rounding the solve runs until no step lowers the cost; the model
+    then predicts no decrease beyond ``100 eps |cost|`` (relative: the cost's scale must not
+    matter), which is convergence, not a failed line search."""
+    q0, precision = torch.zeros(1, 1, dtype=F64), scale * torch.ones(horizon, 1, 1, dtype=F64)
+    result = ilqr(_cubic, q0, horizon, 1.0, 0.02 * scale, precision, tol=1e-300, step_tol=1e-300, max_iter=200)
+    assert result.reason == ["converged"] and int(result.iterations) >= 5
+    assert _reach_solve(tol=1e-300, step_tol=1e-300).reason == ["converged"] * 2
+
+
+def test_a_problem_at_a_zero_cost_optimum_keeps_its_commands_without_early_stop():
+    """Cost and prediction exactly 0: at working precision (``0 <= 0``), so no step is tried;
+    without the early stop the solve runs out its iterations, not a failed line search."""
+    result = ilqr(_Reach(), torch.full((1, 3), 0.5, dtype=F64), T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3),
+                  early_stop=False, max_iter=3)
+    assert result.cost.tolist() == [0.0] and result.reason == ["max_iter"] and result.iterations.tolist() == [0]
+
+
+def test_the_step_test_uses_each_problems_own_command_norm():
+    """Problem 0 starts from large commands, problem 1 from zero: problem 1's threshold
+    ``step_tol (1 + ||u_1||)`` must not take problem 0's commands into account."""
+    q0, precision = torch.zeros(2, 3, dtype=F64), torch.eye(3, dtype=F64).expand(T, 3, 3)
+    u_init = torch.zeros(2, T, 3, dtype=F64)
+    u_init[0] = 3.0
+    first = ilqr(_Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, max_iter=1, tol=1e-15)
+    step_tol = 0.8 * first.u.norm().item()  # problem 1 alone: a step is taken
+    batch = ilqr(_Reach(), q0, T, 0.1, 0.1, precision, u_init=u_init, damping=None, tol=1e-15, step_tol=step_tol)
+    alone = ilqr(_Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, tol=1e-15, step_tol=step_tol)
+    assert int(alone.iterations) >= 1 and int(batch.iterations[1]) == int(alone.iterations)
+    torch.testing.assert_close(batch.u[1], alone.u[0], rtol=1e-12, atol=0)
