@@ -82,6 +82,7 @@ def test_a_jacobian_of_the_wrong_shape_names_both_shapes(extra):
 
 
 def _reach_solve(**kwargs):
+    """Two equal problems ``f = q - 0.5`` from ``q = 0``."""
     return ilqr(_Reach(), torch.zeros(2, 3, dtype=F64), T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3), **kwargs)
 
 
@@ -99,6 +100,47 @@ def test_armijo_may_be_zero_and_must_be_below_one():
     for armijo in (1.0, -1e-3):
         with pytest.raises(ValueError, match=rf"armijo must lie in \[0, 1\), got {armijo}"):
             _reach_solve(armijo=armijo)
+
+
+C = 1.05  # f(q) = q + q^3 - C from q = 0: a full step of small damping overshoots
+
+
+def _cubic(q):
+    return q + q**3 - C
+
+
+def _cubic_solve(damping, max_iter):
+    q0, precision = torch.zeros(1, 1, dtype=F64), torch.ones(1, 1, 1, dtype=F64)
+    return ilqr(_cubic, q0, 1, 1.0, 0.02, precision, damping=damping, ls_max_steps=1, max_iter=max_iter, tol=1e-15)
+
+
+@pytest.mark.parametrize("damping, failures, retry", [(0.3, 1, 0.6), (0.1, 2, 0.8)])
+def test_a_retry_after_failed_searches_takes_the_step_of_the_raised_damping(damping, failures, retry):
+    """Nielsen's rule from ``nu = 2``: ``lambda_0 -> 2 lambda_0 -> 8 lambda_0``. The retry's step
+    is the first step of a solve started at that damping (the same model, at the same commands)."""
+    solve = _cubic_solve(damping, failures + 1)
+    history = solve.cost_history.flatten().tolist()
+    assert history[: failures + 1] == [history[0]] * (failures + 1) and history[-1] < history[0]  # premise
+    torch.testing.assert_close(solve.u, _cubic_solve(retry, 1).u, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("damping", [None, 1.0])
+def test_the_stopping_tests_before_a_step_undo_the_damping_and_only_the_damping(damping):
+    """Before a step: stop when ``(1 + lambda) pred <= tol |cost|`` or ``(1 + lambda) ||du|| <=
+    step_tol (1 + ||u||)``, ``lambda = 0`` without damping. Each tolerance just above and just
+    below the first step's value, from commands ``u != 0``. The model of this linear residual is
+    exact: ``pred`` is the first step's actual decrease."""
+    u_init = torch.full((2, T, 3), 0.3, dtype=F64)
+    first = _reach_solve(damping=damping, u_init=u_init, max_iter=1, tol=1e-15)
+    assert first.iterations.tolist() == [1, 1]  # a full step: u - u_init is that step
+    factor = 1 + (damping or 0.0)
+    step = factor * (first.u - u_init).flatten(1).norm(dim=1).max().item() / (1 + u_init[0].norm().item())
+    pred = factor * ((first.cost_history[0] - first.cost_history[1]) / first.cost_history[0]).max().item()
+    for name, value in (("step_tol", step), ("tol", pred)):
+        tight = dict(tol=1e-15, step_tol=1e-15, damping=damping, u_init=u_init)
+        above, below = (_reach_solve(**(tight | {name: f * value})) for f in (1.2, 0.8))
+        assert above.iterations.tolist() == [0, 0] and above.reason == ["converged"] * 2, name
+        assert (below.iterations >= 1).all(), name
 
 
 C = 1.05  # f(q) = q + q^3 - C from q = 0: a full step of small damping overshoots
@@ -152,6 +194,8 @@ def test_a_problem_at_a_zero_cost_optimum_keeps_its_commands_without_early_stop(
     result = ilqr(_Reach(), torch.full((1, 3), 0.5, dtype=F64), T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3),
                   early_stop=False, max_iter=3)
     assert result.cost.tolist() == [0.0] and result.reason == ["max_iter"] and result.iterations.tolist() == [0]
+    stopped = ilqr(_Reach(), torch.full((1, 3), 0.5, dtype=F64), T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3))
+    assert stopped.reason == ["converged"] and stopped.iterations.tolist() == [0]  # stopped before a step
 
 
 def test_the_step_test_uses_each_problems_own_command_norm():
@@ -166,3 +210,47 @@ def test_the_step_test_uses_each_problems_own_command_norm():
     alone = ilqr(_Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, tol=1e-15, step_tol=step_tol)
     assert int(alone.iterations) >= 1 and int(batch.iterations[1]) == int(alone.iterations)
     torch.testing.assert_close(batch.u[1], alone.u[0], rtol=1e-12, atol=0)
+
+
+def test_without_early_stop_every_iteration_runs_and_failures_keep_their_reason():
+    """``early_stop=False``: a problem past convergence keeps its commands (reason
+    ``"max_iter"``, not converged); one frozen at the start (an indefinite precision) stays so."""
+    q0 = torch.zeros(2, 1, dtype=F64)
+    precision = torch.ones(2, 1, 1, 1, dtype=F64)
+    precision[1] = -1.0
+    result = ilqr(_cubic, q0, 1, 1.0, 0.02, precision, early_stop=False, max_iter=40)
+    reference = ilqr(_cubic, q0[:1], 1, 1.0, 0.02, precision[:1], tol=1e-300, step_tol=1e-300, max_iter=40)
+    assert reference.reason == ["converged"] and int(reference.iterations) < 40  # premise: past convergence
+    assert result.reason == ["max_iter", "indefinite precision"] and result.converged.tolist() == [False, False]
+    assert len(result.cost_history) == 41 and (result.u[1] == 0).all()
+    torch.testing.assert_close(result.cost[0], reference.cost[0], rtol=1e-12, atol=0)  # the same optimum
+
+
+class _TinyUphillJacobian:
+    """``f = q - 1`` with a reported Jacobian ``-eps``: the model predicts a decrease of about
+    ``eps^2 / (eps^2 + R)`` of the cost 1, and every step along it raises the cost."""
+
+    def __init__(self, eps):
+        self.eps = eps
+
+    def __call__(self, q):
+        return torch.where(q > 5, torch.nan, q - 1)
+
+    def jacobian(self, q):
+        return self(q), torch.full((*q.shape, q.shape[-1]), -self.eps, dtype=q.dtype)
+
+
+@pytest.mark.parametrize("damping", [None, 1e-3])
+def test_a_failed_search_below_working_precision_is_convergence(damping):
+    """Predicted decrease 1e-16 (below ``100 eps``): converged (stalled); 1e-6: a failed search.
+    Tolerances below rounding: only the line search stops it (10 sizes: the smallest still
+    raises the cost above its rounding). Without early stop the stalled problem keeps its commands, ``"max_iter"``, and a problem
+    whose cost is not finite from the start keeps that reason."""
+    q0 = torch.tensor([[0.0], [10.0]], dtype=F64)  # problem 1: a NaN cost
+    for eps, reason in ((1e-8, "converged"), (1e-3, "line search failed")):
+        result = ilqr(_TinyUphillJacobian(eps), q0[:1], 1, 1.0, 1.0, torch.ones(1, 1, 1, dtype=F64), damping=damping,
+                      tol=1e-300, step_tol=1e-300, ls_max_steps=10)  # only the line search can stop it
+        assert result.reason == [reason] and result.iterations.tolist() == [0], eps
+    result = ilqr(_TinyUphillJacobian(1e-8), q0, 1, 1.0, 1.0, torch.ones(1, 1, 1, dtype=F64), damping=damping,
+                  early_stop=False, max_iter=20)
+    assert result.reason == ["max_iter", "non-finite cost"] and (result.u == 0).all()
