@@ -207,7 +207,8 @@ def test_the_step_test_uses_each_problems_own_command_norm():
     first = ilqr(_Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, max_iter=1, tol=1e-15)
     step_tol = 0.8 * first.u.norm().item()  # problem 1 alone: a step is taken
     batch = ilqr(_Reach(), q0, T, 0.1, 0.1, precision, u_init=u_init, damping=None, tol=1e-15, step_tol=step_tol)
-    alone = ilqr(_Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, tol=1e-15, step_tol=step_tol)
+    alone = ilqr(_Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, tol=1e-15,
+                 step_tol=step_tol)
     assert int(alone.iterations) >= 1 and int(batch.iterations[1]) == int(alone.iterations)
     torch.testing.assert_close(batch.u[1], alone.u[0], rtol=1e-12, atol=0)
 
@@ -244,8 +245,9 @@ class _TinyUphillJacobian:
 def test_a_failed_search_below_working_precision_is_convergence(damping):
     """Predicted decrease 1e-16 (below ``100 eps``): converged (stalled); 1e-6: a failed search.
     Tolerances below rounding: only the line search stops it (10 sizes: the smallest still
-    raises the cost above its rounding). Without early stop the stalled problem keeps its commands, ``"max_iter"``, and a problem
-    whose cost is not finite from the start keeps that reason."""
+    raises the cost above its rounding). Without early stop the stalled problem keeps its
+    commands, ``"max_iter"``, and a problem whose cost is not finite from the start keeps that
+    reason."""
     q0 = torch.tensor([[0.0], [10.0]], dtype=F64)  # problem 1: a NaN cost
     for eps, reason in ((1e-8, "converged"), (1e-3, "line search failed")):
         result = ilqr(_TinyUphillJacobian(eps), q0[:1], 1, 1.0, 1.0, torch.ones(1, 1, 1, dtype=F64), damping=damping,
