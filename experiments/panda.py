@@ -276,7 +276,8 @@ def plan(skill: Skill, strategy: str, starts: np.ndarray, positions: np.ndarray,
     q0 = torch.from_numpy(starts)
     origin, R = (torch.from_numpy(x) for x in skill.frame)
     rotations = yaw_rotation(torch.from_numpy(yaws))
-    fade = config["fusion_fade"] if strategy == "fusion" else 0.0
+    # The library's default fade (fusion's, none for single systems) unless --undo fade.
+    fade = None if config["fusion_fade"] == FUSION_FADE else config["fusion_fade"]
     residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions) + rotations @ origin, rotations @ R, fade=fade)
     warm = None if config["warm_start"] == "zero commands" else skill.warm_start(q0, config["dt"])
     return ilqr(

@@ -40,6 +40,7 @@ from experiments.common import TrialLog, fingerprint, print_summary, versions
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
 from torchgeom.robots.ik import cartesian_path, solve_ik
+from torchgeom.rotations import yaw_rotation
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
 
 F64 = torch.float64
@@ -209,8 +210,7 @@ def teach(arm: PlanarArm, task: Task) -> Tensor:
     demonstration with the object at ``task.demo_pose``, by inverse kinematics from
     :data:`TEACHER_HOME` at the first step, then along the path on that branch."""
     position, angle = task.demo_pose
-    c, s = torch.cos(angle), torch.sin(angle)
-    rotation = torch.stack((torch.stack((c, -s)), torch.stack((s, c))))
+    rotation = yaw_rotation(angle)[:2, :2]
     world, heading = task.positions @ rotation.T + position, task.angles + angle
     home = torch.tensor([TEACHER_HOME], dtype=F64)
     paths = []

@@ -709,7 +709,6 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, star
 _DAMPING_MIN, _DAMPING_MAX = 1e-12, 1e12
 
 
-
 def _riccati_du(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float, damping: Tensor | None) -> tuple[Tensor, Tensor]:
     """:func:`riccati_step` without its gains: ``(du, ok)``."""
     du, _, ok = riccati_step(H, g, R, u, dt, damping)
