@@ -38,7 +38,7 @@ from experiments.common import TrialLog, fingerprint, versions
 from torchgeom import Panda, Skill, demonstrations, ilqr, systems_3d
 from torchgeom.control.ilqr import NO_PLAN
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
-from torchgeom.rotations import yaw_rotation
+from torchgeom.rotations import HALF_TURN, yaw_rotation
 from torchgeom.recordings import Recording, load_recordings, object_frame_poses, sample_starts
 from torchgeom.sim import ObjectSpec, Perturbation, load_object, run_trial
 from torchgeom.sim.execute import CLOSE_TIME, LIFT, LIFT_TIME, SETTLE_TIME
@@ -67,7 +67,7 @@ SETTINGS = {
     "max_iter": 100,
     "warm_start": "demonstrations (fade)",
     "fusion_fade": FUSION_FADE,
-    "grasp_orientation": "one",
+    "grasp_orientation": "one per system",
     "dt": DT,
 }
 #: The fixes that ``--undo`` takes back, one or more per run (an ablation), each with the
@@ -194,49 +194,28 @@ def aligned(recordings: Sequence[Recording], frame: tuple[np.ndarray, np.ndarray
     return p, R, q, before - 1
 
 
-#: A parallel gripper's half turn about its approach (z) axis: the same grasp, fingers swapped.
-HALF_TURN = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
-
-
-def one_grasp_orientation(rotations: torch.Tensor, step: int) -> torch.Tensor:
-    """Hand rotations ``(M, T, 3, 3)`` brought to one finger order at ``step``: each demonstration
-    is turned by :data:`HALF_TURN` where that brings its hand at ``step`` nearer (Frobenius) the
-    reference demonstration's, the reference being the one whose finger order the most
-    demonstrations share (the first of those on a tie), so that as few as possible are turned
-    away from the wrist's roll they were taught with. A teacher that turns the hand the other way
-    where the wrist's limit stops it gives two clusters half a turn apart, and their mean, a
-    quarter turn from both, closes the fingers along the wrong axis."""
-    key = rotations[:, step]  # (M, 3, 3)
-    turned = key @ HALF_TURN.to(key)
-    # kept[j, m]: demonstration m stays as it is with demonstration j as the reference
-    kept = (key[None] - key[:, None]).square().sum((-1, -2)) <= (turned[None] - key[:, None]).square().sum((-1, -2))
-    keep = kept[int(kept.sum(1).argmax())]  # argmax: the first of the largest counts
-    return torch.where(keep[:, None, None, None], rotations, rotations @ HALF_TURN.to(rotations))
-
-
 def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int = SETTINGS["phases"],
         frame: tuple[np.ndarray, np.ndarray] | None = None, close_anchor: dict | None = None,
         undo: Sequence[str] = ()) -> Skill:  # fmt: skip
     """The skill of :data:`SETTINGS` (with the fixes in ``undo`` taken back, :func:`settings`)
     fitted to the recordings' poses in ``frame`` (a :func:`skill_frame`, default the object
     frame), aligned at the gripper's closing (:func:`aligned`), every demonstration brought to
-    one grasp orientation at closing (:func:`one_grasp_orientation`; a parallel gripper's grasp
-    is the same after a half turn about its approach); ``skill.close_step`` is its close step,
+    one grasp orientation at closing in each system (``Skill.fit``'s ``symmetry``: a parallel
+    gripper's grasp is the same after a half turn about its approach); ``skill.close_step`` is its close step,
     ``skill.frame`` the frame. ``close_anchor`` ``{"steps": n, "cov": "phase" | "key"}``: the
     ``n`` steps up to the close step hold the demonstrations' state at closing
     (``Skill.fit(anchors=...)``); default none."""
     config = settings(undo)
     frame = (np.zeros(3), np.eye(3)) if frame is None else frame
     positions, rotations, joints, close = aligned(recordings, frame)
-    if config["grasp_orientation"] == "one":
-        rotations = one_grasp_orientation(rotations, close)
+    symmetry = {"symmetry": HALF_TURN, "symmetry_step": close} if config["grasp_orientation"] != "as taught" else {}
     anchor = {}
     if close_anchor is not None:
         anchor = {"anchors": [(close, close_anchor["steps"])], "anchor_cov": close_anchor["cov"]}
     skill = Skill.fit(
         positions, rotations, systems_3d(), phases, references=config["references"],
         floor=None if config["floor"] == "none" else DEFAULT_FLOOR, reg=config["reg"],
-        terminal_steps=config["terminal_steps"], criterion=criterion, joint_states=joints, **anchor,
+        terminal_steps=config["terminal_steps"], criterion=criterion, joint_states=joints, **anchor, **symmetry,
     )  # fmt: skip
     skill.close_step, skill.frame = close, frame
     return skill

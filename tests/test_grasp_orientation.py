@@ -1,58 +1,121 @@
-"""One grasp orientation for demonstrations taught with either finger order (experiments.panda)."""
+"""One grasp orientation for demonstrations taught with either finger order (``Skill.fit``'s
+``symmetry``), decided in each system's own coordinates."""
 
 import math
 
+import pytest
 import torch
 
-from experiments import panda
-from torchgeom import Skill, systems_3d
-from torchgeom.rotations import approach_frame
+from torchgeom import Skill, systems_2d, systems_3d
+from torchgeom.rotations import HALF_TURN, approach_frame
 
 F64 = torch.float64
 
 
-def _top_grasps(g, M=6, T=12):
-    """Top grasps ``(M, T, 3)``, ``(M, T, 3, 3)`` with small twists; demonstrations 1, 3 and 4 are
-    turned by half a turn about the approach, as a teacher does where the wrist's limit stops it."""
+def _top_grasps(g, M=6, T=12, turned=(False, True, False, True, True, False)):
+    """Top grasps ``(M, T, 3)``, ``(M, T, 3, 3)`` near the object's axis with small twists; the
+    demonstrations in ``turned`` are turned by half a turn about the approach, as a teacher does
+    where the wrist's limit stops it."""
     pos = torch.tensor([0.2, 0.0, 0.1], dtype=F64) + 0.002 * torch.randn(M, T, 3, dtype=F64, generator=g)
     twist = 0.03 * torch.randn(M, T, dtype=F64, generator=g)
     R = approach_frame(torch.tensor([0.0, 0.0, -1.0], dtype=F64).expand(M, T, 3), twist)
-    turned = torch.tensor([False, True, False, True, True, False])
-    return pos, torch.where(turned[:, None, None, None], R @ panda.HALF_TURN, R), R, turned
+    turned = torch.tensor(turned)
+    return pos, torch.where(turned[:, None, None, None], R @ HALF_TURN, R), R, turned
 
 
-def test_the_half_turned_demonstrations_are_turned_back(generator):
+def _fit(pos, R, **kwargs):
+    return Skill.fit(pos, R, systems_3d(), 2, symmetry=HALF_TURN, symmetry_step=8, **kwargs)
+
+
+def test_the_half_turned_demonstrations_are_turned_back_in_every_system(generator):
+    """Away from every chart's singular set, the systems agree: the three turned ones are turned
+    back (the fit equals one of the untouched demonstrations) and the approach axis is kept."""
     pos, R, original, turned = _top_grasps(generator)
-    out = panda.one_grasp_orientation(R, step=8)
-    torch.testing.assert_close(out, original, rtol=0, atol=1e-15)
-    # Both orders are the same physical grasp: the approach axis is untouched.
-    torch.testing.assert_close(out[..., 2], R[..., 2], rtol=0, atol=0)
-    # The first demonstration is the reference: turning it turns every one the other way.
-    flipped_first = torch.cat((R[:1] @ panda.HALF_TURN, R[1:]))
-    torch.testing.assert_close(panda.one_grasp_orientation(flipped_first, 8), original @ panda.HALF_TURN, rtol=0, atol=1e-14)
+    skill = _fit(pos, R)
+    assert skill.turned.tolist() == [turned.tolist()] * 3
+    plain = Skill.fit(pos, original, systems_3d(), 2)
+    for fitted, reference in zip(skill.references, plain.references):
+        torch.testing.assert_close(fitted.means, reference.means, rtol=0, atol=1e-12)
+    assert Skill.fit(pos, R, systems_3d(), 2).turned is None
+
+
+def test_the_reference_is_the_order_most_demonstrations_share(generator):
+    """Five of six in one order and the first in the other: the first is turned, not the five
+    (each keeps the wrist roll it was taught with where it can), in float32 too."""
+    pos, R, _, _ = _top_grasps(generator, turned=(True, False, False, False, False, False))
+    assert _fit(pos, R).turned[0].tolist() == [True] + [False] * 5
+    assert _fit(pos.float(), R.float()).turned[0].tolist() == [True] + [False] * 5
 
 
 def test_mixed_finger_orders_put_the_mean_a_quarter_turn_off(generator):
     """Why it matters: the Cartesian mean of the mixed set turns the fingers' closing axis by
-    about 90 degrees from every demonstration's; after one_grasp_orientation it is the demonstrations'."""
+    about 90 degrees from every demonstration's; with the symmetry it is the demonstrations'."""
     pos, R, original, _ = _top_grasps(generator)
 
-    def closing_axis_error(rotations):
-        skill = Skill.fit(pos, rotations, systems_3d(), 2)
+    def closing_axis_error(skill):
         _, mean_R = skill.systems[0].decode(skill.references[0].means[-1])
         cos = (mean_R[:, 1] @ original[:, -1, :, 1].T).abs()  # the fingers close along the hand's y
         return math.degrees(float(torch.arccos(cos.clamp(max=1)).max()))
 
-    assert closing_axis_error(R) > 60
-    assert closing_axis_error(panda.one_grasp_orientation(R, 8)) < 10
+    assert closing_axis_error(Skill.fit(pos, R, systems_3d(), 2)) > 60
+    assert closing_axis_error(_fit(pos, R)) < 10
 
 
-def test_the_finger_order_most_demonstrations_share_is_kept(generator):
-    """Five of six taught in one order and the first in the other: the first is turned, not the
-    five (each keeps the wrist roll it was taught with where it can), in float32 too."""
-    pos, R, original, _ = _top_grasps(generator)
-    first_odd = torch.cat((original[:1] @ panda.HALF_TURN, original[1:]))
-    torch.testing.assert_close(panda.one_grasp_orientation(first_odd, 8), original, rtol=0, atol=1e-15)
-    out = panda.one_grasp_orientation(first_odd.float(), 8)
-    assert out.dtype == torch.float32
-    torch.testing.assert_close(out, original.float(), rtol=0, atol=1e-6)
+# Azimuths 0 and pi put the phase means' cylindrical angle at the circle's cut locus, which the
+# Fréchet mean warns of; the decisions tested here do not use the means.
+@pytest.mark.filterwarnings("ignore:.*mean did not reach")
+def test_the_decision_is_each_systems_own_near_the_cylinders_axis(generator):
+    """One hand orientation in the object frame on both sides of the axis: alike in Cartesian
+    coordinates, but the cylindrical frame turns half a turn with the azimuth, so there the
+    demonstrations on the far side are turned (and only there), which makes their cylindrical
+    orientations one cluster."""
+    M, T = 6, 12
+    side = torch.tensor([1.0, 1.0, 1.0, 1.0, -1.0, -1.0], dtype=F64)  # azimuth 0 or pi
+    pos = torch.zeros(M, T, 3, dtype=F64)
+    pos[..., 0] = 0.05 * side[:, None]
+    pos = pos + 0.001 * torch.randn(M, T, 3, dtype=F64, generator=generator)
+    twist = 0.02 * torch.randn(M, T, dtype=F64, generator=generator)
+    R = approach_frame(torch.tensor([0.0, 0.0, -1.0], dtype=F64).expand(M, T, 3), twist)
+    skill = _fit(pos, R)
+    cartesian, cylindrical, _ = skill.turned.tolist()
+    assert cartesian == [False] * 6
+    assert cylindrical == [False] * 4 + [True] * 2
+
+    def spread(rotations):  # largest angle between two demonstrations' cylindrical orientations at the key step
+        q = skill.systems[1].encode(pos[:, 8], rotations[:, 8])[:, -4:]
+        return math.degrees(float(2 * torch.arccos((q @ q.T).abs().clamp(max=1)).max()))
+
+    turned = torch.where(torch.tensor(cylindrical)[:, None, None, None], R @ HALF_TURN, R)
+    assert spread(R) > 170 and spread(turned) < 10
+
+
+def test_the_turned_decisions_survive_save_and_load(generator, tmp_path):
+    pos, R, _, turned = _top_grasps(generator)
+    skill = _fit(pos, R)
+    loaded = Skill.load(skill.save(tmp_path / "skill.pt"))
+    assert torch.equal(loaded.turned, skill.turned)
+
+
+@pytest.mark.parametrize(
+    "symmetry, match",
+    [
+        (torch.eye(2, dtype=F64), "shape"),
+        (torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=F64)), "rotation"),
+        (approach_frame(torch.tensor([0.0, 0.0, 1.0], dtype=F64), torch.tensor(math.pi / 2, dtype=F64)), "own inverse"),
+        (HALF_TURN.expand(2, 3, 3), r"\(3, 3\)"),
+    ],
+)
+def test_a_bad_symmetry_is_refused_by_name(generator, symmetry, match):
+    pos, R, _, _ = _top_grasps(generator)
+    with pytest.raises(ValueError, match=match) as err:
+        Skill.fit(pos, R, systems_3d(), 2, symmetry=symmetry)
+    assert "symmetry" in str(err.value)
+
+
+def test_symmetry_needs_rotations_and_a_step_inside_the_horizon(generator):
+    pos, R, _, _ = _top_grasps(generator)
+    with pytest.raises(ValueError, match="symmetry_step"):
+        Skill.fit(pos, R, systems_3d(), 2, symmetry=HALF_TURN, symmetry_step=12)
+
+    with pytest.raises(ValueError, match="symmetry needs rotation matrices"):
+        Skill.fit(pos[..., :2], torch.zeros(6, 12, dtype=F64), systems_2d(), 2, symmetry=HALF_TURN)

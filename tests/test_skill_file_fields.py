@@ -95,14 +95,22 @@ def test_optional_fields_may_be_none(saved, tmp_path):
 
 
 def test_a_file_from_before_anchors_loads_and_reports(saved, tmp_path):
-    """Skill files written before anchors existed lack both anchor fields: a skill without anchors."""
+    """Skill files written before anchors and the symmetry existed lack their fields: a skill
+    without anchors and with no demonstration turned."""
     skill, payload = saved
-    state = {k: v for k, v in payload["state"].items() if k not in ("anchors", "anchor_gaussians")}
+    state = {k: v for k, v in payload["state"].items() if k not in ("anchors", "anchor_gaussians", "turned")}
     path = tmp_path / "old.pt"
     torch.save({**payload, "state": state}, path)
     loaded = Skill.load(path)
-    assert loaded.anchors == [] and loaded.anchor_gaussians is None
+    assert loaded.anchors == [] and loaded.anchor_gaussians is None and loaded.turned is None
     assert loaded.report() == skill.report()
+
+
+@pytest.mark.parametrize("value", ["garbage", torch.zeros(2, 6), torch.zeros(3, 6, dtype=torch.bool)])
+def test_a_mangled_turned_field_is_named(saved, tmp_path, value):
+    _, payload = saved
+    with pytest.raises(ValueError, match=r"mangled\.pt: state\.turned: expected None or a boolean tensor \(2, M\)"):
+        _load_with(tmp_path, payload, "turned", value)
 
 
 @pytest.mark.parametrize("value", ["garbage", [(25, 2)], [(3,)], [(1.5, 2)]])

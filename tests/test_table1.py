@@ -133,23 +133,18 @@ def test_undo_reaches_the_skill_and_the_solver_and_the_configuration(tmp_path, t
     """Each --undo takes back its fix where it acts (the fit, the residual, the solver's starts)
     and only that one, and is recorded in the configuration (so runs that undo different fixes
     never share a log)."""
-    seen = {"turned": 0}
-    real_fit, real_turn = panda.Skill.fit, panda.one_grasp_orientation
+    seen = {}
+    real_fit = panda.Skill.fit
 
     def fit(*args, **kwargs):
         seen.setdefault("fit", []).append(kwargs)
         return real_fit(*args, **kwargs)
-
-    def turn(rotations, step):
-        seen["turned"] += 1
-        return real_turn(rotations, step)
 
     def solver(residual, q0, *args, **kwargs):
         seen["fades"], seen["u_init"] = [r.fade_length for r in residual.residuals], kwargs["u_init"]
         raise _Planned
 
     monkeypatch.setattr(panda.Skill, "fit", staticmethod(fit))
-    monkeypatch.setattr(panda, "one_grasp_orientation", turn)
     monkeypatch.setattr(panda, "ilqr", solver)
     out = fresh(tmp_path, taught)
     with pytest.raises(_Planned):
@@ -157,7 +152,8 @@ def test_undo_reaches_the_skill_and_the_solver_and_the_configuration(tmp_path, t
                      *[a for u in undo for a in ("--undo", u)]])  # fmt: skip
     kwargs = seen["fit"][0]
     assert (kwargs["floor"], kwargs["reg"]) == ((None, 1e-6) if "floor" in undo else (panda.DEFAULT_FLOOR, 0.0))
-    assert seen["turned"] == (0 if "grasp-orientation" in undo else len(seen["fit"]))
+    assert all(("symmetry" in k) == ("grasp-orientation" not in undo) for k in seen["fit"])
+    assert all(k["symmetry"] is panda.HALF_TURN for k in seen["fit"] if "symmetry" in k)
     assert all(f == 0 for f in seen["fades"]) == ("fade" in undo)
     assert (seen["u_init"] is None) == ("warm-start" in undo)
     config = json.loads((out / "config.json").read_text())["groups"]["rubiks_cube seed 0"]["config"]

@@ -13,6 +13,10 @@ from torchgeom import checks
 #: Matrices with ``||R^T R - I||_max`` and ``|det R - 1|`` within this are accepted as rotations.
 ROTATION_TOLERANCE = 1e-4
 
+#: Half a turn about z ``(3, 3)``: a parallel gripper's symmetry about its approach axis (the
+#: fingers swap places; the grasp is the same), for :meth:`torchgeom.Skill.fit`'s ``symmetry``.
+HALF_TURN = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
+
 
 def check_rotation(name: str, R: object) -> Tensor:
     """Validate rotation matrices ``(..., 3, 3)``: finite, orthonormal, ``det = +1``."""

@@ -18,7 +18,7 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from torchgeom import checks, demonstrations
+from torchgeom import checks, demonstrations, rotations
 from torchgeom.control.residuals import PoseResidual, Robot, SelectedResidual, StackedResidual
 from torchgeom.control.warm_start import demonstration_commands
 from torchgeom.coordinates import CoordinateSystem
@@ -99,6 +99,8 @@ class Skill:
             covariance, then the terminal reference with its own).
         demonstrations: the resampled ``(positions (M, T, p), orientations)`` it was fitted to.
         joint_states: the demonstrations' joint states ``(M, T, D)`` resampled alike, or None.
+        turned: with :meth:`fit`'s ``symmetry``, a boolean ``(n_systems, M)``: in which systems
+            each demonstration was turned by it; else None.
         scale: the demonstrations' RMS distance from the object's origin (position units).
     """
 
@@ -120,6 +122,7 @@ class Skill:
         terminal_cov: str = "phase",
         anchors: list[tuple[int, int]] | None = None,
         anchor_gaussians: list[ManifoldGaussian] | None = None,
+        turned: Tensor | None = None,
     ):
         self.systems = systems
         self.demonstrations = demonstrations
@@ -132,6 +135,7 @@ class Skill:
         self.terminal_cov = terminal_cov
         self.anchors = list(anchors or [])
         self.anchor_gaussians = anchor_gaussians
+        self.turned = turned
         self.references = references
         self.regularisation = regularisation
         self._volumes = volumes  # (N, C): 2 E[log|det J|] per decision column (0 for logdet)
@@ -160,6 +164,8 @@ class Skill:
         tie_margin: float | None = None,
         phase_data: str = "mean",
         joint_states: Tensor | Sequence[Tensor] | None = None,
+        symmetry: Tensor | None = None,
+        symmetry_step: int = -1,
     ) -> "Skill":
         """Learn a skill from ``M`` demonstrations in the object frame.
 
@@ -222,6 +228,22 @@ class Skill:
             joint_states: the demonstrations' joint states ``(M, T, D)`` or a list of
                 ``(T_m, D)`` sampled at the same times as ``positions``, kept (resampled to
                 ``n_steps``) for :meth:`warm_start`.
+            symmetry: a rotation ``S (3, 3)`` of the hand's frame that leaves the grasp the same,
+                with ``S @ S = I`` (a parallel gripper: :data:`~torchgeom.rotations.HALF_TURN`
+                about its approach axis), or None (default). Demonstrations taught in either of
+                the two hand orientations it relates are brought to one, in each system's own
+                coordinates: each is used as taught or turned by ``S`` (``R @ S`` at every step),
+                whichever puts its state at ``symmetry_step`` nearer (the system's geodesic
+                distance) that of a reference demonstration, the one that the most
+                demonstrations stay nearest as taught (the first on a tie), so that as few as
+                possible are turned away from the wrist roll they were taught with. Decided per
+                system because a system's orientation is relative to its own frame, which moves
+                with the position: two demonstrations alike in the object frame may be half a
+                turn apart in cylindrical coordinates near their axis. Without it, two clusters
+                half a turn apart have a mean a quarter turn from both, which closes the fingers
+                along the wrong axis. :attr:`turned` holds the decisions.
+            symmetry_step: the step ``symmetry`` is decided at (e.g. where the gripper closes);
+                default the last.
 
         Warns:
             UserWarning: when a phase's (or the terminal reference's) selected system changes
@@ -264,6 +286,9 @@ class Skill:
             raise ValueError(f"phase_data must be 'demonstrations' or 'mean', got {phase_data!r}")
         anchors = _check_anchors(anchors, T, terminal_steps)
         joint_states = _prepare_joint_states(joint_states, M, T)
+        if symmetry is not None:
+            symmetry = _check_symmetry(symmetry, orientations)
+            symmetry_step = checks.check_int("symmetry_step", symmetry_step, -T, T - 1, "T - 1")
         if floor is not None:
             scale = position_scale(positions)
             if scale == 0:
@@ -279,9 +304,12 @@ class Skill:
         h = phases.temporal_weights(T)  # (K, T)
         _warn_if_not_temporal(h, phase_data)
         weights = h.repeat(1, M)  # (K, M * T): sample (m, t) lies at m * T + t
-        gaussians, terminals, refs, regularisation, volumes, scores, anchor_gaussians = [], [], [], [], [], [], []
+        gaussians, terminals, refs, regularisation, volumes, scores, anchor_gaussians, turned = [], [], [], [], [], [], [], []
         for system in systems:
             x = system.encode(positions, orientations)  # (M, T, ambient)
+            if symmetry is not None:
+                x, flips = _one_orientation(system, x, system.encode(positions, orientations @ symmetry), symmetry_step)
+                turned.append(flips)
             gaussian, P = _fit_with_floor(system, x.reshape(M * T, -1), weights, floor, reg)  # one per phase
             ref = _step_references(system, gaussian, h, references)
             volume = torch.zeros(n_phases, dtype=positions.dtype, device=positions.device)  # 2 E_k[log|det J|] per phase
@@ -320,7 +348,7 @@ class Skill:
         skill = cls(
             systems, phases, h, gaussians, terminals or None, refs, regularisation, torch.stack(volumes),
             torch.stack(scores), criterion, float(tie_margin), (positions, orientations), joint_states, terminal_cov,
-            anchors, anchor_gaussians or None,
+            anchors, anchor_gaussians or None, torch.stack(turned) if turned else None,
         )  # fmt: skip
         skill._warn_if_regularisation_decides()
         return skill
@@ -556,6 +584,31 @@ def _check_anchors(anchors: Sequence[tuple[int, int]], T: int, terminal_steps: i
         taken[window] = True
         out.append((int(a[0]), int(a[1])))
     return out
+
+
+def _check_symmetry(symmetry: object, orientations: Tensor) -> Tensor:
+    """``symmetry`` as a rotation ``(3, 3)`` of ``orientations``' dtype with ``S @ S = I``."""
+    if orientations.dim() != 4:
+        raise ValueError(f"symmetry needs rotation matrices (M, T, 3, 3) as orientations, got angles of shape {tuple(orientations.shape)}")
+    S = rotations.check_rotation("symmetry", symmetry).to(orientations)
+    if S.shape != (3, 3):
+        raise ValueError(f"symmetry must be one rotation of shape (3, 3), got {tuple(S.shape)}")
+    if float((S @ S - torch.eye(3, dtype=S.dtype, device=S.device)).abs().max()) > rotations.ROTATION_TOLERANCE:
+        raise ValueError("symmetry must be its own inverse (S @ S = I, e.g. a half turn about an axis)")
+    return S
+
+
+def _one_orientation(system: CoordinateSystem, x: Tensor, x_turned: Tensor, step: int) -> tuple[Tensor, Tensor]:
+    """Per demonstration the taught points ``x (M, T, ambient)`` or the turned ``x_turned``,
+    whichever is nearer at ``step`` the reference demonstration (see :meth:`Skill.fit`'s
+    ``symmetry``), and which were turned ``(M,)``."""
+    key, key_turned = x[:, step], x_turned[:, step]  # (M, ambient)
+    M = key.shape[0]
+    pairs = (M, M, key.shape[-1])
+    reference = key[:, None].expand(pairs)  # [j, m]: demonstration m against reference j
+    stays = system.manifold.dist(key[None].expand(pairs), reference) <= system.manifold.dist(key_turned[None].expand(pairs), reference)
+    keep = stays[int(stays.sum(1).argmax())]  # argmax: the first of the largest counts
+    return torch.where(keep[:, None, None], x, x_turned), ~keep
 
 
 def _fit_with_floor(

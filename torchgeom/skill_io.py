@@ -203,6 +203,10 @@ def _check_state(state: dict[str, Any]) -> None:
                 for a in v),
         ),
         "anchor_gaussians": (f"None or a list of {N} ManifoldGaussian", lambda v: v is None or _is_list_of(v, ManifoldGaussian, N)),
+        "turned": (
+            f"None or a boolean tensor ({N}, M)",
+            lambda v: v is None or (isinstance(v, Tensor) and v.dtype == torch.bool and v.dim() == 2 and len(v) == N),
+        ),
     }
     for name, (description, ok) in expected.items():
         if name not in state:
@@ -222,6 +226,7 @@ def _skill_from_state(state: dict[str, Any]) -> Skill:
     # Files written before anchors existed hold skills without them.
     state.setdefault("anchors", [])
     state.setdefault("anchor_gaussians", None)
+    state.setdefault("turned", None)  # and before the symmetry
     _check_state(state)
     skill = Skill.__new__(Skill)
     skill.__dict__.update(state)
