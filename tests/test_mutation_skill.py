@@ -299,3 +299,18 @@ def test_anchor_windows_at_the_edges_and_side_by_side_are_accepted():
     assert skill.anchors == anchors
     with pytest.raises(ValueError, match=r"anchors: the window of \(39, 1\) overlaps another anchor's or the terminal steps"):
         Skill.fit(pos, ang, systems_2d(), 3, anchors=[(T - 1, 1)], terminal_steps=1)
+
+
+def test_a_selection_of_one_system_throughout_is_that_systems_own_problem():
+    """Where one system wins every step, ``"selected"`` hands the solver that system's residual
+    and precisions (the problem of ``"system:<i>"``, so the plans are the same bit for bit),
+    not a selection that would evaluate every system's residual and Jacobian to keep one."""
+    pos, ang = _arcs()
+    skill = Skill.fit(pos, ang, systems_2d(), 3, tie_margin=1e9)  # every tie to the first system
+    assert bool((skill.selected == 0).all())
+    residual, precision = skill.residual(ARM, "selected")
+    own, own_precision = skill.residual(ARM, "system:0")
+    assert not isinstance(residual, SelectedResidual) and type(residual) is type(own)
+    assert torch.equal(precision, own_precision)
+    q = (torch.tensor([0.3, 0.9, 1.2], dtype=F64) + 0.5 * torch.linspace(0, 1, skill.n_steps, dtype=F64)[:, None])[None]
+    torch.testing.assert_close(residual(q), own(q), rtol=0, atol=0)

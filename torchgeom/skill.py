@@ -467,7 +467,9 @@ class Skill:
 
         Args:
             robot: kinematics whose end effector the skill moves.
-            strategy: ``"selected"`` (the paper: the winning system at each step),
+            strategy: ``"selected"`` (the paper: the winning system at each step; where one
+                system wins every step, that system's own residual, the same problem as
+                ``"system:<i>"``),
                 ``"system:<i>"`` (system ``i`` only, the paper's baselines) or ``"fusion"``
                 (every system's residual, each weighted by its own precision: a product of
                 Gaussians).
@@ -490,6 +492,8 @@ class Skill:
         ]
         precisions = [spd_inverse(r.covs) for r in self.references]
         if strategy == "selected":
+            if bool((self.selected == self.selected[0]).all()):  # one system throughout: its own residual
+                return parts[int(self.selected[0])], precisions[int(self.selected[0])]
             steps = torch.arange(self.n_steps)
             return SelectedResidual(parts, self.selected), torch.stack(precisions)[self.selected, steps]
         if strategy == "fusion":
