@@ -49,9 +49,12 @@ def test_samples_are_proper_hand_frames(family):
         np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
         assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
         np.testing.assert_allclose(R[:, 2], g.approach, atol=1e-12)  # fingers point along the approach
-    again = fam.sample(7, np.random.default_rng(0))
+    again = fam.sample(np.int64(7), np.random.default_rng(0))  # a NumPy count is a count
     for a, b in zip(grasps, again):
         assert np.array_equal(a.position, b.position) and np.array_equal(a.rotation, b.rotation)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="n must be an int >= 1"):
+            fam.sample(bad, np.random.default_rng(0))
 
 
 def test_ring_grasps_come_in_horizontally_at_the_axis_from_both_bands():

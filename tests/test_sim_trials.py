@@ -207,6 +207,9 @@ def test_inputs_are_validated() -> None:
         run_trial("baseball", plan, DT, q_start=HOME[:6])
     with pytest.raises(ValueError, match="object_yaw must be a finite"):
         run_trial("baseball", plan, DT, q_start=HOME, object_yaw=float("nan"))
+    for bad in (0, 1.0, True):
+        with pytest.raises(ValueError, match="workers must be an int >= 1"):
+            run_trials("baseball", plan[None], DT, q_starts=HOME[None], workers=bad)
 
 
 def test_perturbation_is_seeded_and_within_its_ranges() -> None:

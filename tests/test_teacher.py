@@ -93,6 +93,10 @@ def test_refuses_an_object_without_a_teacher_and_bad_counts():
         run_teacher("chips_can", n_demos=0)
     with pytest.raises(ValueError, match="max_attempts"):
         run_teacher("chips_can", n_demos=3, max_attempts=2)
+    with pytest.raises(ValueError, match="n_demos must be an int >= 1, got 2.0"):
+        run_teacher("chips_can", n_demos=2.0)
+    with pytest.raises(ValueError, match="max_attempts must be an int >= n_demos = 3, got np.int64\\(2\\)"):
+        run_teacher("chips_can", n_demos=np.int64(3), max_attempts=np.int64(2))  # NumPy counts are checked as counts
 
 
 @pytest.mark.pybullet

@@ -27,6 +27,7 @@ import numpy as np
 import pybullet
 import torch
 
+from torchgeom import checks
 from torchgeom.robots import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path
 from torchgeom.rotations import rotation_error
@@ -373,8 +374,9 @@ def run_trials(
     for name, values in (("close_steps", closes), ("seeds", seeds), ("solver_reasons", reasons)):
         if len(values) != B:
             raise ValueError(f"{name} must hold {B} entries (one per plan), got {len(values)}")
-    if not isinstance(workers, int) or workers < 1:
+    if not checks.is_int(workers) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    workers = int(workers)
     jobs = [
         ((spec, plans[b], dt), dict(q_start=q_starts[b], close_step=closes[b], seed=seeds[b],
                                     perturbation=perturbation, solver_reason=reasons[b]))

@@ -37,6 +37,8 @@ from typing import Any, Callable, ClassVar, Mapping, NamedTuple
 
 import numpy as np
 
+from torchgeom import checks
+
 __all__ = [
     "GRASP_DEPTH",
     "Grasp",
@@ -241,9 +243,9 @@ class Family:
 
     def sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         """``n`` grasps in the object frame, drawn with ``rng``."""
-        if not isinstance(n, int) or n < 1:
+        if not checks.is_int(n) or n < 1:
             raise ValueError(f"n must be an int >= 1, got {n!r}")
-        return self._sample(n, rng)
+        return self._sample(int(n), rng)
 
     def _sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         raise NotImplementedError(f"{type(self).__name__} must implement _sample")

@@ -24,6 +24,7 @@ import zlib
 import numpy as np
 import torch
 
+from torchgeom import checks
 from torchgeom.recordings import SCHEMA_VERSION, Recording
 from torchgeom.robots import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path, rotation_vector
@@ -268,11 +269,12 @@ def run_teacher(
     spec = load_object(spec) if not isinstance(spec, ObjectSpec) else spec
     if not isinstance(spec.teacher, Family):
         raise ValueError(f"{spec.source}: the object has no [teacher] table, so the teacher cannot demonstrate it")
-    if not isinstance(n_demos, int) or n_demos < 1:
+    if not checks.is_int(n_demos) or n_demos < 1:
         raise ValueError(f"n_demos must be an int >= 1, got {n_demos!r}")
     max_attempts = 4 * n_demos if max_attempts is None else max_attempts
-    if not isinstance(max_attempts, int) or max_attempts < n_demos:
+    if not checks.is_int(max_attempts) or max_attempts < n_demos:
         raise ValueError(f"max_attempts must be an int >= n_demos = {n_demos}, got {max_attempts!r}")
+    n_demos, max_attempts = int(n_demos), int(max_attempts)
     robot = Panda()
     salt = zlib.crc32(spec.name.encode())  # each object its own starts and speeds for a seed
     started = time.perf_counter()
