@@ -38,6 +38,7 @@ from experiments.common import TrialLog, fingerprint, versions
 from torchgeom import Panda, Skill, demonstrations, ilqr, systems_3d
 from torchgeom.control.ilqr import NO_PLAN
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
+from torchgeom.modes import find_modes
 from torchgeom.rotations import yaw_rotation
 from torchgeom.recordings import Recording, load_recordings, object_frame_poses, sample_starts
 from torchgeom.sim import ObjectSpec, Perturbation, load_object, run_trial
@@ -68,6 +69,7 @@ SETTINGS = {
     "warm_start": "demonstrations (fade)",
     "fusion_fade": FUSION_FADE,
     "grasp_orientation": "one",
+    "modes": "approach",
     "dt": DT,
 }
 #: The fixes that ``--undo`` takes back, one or more per run (an ablation), each with the
@@ -75,12 +77,14 @@ SETTINGS = {
 #: different fixes never share a log). ``floor``: no physical floor, the ridge the library used
 #: before it (1e-6 in each system's own coordinates); ``fade``: fused residuals keep their full
 #: weight at their charts' singular sets; ``warm-start``: the solver starts from zero commands;
-#: ``grasp-orientation``: the demonstrations keep the finger order they were taught in.
+#: ``grasp-orientation``: the demonstrations keep the finger order they were taught in; ``modes``:
+#: one skill of every demonstration, however they group (:func:`grasp_modes`).
 UNDO = {
     "floor": {"floor": "none", "reg": 1e-6},
     "fade": {"fusion_fade": 0.0},
     "warm-start": {"warm_start": "zero commands"},
     "grasp-orientation": {"grasp_orientation": "as taught"},
+    "modes": {"modes": "one"},
 }
 #: ``--object-noise``: the object's position uniform in a disc of this radius (m) about its
 #: nominal place, its yaw uniform within this many degrees of its nominal yaw.
@@ -162,15 +166,17 @@ def skill_frame(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(spec.hinge.position, dtype=np.float64), np.stack((x, np.cross(z, x), z), -1)
 
 
-def aligned(recordings: Sequence[Recording], frame: tuple[np.ndarray, np.ndarray] | None = None
-            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:  # fmt: skip
+def aligned(recordings: Sequence[Recording], frame: tuple[np.ndarray, np.ndarray] | None = None,
+            demos: Sequence[int] | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:  # fmt: skip
     """The recordings' object-frame poses and joint states, aligned in time at the gripper's
     closing: each recording's steps up to its close step are resampled to a common number of
     steps, and so are its steps after it, so that every demonstration closes at the same step.
 
     Returns positions ``(M, T, 3)``, rotations ``(M, T, 3, 3)`` (in ``frame``, a
     :func:`skill_frame`; default the object frame), joint states ``(M, T, 7)`` and the common
-    close step. (A grasp closes at its last step: the plain resampling.)
+    close step. (A grasp closes at its last step: the plain resampling.) ``demos``: only these
+    recordings' rows, on the time base of all of them (so that every mode's skill has the same
+    steps and close step); default all.
     """
     positions, rotations = object_frame_poses(recordings)
     if frame is not None:
@@ -191,6 +197,8 @@ def aligned(recordings: Sequence[Recording], frame: tuple[np.ndarray, np.ndarray
     if len(out) == 2:  # the close step is shared by both parts: keep it once
         out[1] = tuple(x[:, 1:] for x in out[1])
     p, R, q = (torch.cat(xs, 1) for xs in zip(*out))
+    if demos is not None:
+        p, R, q = (x[list(demos)] for x in (p, R, q))
     return p, R, q, before - 1
 
 
@@ -216,7 +224,7 @@ def one_grasp_orientation(rotations: torch.Tensor, step: int) -> torch.Tensor:
 
 def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int = SETTINGS["phases"],
         frame: tuple[np.ndarray, np.ndarray] | None = None, close_anchor: dict | None = None,
-        undo: Sequence[str] = ()) -> Skill:  # fmt: skip
+        undo: Sequence[str] = (), demos: Sequence[int] | None = None) -> Skill:  # fmt: skip
     """The skill of :data:`SETTINGS` (with the fixes in ``undo`` taken back, :func:`settings`)
     fitted to the recordings' poses in ``frame`` (a :func:`skill_frame`, default the object
     frame), aligned at the gripper's closing (:func:`aligned`), every demonstration brought to
@@ -224,10 +232,11 @@ def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int 
     is the same after a half turn about its approach); ``skill.close_step`` is its close step,
     ``skill.frame`` the frame. ``close_anchor`` ``{"steps": n, "cov": "phase" | "key"}``: the
     ``n`` steps up to the close step hold the demonstrations' state at closing
-    (``Skill.fit(anchors=...)``); default none."""
+    (``Skill.fit(anchors=...)``); default none. ``demos``: fit these recordings only (a mode,
+    :func:`fit_modes`), on the time base of all of them; default all."""
     config = settings(undo)
     frame = (np.zeros(3), np.eye(3)) if frame is None else frame
-    positions, rotations, joints, close = aligned(recordings, frame)
+    positions, rotations, joints, close = aligned(recordings, frame, demos)
     if config["grasp_orientation"] == "one":
         rotations = one_grasp_orientation(rotations, close)
     anchor = {}
@@ -240,6 +249,42 @@ def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int 
     )  # fmt: skip
     skill.close_step, skill.frame = close, frame
     return skill
+
+
+#: The fewest demonstrations a mode may hold: three, half of the six taught, so that a mode's
+#: spread is not a single segment between two demonstrations. (With two, the teacher's draws of
+#: one band (a face's offsets, a rim's arc) lose a pair to a gap of chance.)
+MODE_MIN_SIZE = 3
+
+
+def grasp_modes(recordings: Sequence[Recording], frame: tuple[np.ndarray, np.ndarray] | None = None) -> torch.Tensor:
+    """The mode of each recording, ``(M,)`` long (:func:`torchgeom.modes.find_modes`, at least
+    :data:`MODE_MIN_SIZE` demonstrations a mode): grouped by the direction the hand approaches
+    in when the gripper closes (its z axis at the close step, in ``frame``, a :func:`skill_frame`).
+    Grasps that differ by a translation at one approach (offsets on a box's face) average to a
+    grasp; grasps from directions apart (a can's left and right front) average to a direction
+    between them, which no demonstration holds, and to a position inside the ring of their
+    positions. Unit vectors: a chord is ``2 sin(angle / 2)``, so the rule is on angles alone."""
+    _, rotations, _, close = aligned(recordings, frame)
+    return find_modes(rotations[:, close, :, 2], min_size=MODE_MIN_SIZE)
+
+
+def fit_modes(recordings: Sequence[Recording], criterion: str = "logdet", phases: int = SETTINGS["phases"],
+              frame: tuple[np.ndarray, np.ndarray] | None = None, close_anchor: dict | None = None,
+              undo: Sequence[str] = ()) -> list[Skill]:  # fmt: skip
+    """One :func:`fit` per mode of the recordings (:func:`grasp_modes`; one of them all with
+    ``--undo modes``), on one time base; ``skill.demos`` lists each mode's recordings. A single
+    mode is the plain :func:`fit` of every recording."""
+    if settings(undo)["modes"] == "one" or int((labels := grasp_modes(recordings, frame)).max()) == 0:
+        skill = fit(recordings, criterion, phases, frame, close_anchor, undo)
+        skill.demos = list(range(len(recordings)))
+        return [skill]
+    skills = []
+    for k in range(int(labels.max()) + 1):
+        demos = torch.nonzero(labels == k).flatten().tolist()
+        skills.append(fit(recordings, criterion, phases, frame, close_anchor, undo, demos))
+        skills[-1].demos = demos
+    return skills
 
 
 def _generator(name: str, seed: int, trial: int) -> np.random.Generator:
@@ -285,6 +330,30 @@ def plan(skill: Skill, strategy: str, starts: np.ndarray, positions: np.ndarray,
         start=config["start_step"], joint_limits=panda.joint_limits, u_init=warm,
         max_iter=config["max_iter"], compute_gains=False,
     )  # fmt: skip
+
+
+def plan_modes(skills: Sequence[Skill], strategy: str, starts: np.ndarray, positions: np.ndarray, yaws: np.ndarray,
+               undo: Sequence[str] = ()) -> dict:  # fmt: skip
+    """Every trial planned under every mode's skill (:func:`plan`, one batched solve per mode),
+    each trial keeping the plan of the lowest final cost among the solves that gave a plan (the
+    first mode on a tie). The costs compare: each is the same sum over the same steps of squared
+    residuals in units of its own mode's spread (a Mahalanobis distance, dimensionless) plus the
+    same control effort, so a plan as typical of its mode's demonstrations costs the same under
+    any mode, and the lower cost is the mode the trial's start reaches more as its demonstrations
+    do. (The Gaussians' normalisers are left out: they would favour the mode whose demonstrations
+    agree more, whatever the trial.) Returns per trial ``q (n, T, 7)``, ``reason``, ``cost``,
+    ``iterations``, ``start`` (the warm start kept, or None) and ``mode (n,)``, as arrays."""
+    results = [plan(skill, strategy, starts, positions, yaws, undo) for skill in skills]
+    cost = torch.stack([torch.where(torch.tensor([r not in NO_PLAN for r in res.reason]), res.cost, torch.inf)
+                        for res in results])  # fmt: skip
+    mode = cost.argmin(0)  # (n,): the first of equal costs (every mode without a plan: mode 0)
+    rows, picks = torch.arange(len(mode)), mode.tolist()
+    starts_kept = None if results[0].start is None else torch.stack([r.start for r in results])[mode, rows].numpy()
+    return {"q": torch.stack([r.q for r in results])[mode, rows].numpy(),
+            "reason": [results[m].reason[i] for i, m in enumerate(picks)],
+            "cost": torch.stack([r.cost for r in results])[mode, rows].numpy(),
+            "iterations": torch.stack([r.iterations for r in results])[mode, rows].numpy(),
+            "start": starts_kept, "mode": mode.numpy()}  # fmt: skip
 
 
 def plan_file(out: Path, name: str, method: str) -> Path:
@@ -353,24 +422,22 @@ class Timing:
 
 @dataclasses.dataclass
 class Cell:
-    """One object and method to run: its skill, strategy and trials still to do."""
+    """One object and method to run: its skills (one per mode), strategy and trials still to do."""
 
     spec: ObjectSpec
     method: str
-    skill: Skill
+    skills: list[Skill]
     strategy: str
     recordings: list[Recording]
     todo: list[int]
 
 
 def _plan_job(job) -> tuple[dict, float, float]:
-    """One cell's batched solve (in a worker or here): the solve's per-trial outcome as arrays
-    (``q``, ``reason``, ``cost``, ``iterations``, ``start``), its wall and CPU seconds."""
-    skill, strategy, starts, positions, yaws, undo = job
+    """One cell's batched solves, one per mode (in a worker or here): the per-trial outcome of
+    :func:`plan_modes`, its wall and CPU seconds."""
+    skills, strategy, starts, positions, yaws, undo = job
     started, started_cpu = time.perf_counter(), time.process_time()
-    result = plan(skill, strategy, starts, positions, yaws, undo)
-    solve = {"q": result.q.numpy(), "reason": list(result.reason), "cost": result.cost.numpy(),
-             "iterations": result.iterations.numpy(), "start": None if result.start is None else result.start.numpy()}  # fmt: skip
+    solve = plan_modes(skills, strategy, starts, positions, yaws, undo)
     return solve, time.perf_counter() - started, time.process_time() - started_cpu
 
 
@@ -397,7 +464,7 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
         saved = {
             "trial": np.array(cell.todo), "start": starts, "object_position": positions, "object_yaw": yaws,
             "seed": np.array([args.seed * 1_000_003 + i for i in cell.todo]), "plan": solve["q"],
-            "close_step": np.full(len(cell.todo), cell.skill.close_step),
+            "close_step": np.full(len(cell.todo), cell.skills[0].close_step),
         }  # fmt: skip
         save_plans(path, saved)
         for j, i in enumerate(cell.todo):
@@ -407,7 +474,7 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
             fields = {
                 "task": name, "method": cell.method, "seed": args.seed, "trial": i, "id": f"{name}/{cell.method}/{i}",
                 "solver": reason, "cost": float(solve["cost"][j]), "iterations": int(solve["iterations"][j]),
-                "start": None if solve["start"] is None else int(solve["start"][j]),
+                "start": None if solve["start"] is None else int(solve["start"][j]), "mode": int(solve["mode"][j]),
                 "plan_file": str(path.relative_to(args.out)), "plan_seconds": seconds / len(cell.todo),
                 "object_noise": noise is not None,
             }  # fmt: skip
@@ -432,7 +499,7 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
         """Plan the next cell of ``queue`` here, or submit its solve to the pool."""
         cell = queue.pop(0)
         setups = trial_setups(cell.spec, cell.recordings, args.seed, cell.todo, noise)
-        job = (cell.skill, cell.strategy, *setups, list(args.undo))
+        job = (cell.skills, cell.strategy, *setups, list(args.undo))
         if pool is None:
             bar.set_description(f"{cell.spec.name} {cell.method}: planning {len(cell.todo)}")
             planned(cell, setups, _plan_job(job))
@@ -475,9 +542,11 @@ def scorer_constants(spec: ObjectSpec) -> dict:
     }  # fmt: skip
 
 
-def selection(skill: Skill) -> list[str]:
-    """The system selected per phase, as ``M1``.. labels."""
-    return [SYSTEM_LABELS[int(i)] for i in skill.selected_per_phase]
+def selection(skills: Skill | Sequence[Skill]) -> list[str]:
+    """The system selected per phase, as ``M1``.. labels, mode after mode (``|`` between them)."""
+    skills = [skills] if isinstance(skills, Skill) else list(skills)
+    labels = [[SYSTEM_LABELS[int(i)] for i in skill.selected_per_phase] for skill in skills]
+    return [x for k, mode in enumerate(labels) for x in (["|"] if k else []) + mode]
 
 
 def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float], close_anchor: dict | None = None) -> dict:
@@ -495,20 +564,23 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float], 
         timing.teaching += seconds
         started = time.perf_counter()
         frame = skill_frame(spec)
-        skill = fit(recordings, phases=args.phases, frame=frame, close_anchor=close_anchor, undo=args.undo)
-        skills[spec.name] = {"logdet": skill, "recordings": recordings}
-        chosen = {"selected": selection(skill)}
-        object_methods = [(m, skill, STRATEGIES[m]) for m in methods]
+        modes = fit_modes(recordings, phases=args.phases, frame=frame, close_anchor=close_anchor, undo=args.undo)
+        # "logdet": the first mode's skill (the figures draw one skill per object)
+        skills[spec.name] = {"logdet": modes[0], "modes": modes, "recordings": recordings}
+        chosen = {"selected": selection(modes)}
+        object_methods = [(m, modes, STRATEGIES[m]) for m in methods]
         if "selected" in methods:
-            other = fit(recordings, "likelihood", args.phases, frame, close_anchor, args.undo)
-            skills[spec.name]["likelihood"] = other
+            other = fit_modes(recordings, "likelihood", args.phases, frame, close_anchor, args.undo)
+            skills[spec.name]["likelihood"] = other[0]
             chosen[LIKELIHOOD] = selection(other)
             if chosen[LIKELIHOOD] != chosen["selected"]:
                 object_methods.append((LIKELIHOOD, other, "selected"))
         timing.fitting += time.perf_counter() - started
         selections[spec.name] = chosen
-        reports.append(f"{spec.name}\n{skill.report()}\n(likelihood criterion selects {chosen.get(LIKELIHOOD)})")
-        config = {"task": task, **settings(args.undo), "undo": sorted(set(args.undo)), "phases": args.phases, "seed": args.seed, "object_noise": noise, "source": spec.source}
+        reports.append(f"{spec.name}\n" + "\n".join(f"mode {k} (demonstrations {s.demos})\n{s.report()}" for k, s in enumerate(modes))
+                       + f"\n(likelihood criterion selects {chosen.get(LIKELIHOOD)})")  # fmt: skip
+        config = {"task": task, **settings(args.undo), "undo": sorted(set(args.undo)), "phases": args.phases, "seed": args.seed,
+                  "object_noise": noise, "source": spec.source, "mode_demos": [s.demos for s in modes]}  # fmt: skip
         if spec.hinge is not None:
             config["skill_frame"] = "hinge"
         if close_anchor is not None:
@@ -551,7 +623,8 @@ def markdown_table(result: dict, title: str) -> str:
             reasons.setdefault((r["task"], r["method"]), Counter())[r["reason"]] += 1
     lines = [f"# {title}", "", "| object | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
     for name, cells in result["summary"].items():
-        row = [name]
+        n_modes = len(result["skills"][name]["modes"])
+        row = [name + (f" (modes {n_modes})" if n_modes > 1 else "")]
         for m in methods:
             c = cells.get(m)
             if c is None:
@@ -569,7 +642,9 @@ def markdown_table(result: dict, title: str) -> str:
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", f"{LIKELIHOOD}: `selected` under the likelihood criterion, run only where it selects otherwise "
               "(`=`: the same systems as `selected`). Brackets: the system selected per phase (M1 Cartesian, "
-              "M2 cylindrical, M3 spherical). Bold: under 80%. Below each count: the failure reasons."]  # fmt: skip
+              "M2 cylindrical, M3 spherical; `|` between the modes). Bold: under 80%. Below each count: the failure reasons. "
+              "(modes N): the demonstrations grasp from N distinct directions, one skill each; every trial is "
+              "planned under each and keeps the plan of lowest cost."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
