@@ -252,8 +252,8 @@ def fit(recordings: Sequence[Recording], criterion: str = "logdet", phases: int 
 
 
 #: The fewest demonstrations a mode may hold: three, half of the six taught, so that a mode's
-#: spread is not a single segment between two demonstrations. (With two, the teacher's draws of
-#: one band (a face's offsets, a rim's arc) lose a pair to a gap of chance.)
+#: spread is not a single segment between two demonstrations. (Six draws of one unimodal cloud
+#: split by gaps of chance in 12-40 % of draws with two a mode, 3-13 % with three: docs/method.md.)
 MODE_MIN_SIZE = 3
 
 
@@ -275,7 +275,9 @@ def fit_modes(recordings: Sequence[Recording], criterion: str = "logdet", phases
     """One :func:`fit` per mode of the recordings (:func:`grasp_modes`; one of them all with
     ``--undo modes``), on one time base; ``skill.demos`` lists each mode's recordings. A single
     mode is the plain :func:`fit` of every recording."""
-    if settings(undo)["modes"] == "one" or int((labels := grasp_modes(recordings, frame)).max()) == 0:
+    one = settings(undo)["modes"] == "one"
+    labels = torch.zeros(len(recordings), dtype=torch.long) if one else grasp_modes(recordings, frame)
+    if int(labels.max()) == 0:
         skill = fit(recordings, criterion, phases, frame, close_anchor, undo)
         skill.demos = list(range(len(recordings)))
         return [skill]
@@ -342,7 +344,8 @@ def plan_modes(skills: Sequence[Skill], strategy: str, starts: np.ndarray, posit
     any mode, and the lower cost is the mode the trial's start reaches more as its demonstrations
     do. (The Gaussians' normalisers are left out: they would favour the mode whose demonstrations
     agree more, whatever the trial.) Returns per trial ``q (n, T, 7)``, ``reason``, ``cost``,
-    ``iterations``, ``start`` (the warm start kept, or None) and ``mode (n,)``, as arrays."""
+    ``iterations``, ``start`` (the warm start kept, or None), ``mode (n,)`` and every mode's cost
+    ``mode_costs (n, modes)`` (inf where its solve gave no plan), as arrays."""
     results = [plan(skill, strategy, starts, positions, yaws, undo) for skill in skills]
     cost = torch.stack([torch.where(torch.tensor([r not in NO_PLAN for r in res.reason]), res.cost, torch.inf)
                         for res in results])  # fmt: skip
@@ -353,7 +356,7 @@ def plan_modes(skills: Sequence[Skill], strategy: str, starts: np.ndarray, posit
             "reason": [results[m].reason[i] for i, m in enumerate(picks)],
             "cost": torch.stack([r.cost for r in results])[mode, rows].numpy(),
             "iterations": torch.stack([r.iterations for r in results])[mode, rows].numpy(),
-            "start": starts_kept, "mode": mode.numpy()}  # fmt: skip
+            "start": starts_kept, "mode": mode.numpy(), "mode_costs": cost.T.numpy()}  # fmt: skip
 
 
 def plan_file(out: Path, name: str, method: str) -> Path:
@@ -475,6 +478,7 @@ def sweep(cells: list[Cell], log: TrialLog, args: argparse.Namespace, noise, tim
                 "task": name, "method": cell.method, "seed": args.seed, "trial": i, "id": f"{name}/{cell.method}/{i}",
                 "solver": reason, "cost": float(solve["cost"][j]), "iterations": int(solve["iterations"][j]),
                 "start": None if solve["start"] is None else int(solve["start"][j]), "mode": int(solve["mode"][j]),
+                "mode_costs": [float(c) if math.isfinite(c) else None for c in solve["mode_costs"][j]],  # None: no plan
                 "plan_file": str(path.relative_to(args.out)), "plan_seconds": seconds / len(cell.todo),
                 "object_noise": noise is not None,
             }  # fmt: skip

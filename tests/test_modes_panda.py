@@ -30,6 +30,8 @@ def test_each_trial_keeps_the_plan_of_its_cheapest_mode_among_those_with_a_plan(
     assert solve["q"][:, 0, 0].tolist() == [1, 0, 0, 1, 0] and solve["start"].tolist() == [1, 0, 0, 1, 0]
     assert solve["cost"].tolist() == [4.0, 1.0, 3.0, 9.0, 7.0] and solve["iterations"].tolist() == [1, 0, 0, 1, 0]
     assert solve["reason"] == ["max_iter", "max_iter", "converged", "converged", "singular step"]
+    inf = float("inf")
+    assert solve["mode_costs"].tolist() == [[5.0, 4.0], [1.0, 2.0], [3.0, 3.0], [inf, 9.0], [inf, inf]]
 
 
 def test_one_mode_passes_its_solve_through(monkeypatch):
