@@ -134,3 +134,10 @@ def test_inputs_are_checked():
         dunn_index(torch.zeros(3, 2), torch.zeros(3, dtype=torch.long), metric="cosine")
     with pytest.raises(ValueError, match=r"points must have shape \(M, M\)"):
         dunn_index(torch.zeros(3, 2), torch.zeros(3, dtype=torch.long), metric="precomputed")
+
+
+def test_many_identical_points_in_two_places_are_two_modes_exactly():
+    # 40 points, more than cdist computes by its matrix-product shortcut by default
+    x = torch.tensor([[0.1, 0.2, 0.3]] * 20 + [[5.1, 0.2, 0.3]] * 20, dtype=torch.float64)
+    assert find_modes(x).tolist() == [0] * 20 + [1] * 20
+    assert dunn_index(x, find_modes(x)) == math.inf

@@ -55,18 +55,19 @@ def find_modes(points: Tensor, *, min_size: int = 2, separation: float = 1.0) ->
     if not checks.is_int(min_size) or min_size < 2:  # a single point has no width to weigh a gap against
         raise ValueError(f"min_size must be an int >= 2, got {min_size!r}")
     separation = checks.check_positive("separation", separation)
-    labels = torch.zeros(M, dtype=torch.long, device=points.device)
-    distances = torch.cdist(points.double(), points.double())  # float64: float32 rounding must not split
+    # float64 on the CPU (a few demonstrations), exact differences: rounding must not split
+    x = points.detach().double().cpu()
+    distances = torch.cdist(x, x, compute_mode="donot_use_mm_for_euclid_dist")
     edges = _spanning_tree(distances)  # (M - 1, 2), longest first
-    best, best_index = labels, separation
+    best, best_index = torch.zeros(M, dtype=torch.long), separation
     for k in range(2, M // min_size + 1):
-        candidate = _components(edges[k - 1 :], M).to(points.device)
+        candidate = _components(edges[k - 1 :], M)
         if int(torch.bincount(candidate).min()) < min_size:
             continue
         index = dunn_index(distances, candidate, metric="precomputed")
         if index > best_index:
             best, best_index = candidate, index
-    return best
+    return best.to(points.device)
 
 
 def dunn_index(points: Tensor, labels: Tensor, *, metric: str = "euclidean") -> float:
@@ -88,7 +89,7 @@ def dunn_index(points: Tensor, labels: Tensor, *, metric: str = "euclidean") -> 
     labels = torch.as_tensor(labels, device=points.device)
     if labels.shape != points.shape[:1] or labels.dtype.is_floating_point or labels.dtype == torch.bool:
         raise ValueError(f"labels must be integers of shape ({points.shape[0]},), got {labels.dtype} {tuple(labels.shape)}")
-    distances = points if metric == "precomputed" else torch.cdist(points, points)
+    distances = points if metric == "precomputed" else torch.cdist(points, points, compute_mode="donot_use_mm_for_euclid_dist")
     same = labels[:, None] == labels[None, :]
     if bool(same.all()):
         return 0.0
