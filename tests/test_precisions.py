@@ -96,7 +96,7 @@ def test_selected_precisions_follow_the_selected_system(skill):
 
 def test_fusion_blocks_line_up_with_the_stacked_residual(skill):
     robot, p0, R0 = _scene(skill)
-    residual, precision = skill.residual(robot, "fusion", p0, R0)
+    residual, precision = skill.residual(robot, "fusion", p0, R0, pool="product")
     assert precision.shape == (T, 18, 18)
     f = residual(torch.zeros(B, T, 1))
     cost = torch.einsum("bti,tij,btj->bt", f, precision, f)

@@ -43,6 +43,12 @@ SANE_REG_RANGE = (0.1, 10.0)
 #: demonstrations' RMS distance from the object's origin (:meth:`Skill.residual`).
 FUSION_FADE = 0.05
 
+#: How :meth:`Skill.residual` pools the systems' Gaussians in ``"fusion"``: ``"evidence"`` (a
+#: log-linear pool whose weights, per step, are each system's posterior probability given the
+#: demonstrations; they sum to one) or ``"product"`` (every system at its full precision).
+FUSION_POOLS = ("evidence", "product")
+FUSION_POOL = "evidence"
+
 
 @dataclass
 class References:
@@ -434,6 +440,7 @@ class Skill:
         object_rotation: Tensor | None = None,
         *,
         fade: float | None = None,
+        pool: str = FUSION_POOL,
     ) -> tuple[PoseResidual | SelectedResidual | StackedResidual, Tensor]:
         """The iLQR's residual and precisions ``(T, r, r)`` for an object pose in the robot frame.
 
@@ -441,8 +448,8 @@ class Skill:
             robot: kinematics whose end effector the skill moves.
             strategy: ``"selected"`` (the paper: the winning system at each step),
                 ``"system:<i>"`` (system ``i`` only, the paper's baselines) or ``"fusion"``
-                (every system's residual, each weighted by its own precision: a product of
-                Gaussians).
+                (every system's residual, each with its own precision times its weight of
+                ``pool``).
             object_position, object_rotation: the object frame in the robot base frame
                 (see :class:`~torchgeom.control.residuals.PoseResidual`).
             fade: each system's residual is scaled by ``1 - exp(-(d / L)^2)``, ``d`` the
@@ -452,10 +459,20 @@ class Skill:
                 on the cost there. Default :data:`FUSION_FADE` for ``"fusion"`` (where the
                 other systems hold the pose) and 0 (off) otherwise: a lone system that fades
                 would leave a zero-cost hole at its singular set.
+            pool: how ``"fusion"`` weighs the systems (ignored otherwise): ``"evidence"`` (the
+                default, :data:`FUSION_POOL`) multiplies system ``n``'s precision at step ``t``
+                by :meth:`fusion_weights` ``[n, t]``, which sum to one over the systems: the
+                systems are views of the same demonstrations, so the pooled precision counts
+                them once, and each view weighs as much as the demonstrations support it.
+                ``"product"``: every system at its full precision (a product of Gaussians; it
+                counts the demonstrations once per system, and where the views' means disagree
+                and their long axes nearly align, its mode slides far from every mean).
         """
         fade = (FUSION_FADE if strategy == "fusion" else 0.0) if fade is None else fade
         if not 0 <= fade < float("inf"):
             raise ValueError(f"fade must be None or a finite number >= 0, got {fade}")
+        if pool not in FUSION_POOLS:
+            raise ValueError(f"pool must be one of {FUSION_POOLS}, got {pool!r}")
         parts = [
             PoseResidual(robot, s, r.means, object_position, object_rotation, fade_length=fade * self.scale)
             for s, r in zip(self.systems, self.references)
@@ -465,6 +482,9 @@ class Skill:
             steps = torch.arange(self.n_steps)
             return SelectedResidual(parts, self.selected), torch.stack(precisions)[self.selected, steps]
         if strategy == "fusion":
+            if pool == "evidence":
+                weights = self.fusion_weights(robot)
+                precisions = [w[:, None, None] * P for w, P in zip(weights, precisions)]
             return StackedResidual(parts), _block_diagonal(precisions)
         if strategy.startswith("system:"):
             index = strategy.removeprefix("system:")
@@ -472,6 +492,24 @@ class Skill:
                 raise ValueError(f"strategy 'system:<i>' needs i in [0, {len(parts)}), got {strategy!r}")
             return parts[int(index)], precisions[int(index)]
         raise ValueError(f"strategy must be 'selected', 'fusion' or 'system:<i>', got {strategy!r}")
+
+    def fusion_weights(self, robot: Robot) -> Tensor:
+        """Each system's posterior probability at each step given the demonstrations there,
+        ``(n_systems, T)``, summing to one over the systems (a uniform prior).
+
+        System ``n``'s per-step reference is a Gaussian in its own tangent coordinates; as a
+        density over the end-effector pose (object-frame position and rotation vector) it is
+        ``N(f_n; 0, Sigma_{n,t}) |det(d f_n / d pose)|`` (:func:`_pose_log_density`), so every
+        system's density lives on the same space. The weight is the softmax over systems of
+        the log-likelihood of the ``M`` demonstrations' poses at step ``t``. ``robot`` only
+        builds the residuals whose pose Jacobians this uses (the object frame is the identity).
+        """
+        positions, orientations = self.demonstrations
+        log_likelihood = torch.stack([
+            _pose_log_density(PoseResidual(robot, s, r.means), r.covs, positions, orientations).sum(0)
+            for s, r in zip(self.systems, self.references)
+        ])  # fmt: skip
+        return torch.softmax(log_likelihood, 0)
 
     def warm_start(self, q0: Tensor, dt: float, shift: str = "fade") -> Tensor:
         """Initial commands ``(B, M, T, D)`` replaying each demonstration's joint motion from
@@ -612,6 +650,17 @@ def _warn_if_not_temporal(h: Tensor, phase_data: str) -> None:
             UserWarning,
             stacklevel=3,
         )
+
+
+def _pose_log_density(part: PoseResidual, covs: Tensor, positions: Tensor, orientations: Tensor) -> Tensor:
+    """Log-density ``(M, T)``, up to a constant shared by all systems, of object-frame poses
+    ``(M, T, ...)`` under a system's per-step Gaussians (means ``part.means``, ``covs
+    (T, dim, dim)``), as a density over the pose (position and rotation vector): the Gaussian's
+    log-density of the residual plus ``log|det J|``, ``J`` the residual's derivative with respect
+    to the pose (``1/2 log det(J J^T)``, which is it for the square ``J`` of every library system)."""
+    f, J = part.twist_jacobian(positions, orientations)  # (M, T, dim), (M, T, dim, k)
+    mahalanobis = torch.einsum("mti,tij,mtj->mt", f, spd_inverse(covs), f)
+    return -0.5 * (mahalanobis + torch.logdet(covs)) + 0.5 * torch.logdet(J @ J.transpose(-1, -2))
 
 
 def _block_diagonal(blocks: list[Tensor]) -> Tensor:
