@@ -37,7 +37,7 @@ from tqdm import tqdm
 from experiments.common import TrialLog, fingerprint, versions
 from torchgeom import Panda, Skill, demonstrations, ilqr, systems_3d
 from torchgeom.control.ilqr import NO_PLAN
-from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
+from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, FUSION_POOL
 from torchgeom.rotations import yaw_rotation
 from torchgeom.recordings import Recording, load_recordings, object_frame_poses, sample_starts
 from torchgeom.sim import ObjectSpec, Perturbation, load_object, run_trial
@@ -67,6 +67,7 @@ SETTINGS = {
     "max_iter": 100,
     "warm_start": "demonstrations (fade)",
     "fusion_fade": FUSION_FADE,
+    "fusion_pool": FUSION_POOL,
     "grasp_orientation": "one",
     "dt": DT,
 }
