@@ -94,7 +94,7 @@ def lid_skill():
 
 
 def test_evidence_weights_match_an_independent_posterior(lid_skill):
-    weights = lid_skill.fusion_weights(Panda())
+    weights = lid_skill.fusion_weights()
     assert weights.shape == (3, T)
     torch.testing.assert_close(weights.sum(0), torch.ones(T, dtype=F64), rtol=0, atol=1e-12)
     torch.testing.assert_close(weights, _reference_weights(lid_skill), rtol=0, atol=1e-6)
@@ -104,7 +104,7 @@ def test_evidence_weights_match_an_independent_posterior(lid_skill):
 
 def test_evidence_precisions_are_the_weighted_blocks(lid_skill):
     robot = Panda()
-    weights = lid_skill.fusion_weights(robot)
+    weights = lid_skill.fusion_weights()
     _, product = lid_skill.residual(robot, "fusion", pool="product")
     _, pooled = lid_skill.residual(robot, "fusion")  # the default
     for n in range(3):
@@ -139,9 +139,8 @@ def test_the_product_slides_along_the_arc_and_the_evidence_pool_does_not(seed):
 def test_evidence_weights_do_not_depend_on_the_length_unit():
     """Every system's density over the pose changes by the same factor when lengths do (the
     phase GMM's ridge, in absolute units, is made negligible so the phases do not change)."""
-    arm = _PlanarPose()
     weights = [
-        Skill.fit(*_planar_arc(4, scale), systems_2d(), 3, references="blended", phase_reg=1e-12).fusion_weights(arm)
+        Skill.fit(*_planar_arc(4, scale), systems_2d(), 3, references="blended", phase_reg=1e-12).fusion_weights()
         for scale in (1.0, 100.0)
     ]
     torch.testing.assert_close(weights[0], weights[1], rtol=0, atol=1e-7)
@@ -153,7 +152,7 @@ def test_planar_evidence_pool_sits_on_the_supported_view():
     Cartesian mean (a chord inside the arc), the pool's is the polar mean."""
     skill = Skill.fit(*_planar_arc(3), systems_2d(), 3, references="blended")
     arm = _PlanarPose()
-    assert (skill.fusion_weights(arm)[1] > 0.99).all()
+    assert (skill.fusion_weights()[1] > 0.99).all()
     polar = skill.systems[1].decode(skill.references[1].means)
     q0 = torch.cat((polar[0], polar[1][:, None]), -1)[None]
     distance = {}
@@ -170,14 +169,14 @@ def test_planar_evidence_pool_sits_on_the_supported_view():
 
 def test_float32_weights(lid_skill):
     skill = Skill.fit(*_lid(0, torch.float32), systems_3d(), 3, references="blended")
-    weights = skill.fusion_weights(Panda())
+    weights = skill.fusion_weights()
     assert weights.dtype == torch.float32 and torch.isfinite(weights).all()
-    assert (weights - lid_skill.fusion_weights(Panda()).float()).abs().max() < 1e-3
+    assert (weights - lid_skill.fusion_weights().float()).abs().max() < 1e-3
 
 
 def test_single_system_and_bad_pool():
     skill = Skill.fit(*_lid(1), systems_3d()[1:2], 3, references="blended")
-    weights = skill.fusion_weights(Panda())
+    weights = skill.fusion_weights()
     assert (weights == 1).all()
     _, product = skill.residual(Panda(), "fusion", pool="product")
     _, pooled = skill.residual(Panda(), "fusion")

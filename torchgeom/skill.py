@@ -483,7 +483,7 @@ class Skill:
             return SelectedResidual(parts, self.selected), torch.stack(precisions)[self.selected, steps]
         if strategy == "fusion":
             if pool == "evidence":
-                weights = self.fusion_weights(robot)
+                weights = self.fusion_weights()
                 precisions = [w[:, None, None] * P for w, P in zip(weights, precisions)]
             return StackedResidual(parts), _block_diagonal(precisions)
         if strategy.startswith("system:"):
@@ -493,7 +493,7 @@ class Skill:
             return parts[int(index)], precisions[int(index)]
         raise ValueError(f"strategy must be 'selected', 'fusion' or 'system:<i>', got {strategy!r}")
 
-    def fusion_weights(self, robot: Robot) -> Tensor:
+    def fusion_weights(self) -> Tensor:
         """Each system's posterior probability at each step given the demonstrations there,
         ``(n_systems, T)``, summing to one over the systems (a uniform prior).
 
@@ -501,12 +501,12 @@ class Skill:
         density over the end-effector pose (object-frame position and rotation vector) it is
         ``N(f_n; 0, Sigma_{n,t}) |det(d f_n / d pose)|`` (:func:`_pose_log_density`), so every
         system's density lives on the same space. The weight is the softmax over systems of
-        the log-likelihood of the ``M`` demonstrations' poses at step ``t``. ``robot`` only
-        builds the residuals whose pose Jacobians this uses (the object frame is the identity).
+        the log-likelihood of the ``M`` demonstrations' poses at step ``t``.
         """
         positions, orientations = self.demonstrations
+        # The residuals' pose Jacobians (PoseResidual.twist_jacobian) need no robot: none is given.
         log_likelihood = torch.stack([
-            _pose_log_density(PoseResidual(robot, s, r.means), r.covs, positions, orientations).sum(0)
+            _pose_log_density(PoseResidual(None, s, r.means), r.covs, positions, orientations).sum(0)
             for s, r in zip(self.systems, self.references)
         ])  # fmt: skip
         return torch.softmax(log_likelihood, 0)
