@@ -88,21 +88,26 @@ def demonstrations_figure(skills: dict, specs: dict, path: Path) -> Path:
     """Fig. 7: the demonstrations' grasp points per object, coloured by phase."""
     fig, axes = _grid(len(skills), (4.6, 4.4), "3d")
     for ax, (name, entry) in zip(axes, skills.items()):
-        skill: Skill = entry["logdet"]
-        origin, R = (torch.from_numpy(x) for x in skill.frame)
-        positions, rotations = skill.demonstrations[0] @ R.T + origin, R @ skill.demonstrations[1]  # object frame
-        points = (positions + GRASP_DEPTH * rotations[..., :, 2]).numpy()  # (M, T, 3)
-        phase = skill.h.argmax(0).numpy()
+        modes = entry.get("modes", [entry["logdet"]])
         _outline_axes(ax, specs[name])
-        for m in range(points.shape[0]):
-            for k in range(skill.phases.n_phases):
-                steps = np.nonzero(phase == k)[0]
-                if len(steps):
-                    seg = points[m, steps.min() : steps.max() + 2]
-                    ax.plot(*seg.T, color=PHASE_COLOURS[k], lw=1.3, label=f"P{k + 1}" if m == 0 else None)
-            ax.scatter(*points[m, 0], color="k", s=8)
-        _equal_3d(ax, points.reshape(-1, 3))
-        ax.set_title(f"{name}: {points.shape[0]} demonstrations", fontsize=10)
+        every = []
+        for mode, skill in enumerate(modes):  # a mode's demonstrations dashed after the first's
+            origin, R = (torch.from_numpy(x) for x in skill.frame)
+            positions, rotations = skill.demonstrations[0] @ R.T + origin, R @ skill.demonstrations[1]  # object frame
+            points = (positions + GRASP_DEPTH * rotations[..., :, 2]).numpy()  # (M, T, 3)
+            phase = skill.h.argmax(0).numpy()
+            for m in range(points.shape[0]):
+                for k in range(skill.phases.n_phases):
+                    steps = np.nonzero(phase == k)[0]
+                    if len(steps):
+                        seg = points[m, steps.min() : steps.max() + 2]
+                        ax.plot(*seg.T, color=PHASE_COLOURS[k], lw=1.3, ls="-" if mode == 0 else "--",
+                                label=f"P{k + 1}" if m == 0 and mode == 0 else None)  # fmt: skip
+                ax.scatter(*points[m, 0], color="k", s=8)
+            every.append(points.reshape(-1, 3))
+        _equal_3d(ax, np.concatenate(every))
+        count = sum(len(skill.demonstrations[0]) for skill in modes)
+        ax.set_title(f"{name}: {count} demonstrations" + (f", {len(modes)} modes (dashed: mode 2+)" if len(modes) > 1 else ""), fontsize=10)
         ax.legend(fontsize=7, loc="upper left")
     fig.suptitle("Demonstrations (grasp point between the fingertips) in the object frame,\ncoloured by phase; dot: start", fontsize=9)
     fig.tight_layout()
@@ -129,7 +134,9 @@ def determinants_figure(skills: dict, selection: dict, path: Path) -> Path:
                     bar.set_linewidth(1.5)
         ax.set_yscale("log")
         ax.set_xticks(range(K), [f"P{k + 1}" for k in range(K)])
-        ax.set_title(f"{name}: selected {' '.join(selection[name]['selected'])}", fontsize=9)
+        n_modes = len(entry.get("modes", [skill]))
+        shown = f" (bars: mode 1 of {n_modes})" if n_modes > 1 else ""
+        ax.set_title(f"{name}: selected {' '.join(selection[name]['selected'])}{shown}", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("|Sigma| (log scale)")
     axes[0].legend(fontsize=8)
@@ -282,10 +289,10 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
         spec = load_object(entry["config"]["source"])
         recordings = load_recordings(args.out / "demos" / spec.name, spec.name)
         config = entry["config"]
-        skill = panda.fit(recordings, phases=config["phases"], frame=panda.skill_frame(spec),
-                          close_anchor=config.get("close_anchor"), undo=config.get("undo", []))  # fmt: skip
-        skills[spec.name] = {"logdet": skill, "recordings": recordings}
-        selection[spec.name] = {"selected": panda.selection(skill)}
+        modes = panda.fit_modes(recordings, phases=config["phases"], frame=panda.skill_frame(spec),
+                                close_anchor=config.get("close_anchor"), undo=config.get("undo", []))  # fmt: skip
+        skills[spec.name] = {"logdet": modes[0], "modes": modes, "recordings": recordings}
+        selection[spec.name] = {"selected": panda.selection(modes)}
         specs.append(spec)
     paths = draw_all({"skills": skills, "selection": selection, "records": records, "specs": specs}, args.out)
     for p in paths:
