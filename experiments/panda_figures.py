@@ -34,7 +34,7 @@ from experiments.teach import _outline  # noqa: E402
 from torchgeom import Panda, Skill  # noqa: E402
 from torchgeom.recordings import load_recordings  # noqa: E402
 from torchgeom.sim import load_object  # noqa: E402
-from torchgeom.rotations import HALF_TURN, yaw_rotation  # noqa: E402
+from torchgeom.rotations import yaw_rotation  # noqa: E402
 from torchgeom.sim.families import GRASP_DEPTH  # noqa: E402
 
 PHASE_COLOURS = ("tab:red", "tab:green", "tab:blue", "gold", "tab:purple", "tab:brown")
@@ -229,17 +229,15 @@ def _angle(R1: torch.Tensor, R2: torch.Tensor) -> np.ndarray:
 
 def orientations_figure(skills: dict, path: Path) -> Path:
     """Each demonstration's hand rotation from the skill's Cartesian (M1) reference per step:
-    as taught (dotted) and as M1 fitted it (solid, turned where ``skill.turned`` says, the
-    ``symmetry`` of :meth:`torchgeom.Skill.fit`); a demonstration taught in the other finger
+    as taught (dotted) and as M1 fitted it (solid, :meth:`torchgeom.Skill.fitted_demonstrations`,
+    turned by :meth:`torchgeom.Skill.fit`'s ``symmetry``); a demonstration taught in the other finger
     order sits near pi at the closing as taught."""
     fig, axes = _grid(len(skills), (4.2, 3.0))
     for ax, (name, entry) in zip(axes, skills.items()):
         skill: Skill = entry["logdet"]
         _, taught, _, close = panda.aligned(entry["recordings"], skill.frame)
         _, reference = skill.systems[0].decode(skill.references[0].means)  # (T, 3, 3)
-        fitted = skill.demonstrations[1]
-        if skill.turned is not None:
-            fitted = torch.where(skill.turned[0][:, None, None, None], fitted @ HALF_TURN.to(fitted), fitted)
+        fitted = skill.fitted_demonstrations(0)[1]
         for m in range(fitted.shape[0]):
             colour = f"C{m}"
             ax.plot(_angle(taught[m], reference), color=colour, ls=":", lw=1.0)

@@ -36,7 +36,13 @@ def test_the_half_turned_demonstrations_are_turned_back_in_every_system(generato
     plain = Skill.fit(pos, original, systems_3d(), 2)
     for fitted, reference in zip(skill.references, plain.references):
         torch.testing.assert_close(fitted.means, reference.means, rtol=0, atol=1e-12)
-    assert Skill.fit(pos, R, systems_3d(), 2).turned is None
+    # What is derived from the demonstrations after the fit sees them as fitted, not as taught.
+    for n in range(3):
+        torch.testing.assert_close(skill.fitted_demonstrations(n)[1], original, rtol=0, atol=1e-15)
+    torch.testing.assert_close(skill.fusion_weights(), plain.fusion_weights(), rtol=0, atol=1e-9)
+    untouched = Skill.fit(pos, R, systems_3d(), 2)
+    assert untouched.turned is None and untouched.symmetry is None
+    assert torch.equal(untouched.fitted_demonstrations(1)[1], R)  # (prepared: a copy)
 
 
 def test_the_reference_is_the_order_most_demonstrations_share(generator):
@@ -93,7 +99,8 @@ def test_the_turned_decisions_survive_save_and_load(generator, tmp_path):
     pos, R, _, turned = _top_grasps(generator)
     skill = _fit(pos, R)
     loaded = Skill.load(skill.save(tmp_path / "skill.pt"))
-    assert torch.equal(loaded.turned, skill.turned)
+    assert torch.equal(loaded.turned, skill.turned) and torch.equal(loaded.symmetry, HALF_TURN)
+    torch.testing.assert_close(loaded.fusion_weights(), skill.fusion_weights(), rtol=0, atol=0)
 
 
 @pytest.mark.parametrize(

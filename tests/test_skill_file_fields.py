@@ -98,11 +98,11 @@ def test_a_file_from_before_anchors_loads_and_reports(saved, tmp_path):
     """Skill files written before anchors and the symmetry existed lack their fields: a skill
     without anchors and with no demonstration turned."""
     skill, payload = saved
-    state = {k: v for k, v in payload["state"].items() if k not in ("anchors", "anchor_gaussians", "turned")}
+    state = {k: v for k, v in payload["state"].items() if k not in ("anchors", "anchor_gaussians", "turned", "symmetry")}
     path = tmp_path / "old.pt"
     torch.save({**payload, "state": state}, path)
     loaded = Skill.load(path)
-    assert loaded.anchors == [] and loaded.anchor_gaussians is None and loaded.turned is None
+    assert loaded.anchors == [] and loaded.anchor_gaussians is None and loaded.turned is None and loaded.symmetry is None
     assert loaded.report() == skill.report()
 
 
@@ -111,6 +111,12 @@ def test_a_mangled_turned_field_is_named(saved, tmp_path, value):
     _, payload = saved
     with pytest.raises(ValueError, match=r"mangled\.pt: state\.turned: expected None or a boolean tensor \(2, M\)"):
         _load_with(tmp_path, payload, "turned", value)
+
+
+def test_a_symmetry_without_turned_decisions_is_refused(saved, tmp_path):
+    _, payload = saved
+    with pytest.raises(ValueError, match=r"state\.symmetry: expected a floating tensor \(3, 3\) where turned is given, else None"):
+        _load_with(tmp_path, payload, "symmetry", torch.eye(3))
 
 
 @pytest.mark.parametrize("value", ["garbage", [(25, 2)], [(3,)], [(1.5, 2)]])

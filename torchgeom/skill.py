@@ -106,7 +106,8 @@ class Skill:
         demonstrations: the resampled ``(positions (M, T, p), orientations)`` it was fitted to.
         joint_states: the demonstrations' joint states ``(M, T, D)`` resampled alike, or None.
         turned: with :meth:`fit`'s ``symmetry``, a boolean ``(n_systems, M)``: in which systems
-            each demonstration was turned by it; else None.
+            each demonstration was turned by it; else None. symmetry: that rotation ``(3, 3)``
+            or None; :meth:`fitted_demonstrations` applies both.
         scale: the demonstrations' RMS distance from the object's origin (position units).
     """
 
@@ -129,6 +130,7 @@ class Skill:
         anchors: list[tuple[int, int]] | None = None,
         anchor_gaussians: list[ManifoldGaussian] | None = None,
         turned: Tensor | None = None,
+        symmetry: Tensor | None = None,
     ):
         self.systems = systems
         self.demonstrations = demonstrations
@@ -142,6 +144,7 @@ class Skill:
         self.anchors = list(anchors or [])
         self.anchor_gaussians = anchor_gaussians
         self.turned = turned
+        self.symmetry = symmetry
         self.references = references
         self.regularisation = regularisation
         self._volumes = volumes  # (N, C): 2 E[log|det J|] per decision column (0 for logdet)
@@ -354,7 +357,7 @@ class Skill:
         skill = cls(
             systems, phases, h, gaussians, terminals or None, refs, regularisation, torch.stack(volumes),
             torch.stack(scores), criterion, float(tie_margin), (positions, orientations), joint_states, terminal_cov,
-            anchors, anchor_gaussians or None, torch.stack(turned) if turned else None,
+            anchors, anchor_gaussians or None, torch.stack(turned) if turned else None, symmetry,
         )  # fmt: skip
         skill._warn_if_regularisation_decides()
         return skill
@@ -535,13 +538,22 @@ class Skill:
         system's density lives on the same space. The weight is the softmax over systems of
         the log-likelihood of the ``M`` demonstrations' poses at step ``t``.
         """
-        positions, orientations = self.demonstrations
         # The residuals' pose Jacobians (PoseResidual.twist_jacobian) need no robot: none is given.
         log_likelihood = torch.stack([
-            _pose_log_density(PoseResidual(None, s, r.means), r.covs, positions, orientations).sum(0)
-            for s, r in zip(self.systems, self.references)
+            _pose_log_density(PoseResidual(None, s, r.means), r.covs, *self.fitted_demonstrations(n)).sum(0)
+            for n, (s, r) in enumerate(zip(self.systems, self.references))
         ])  # fmt: skip
         return torch.softmax(log_likelihood, 0)
+
+    def fitted_demonstrations(self, system: int) -> tuple[Tensor, Tensor]:
+        """The demonstrations ``(positions (M, T, p), orientations)`` as system ``system`` was
+        fitted to them: :attr:`demonstrations` with the orientations it turned by :attr:`symmetry`
+        turned (see :meth:`fit`)."""
+        positions, orientations = self.demonstrations
+        if self.turned is None:
+            return positions, orientations
+        flip = self.turned[system][:, None, None, None]
+        return positions, torch.where(flip, orientations @ self.symmetry.to(orientations), orientations)
 
     def warm_start(self, q0: Tensor, dt: float, shift: str = "fade") -> Tensor:
         """Initial commands ``(B, M, T, D)`` replaying each demonstration's joint motion from

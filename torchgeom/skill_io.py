@@ -207,6 +207,10 @@ def _check_state(state: dict[str, Any]) -> None:
             f"None or a boolean tensor ({N}, M)",
             lambda v: v is None or (isinstance(v, Tensor) and v.dtype == torch.bool and v.dim() == 2 and len(v) == N),
         ),
+        "symmetry": (
+            "a floating tensor (3, 3) where turned is given, else None",
+            lambda v: (v is None) == (state["turned"] is None) and (v is None or (_is_tensor(v, 2) and tuple(v.shape) == (3, 3))),
+        ),
     }
     for name, (description, ok) in expected.items():
         if name not in state:
@@ -227,6 +231,7 @@ def _skill_from_state(state: dict[str, Any]) -> Skill:
     state.setdefault("anchors", [])
     state.setdefault("anchor_gaussians", None)
     state.setdefault("turned", None)  # and before the symmetry
+    state.setdefault("symmetry", None)
     _check_state(state)
     skill = Skill.__new__(Skill)
     skill.__dict__.update(state)
