@@ -1,4 +1,5 @@
-"""Shared machinery of the experiment scripts: a resumable, crash-safe trial log.
+"""Shared machinery of the experiment scripts: a resumable, crash-safe trial log, and the JSON
+reports of the scripts that write one file (:func:`json_options`, :func:`write_report`).
 
 Every trial is one JSON line in ``trials.jsonl``, written as soon as it is scored, so an
 interrupted run resumes where it stopped: trials already logged are not run again.
@@ -22,6 +23,7 @@ seeds; ``rate_std`` is ``null`` with one seed).
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import math
@@ -44,6 +46,19 @@ def versions() -> dict[str, str]:
     except metadata.PackageNotFoundError:
         own = "unknown"
     return {"torchgeom": own, "torch": torch.__version__}
+
+
+def json_options(args: argparse.Namespace, leave_out: Sequence[str] = ()) -> dict:
+    """The parsed command line ``args`` as a JSON-able dict sorted by name (paths as strings),
+    without the options named in ``leave_out``."""
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in sorted(vars(args).items()) if k not in leave_out}
+
+
+def write_report(path: Path, report: dict) -> None:
+    """Write ``report`` to ``path`` as indented JSON (creating its folder) and print where."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2))
+    print(f"wrote {path}")
 
 
 def fingerprint(*parts: Any) -> str:

@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from experiments.common import json_options, write_report
 from torchgeom import Cartesian3D, Panda, PoseResidual, Skill, ilqr, rotations, systems_3d
 from scripts import crocoddyl_reference, rcfs_reference
 from scripts.analytic_pose import LeanPoseResidual
@@ -412,13 +413,11 @@ def main(argv: list[str] | None = None) -> dict:
 
     machine["loadavg_after"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     print(f"load average after: {machine['loadavg_after']}")
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    config = json_options(args)
     config.update(batch_sizes=sizes, dof=7, loop_problems=n_loop, residual="PoseResidual(Panda, Cartesian3D)",
                   q_start=list(Q_START), q_goal=list(Q_GOAL))
     report = {"config": config, "machine": machine, "runs": runs, "peers": peers, "targets": targets, "notes": notes}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2))
-    print(f"wrote {args.out}")
+    write_report(args.out, report)
     return report
 
 

@@ -109,3 +109,18 @@ def test_logdet_selection_can_change_when_positions_are_scaled():
     assert (large.selected_per_phase == 1).all()  # the same data in larger units: polar wins
     shift = (large.phase_scores - small.phase_scores) / math.log(1e4)
     torch.testing.assert_close(shift, torch.tensor([[4.0] * 3, [2.0] * 3], dtype=shift.dtype), atol=1e-3, rtol=0)
+
+
+def test_json_reports_keep_every_option_and_paths_as_text(tmp_path, capsys):
+    import argparse
+    from pathlib import Path
+
+    from experiments.common import json_options, write_report
+
+    args = argparse.Namespace(out=Path("a/b.json"), trials=3, seeds=[0, 1], batch=25)
+    assert json_options(args) == {"batch": 25, "out": "a/b.json", "seeds": [0, 1], "trials": 3}
+    assert list(json_options(args, ("batch",))) == ["out", "seeds", "trials"]
+    path = tmp_path / "new" / "report.json"
+    write_report(path, {"config": json_options(args), "rows": [1.5]})
+    assert json.loads(path.read_text()) == {"config": json_options(args), "rows": [1.5]}
+    assert f"wrote {path}" in capsys.readouterr().out
