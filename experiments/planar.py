@@ -5,7 +5,7 @@ scripted teacher), the object pose they were shown at, object poses for the tria
 scorer; this module gives the demonstrations their joint states (the teacher's arm following
 them at that pose, :func:`teach`), fits the skill, reproduces it with the iLQR from random
 initial configurations (never a demonstration's own start) for each method, scores every
-trial, logs it, and draws the figures.
+trial on the arm's whole motion (:func:`motion`), logs it, and draws the figures.
 
 Two scales (``--scale``), geometrically similar set-ups:
 
@@ -36,7 +36,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from experiments.common import TrialLog, fingerprint, print_summary, versions
+from experiments.common import TrialLog, fingerprint, json_options, print_summary, versions
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
 from torchgeom.robots.ik import cartesian_path, solve_ik
@@ -59,6 +59,12 @@ TEACHER_HOME = (math.pi / 2, -math.pi / 2, 0.0)
 #: A trial start closer than this (rad, largest joint difference modulo a turn) to a
 #: demonstration's start is drawn again, as ``torchgeom.recordings.sample_starts`` does.
 MIN_START_DISTANCE = 1e-3
+#: The scorers see the arm's motion between steps too, sampled so that no joint turns more than
+#: this (rad) between samples: at most 2.5 cm of the paper-scale hand (links 5 units long), 0.6 cm
+#: of the metre-scale one, a third of the tightest tolerance (the box's 2 cm, 8 cm at paper scale).
+MOTION_RESOLUTION = 0.005
+#: The taught warm starts' inverse kinematics (``cartesian_path``): each waypoint from the previous.
+TAUGHT_IK = dict(max_step=0.1, max_iter=100)
 
 
 @dataclass(frozen=True)
@@ -84,9 +90,11 @@ SCALES = {"paper": Scale("paper", 4.0, (2.0, 2.0, 1.0)), "metre": Scale("metre",
 class Scorer(Protocol):
     """A task's success test: a frozen dataclass of the task's constants (lengths in the scale's units)."""
 
-    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor) -> dict:
-        """Score end-effector poses ``position (T, 2)``, ``angle (T,)`` in the robot frame against
-        the object at ``object_position (2,)``, ``object_angle ()``; returns at least ``"success"``."""
+    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor, substeps: int) -> dict:
+        """Score the end effector's motion ``position (1 + T substeps, 2)``, ``angle (1 + T substeps,)``
+        in the robot frame (:func:`motion`: index 0 the trial's start, index ``(t + 1) substeps``
+        the state after step ``t``'s command) against the object at ``object_position (2,)``,
+        ``object_angle ()``; returns at least ``"success"`` and ``"reason"`` (None on success)."""
         ...
 
 
@@ -143,9 +151,10 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
         "trial (see start_commands); each trial keeps its start of least cost (default 0)",
     )  # fmt: skip
     parser.add_argument(
-        "--warm-starts", choices=("demos", "none"), default="demos",
-        help="demos (default): also start from each demonstration's joint motion, replayed from the trial's start "
-        "(Skill.warm_start, shift fade) beside the zero commands; none: no such starts",
+        "--warm-starts", choices=("taught", "demos", "none"), default="taught",
+        help="starts beside the zero commands: taught (default): each demonstration as the teacher shows it at the "
+        "trial's object pose, reached from the trial's start before --start (taught_commands); demos: each "
+        "demonstration's joint motion replayed from the trial's start (Skill.warm_start, shift fade); none",
     )  # fmt: skip
     parser.add_argument("--batch", type=int, default=25, help="trials solved at once (default 25)")
     parser.add_argument(
@@ -205,13 +214,19 @@ def initial_state(g: torch.Generator, avoid: Tensor | None = None) -> Tensor:
             return q
 
 
+def robot_frame(position: Tensor, angle: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> tuple[Tensor, Tensor]:
+    """Object-frame poses ``position (M, T, 2)``, ``angle (M, T)`` in the robot frame of objects at
+    ``obj_pos (..., 2)``, ``obj_angle (...)``: ``(..., M, T, 2)``, ``(..., M, T)``."""
+    rotation = yaw_rotation(obj_angle)[..., None, None, :2, :2]
+    world = (rotation @ position[..., None])[..., 0] + obj_pos[..., None, None, :]
+    return world, angle + obj_angle[..., None, None]
+
+
 def teach(arm: PlanarArm, task: Task) -> Tensor:
     """The demonstrations' joint states ``(M, T, 3)``: the scripted teacher's arm following each
     demonstration with the object at ``task.demo_pose``, by inverse kinematics from
     :data:`TEACHER_HOME` at the first step, then along the path on that branch."""
-    position, angle = task.demo_pose
-    rotation = yaw_rotation(angle)[:2, :2]
-    world, heading = task.positions @ rotation.T + position, task.angles + angle
+    world, heading = robot_frame(task.positions, task.angles, *task.demo_pose)
     home = torch.tensor([TEACHER_HOME], dtype=F64)
     paths = []
     for p, a in zip(world, heading):
@@ -219,6 +234,64 @@ def teach(arm: PlanarArm, task: Task) -> Tensor:
         # The wrist passes near the base in some grasp approaches, where the shoulder turns fast.
         paths.append(cartesian_path(arm, first.q[0], p, a, max_joint_jump=math.pi / 2))
     return torch.stack(paths)
+
+
+def taught_commands(arm: PlanarArm, task: Task, joints: Tensor, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor,
+                    dt: float, start: int) -> Tensor:  # fmt: skip
+    """Warm starts ``(B, M, T, 3)``: each demonstration as the teacher would show it with the object
+    at each trial's pose ``obj_pos (B, 2)``, ``obj_angle (B,)``, from step ``start`` (the first
+    whose references count) on, reached from the trial's start ``q0 (B, 3)`` by a straight
+    joint-space line over the steps before it.
+
+    From ``start`` on, the states follow the demonstration's object-frame path carried to the
+    trial's object, by inverse kinematics waypoint after waypoint from the teacher's own state
+    ``joints (M, T, 3)`` at ``start`` (:func:`teach`), so on the teacher's branch and going round
+    the object the way the demonstration goes. Best effort: a warm start need not be exact, so
+    every waypoint is kept however far the IK ends from it (the solver refines the plan).
+    Command ``u_t`` leads to the state compared with step ``t``'s reference, as in
+    :func:`torchgeom.control.warm_start.demonstration_commands`.
+    """
+    B, (M, T) = q0.shape[0], task.angles.shape
+    if not 0 <= start < T:
+        raise ValueError(f"start must be in [0, {T}), got {start}")
+    world, heading = robot_frame(task.positions[:, start:], task.angles[:, start:], obj_pos, obj_angle)
+    # No waypoint is refused: the IK's two passes per waypoint turn a joint by at most this.
+    any_jump = 2 * TAUGHT_IK["max_step"] * TAUGHT_IK["max_iter"]
+    path = cartesian_path(arm, joints[:, start].expand(B, M, 3), world, heading, accept=(math.inf, math.inf),
+                          max_joint_jump=any_jump, **TAUGHT_IK)  # fmt: skip
+    s = torch.arange(1, start + 1, dtype=q0.dtype) / (start + 1)
+    line = q0[:, None, None] + s[:, None] * (path[:, :, :1] - q0[:, None, None])
+    states = torch.cat((line, path), 2)  # (B, M, T, 3): the states after u_0 .. u_{T-1}
+    previous = torch.cat((q0[:, None, None].expand(B, M, 1, 3), states[:, :, :-1]), 2)
+    return (states - previous) / dt
+
+
+def motion(arm: PlanarArm, q0: Tensor, q: Tensor, resolution: float = MOTION_RESOLUTION) -> tuple[Tensor, Tensor, int]:
+    """The end effector along a plan as the arm moves: the single integrator turns the joints at a
+    constant rate through each step, so between states they move on a straight line.
+
+    Args:
+        q0: the trial's start ``(3,)``; q: the plan's states ``(T, 3)`` after each command.
+        resolution: the largest joint turn (rad) between samples.
+
+    Returns:
+        ``position (1 + T K, 2)``, ``angle (1 + T K,)`` and ``K``, the samples per step (the same
+        for every step, as many as the plan's largest step needs): index 0 is ``q0``, index
+        ``(t + 1) K`` the state ``q[t]``.
+    """
+    states = torch.cat((q0[None], q))
+    step = states.diff(dim=0)
+    k = max(1, math.ceil(step.abs().max().item() / resolution))
+    fraction = torch.arange(k, dtype=q.dtype, device=q.device) / k
+    path = (states[:-1, None] + fraction[:, None] * step[:, None]).reshape(-1, q.shape[-1])
+    return *arm.fk(torch.cat((path, q[-1:]))), k
+
+
+def score_plan(task: Task, arm: PlanarArm, q0: Tensor, q: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> dict:
+    """``task.score`` of the arm's motion (:func:`motion`) from ``q0 (3,)`` through ``q (T, 3)``
+    for the object at ``obj_pos (2,)``, ``obj_angle ()``."""
+    position, angle, substeps = motion(arm, q0, q)
+    return task.score(position, angle, obj_pos, obj_angle, substeps)
 
 
 def trial_generator(seed: int, trial: int) -> torch.Generator:
@@ -242,7 +315,7 @@ def trial_setups(task: Task, seed: int, n: int, avoid: Tensor | None = None) -> 
 
 def result_config(args: argparse.Namespace) -> dict:
     """The options that determine a trial's result, JSON-able."""
-    return {k: (str(v) if isinstance(v, Path) else v) for k, v in sorted(vars(args).items()) if k not in NEUTRAL_OPTIONS}
+    return json_options(args, NEUTRAL_OPTIONS)
 
 
 def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> dict:
@@ -282,18 +355,19 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
             fingerprint(config, seed, task.positions, task.angles, joints, constants, versions()),
         )
         q0, obj_pos, obj_angle = trial_setups(task, seed, args.trials, avoid=joints[:, 0])
+        starts = initial_commands(skill, arm, task, q0, obj_pos, obj_angle, args)
         for method in args.methods:
             todo = sorted(set(range(args.trials)) - log.done(task=task.name, method=method, seed=seed))
             chunks = [todo[i : i + args.batch] for i in range(0, len(todo), args.batch)]
             for chunk in tqdm(chunks, desc=f"{task.name} seed {seed} {method}"):
                 idx = torch.tensor(chunk)
-                result = solve(skill, arm, method, q0[idx], obj_pos[idx], obj_angle[idx], args)
+                result = solve(skill, arm, method, q0[idx], obj_pos[idx], obj_angle[idx], args, None if starts is None else starts[idx])
                 for j, i in enumerate(chunk):
-                    record = task.score(*arm.fk(result.q[j]), obj_pos[i], obj_angle[i])
+                    record = score_plan(task, arm, q0[i], result.q[j], obj_pos[i], obj_angle[i])
                     log.append({"task": task.name, "method": method, "seed": seed, "trial": i, **record,
                                 "solver": result.reason[j], "cost": result.cost[j].item()})  # fmt: skip
         if seed == args.seeds[0] and not args.no_plots:
-            figures = draw(task, skill, arm, args, q0, obj_pos, obj_angle)
+            figures = draw(task, skill, arm, args, q0, obj_pos, obj_angle, starts)
             print("figures: " + ", ".join(str(f) for f in figures))
     (args.out / "determinants.txt").write_text("\n\n".join(reports) + "\n")
     summary = log.summary()
@@ -307,25 +381,34 @@ def anchors(args: argparse.Namespace) -> list[tuple[int, int]]:
     return [] if args.no_anchor else [(step, n) for step, n in args.anchor or ()]
 
 
-def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, args: argparse.Namespace):
-    """The iLQR plans of ``method`` from ``q0 (B, 3)`` for objects ``(B, 2)``, ``(B,)``."""
+def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, args: argparse.Namespace,
+          u_init: Tensor | None = None):  # fmt: skip
+    """The iLQR plans of ``method`` from ``q0 (B, 3)`` for objects ``(B, 2)``, ``(B,)``, from the
+    starts ``u_init (B, S, T, 3)`` (:func:`initial_commands`; None: the zero commands)."""
     residual, precision = skill.residual(arm, METHODS[method], obj_pos, obj_angle, fade=args.fade)
     return ilqr(
         residual, q0, skill.n_steps, args.dt, args.control_weight, precision,
-        start=args.start, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False,
-        u_init=initial_commands(skill, q0, args),
+        start=args.start, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False, u_init=u_init,
     )  # fmt: skip
 
 
-def initial_commands(skill: Skill, q0: Tensor, args: argparse.Namespace) -> Tensor | None:
-    """The starts ``(B, S, T, 3)`` of every trial: the zero commands, ``--starts`` joint-space lines
-    (:func:`start_commands`), then with ``--warm-starts demos`` each demonstration's joint motion
-    from the trial's start (:meth:`Skill.warm_start`); None for the zero commands alone."""
-    warm = args.warm_starts == "demos"
-    if not (args.starts or warm):
+def initial_commands(skill: Skill, arm: PlanarArm, task: Task, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor,
+                     args: argparse.Namespace) -> Tensor | None:  # fmt: skip
+    """The starts ``(B, S, T, 3)`` of trials from ``q0 (B, 3)`` with objects at ``obj_pos (B, 2)``,
+    ``obj_angle (B,)``: the zero commands, ``--starts`` joint-space lines (:func:`start_commands`),
+    then one start per demonstration: with ``--warm-starts taught`` the demonstration shown at the
+    trial's object (:func:`taught_commands`), with ``demos`` its joint motion replayed from the
+    trial's start (:meth:`Skill.warm_start`). None for the zero commands alone."""
+    if not args.starts and args.warm_starts == "none":
         return None
     commands = start_commands(q0, skill.n_steps, args.dt, args.starts)
-    return torch.cat((commands, skill.warm_start(q0, args.dt)), 1) if warm else commands
+    if args.warm_starts == "taught":
+        warm = taught_commands(arm, task, skill.joint_states, q0, obj_pos, obj_angle, args.dt, args.start)
+    elif args.warm_starts == "demos":
+        warm = skill.warm_start(q0, args.dt)
+    else:
+        return commands
+    return torch.cat((commands, warm), 1)
 
 
 def start_commands(q0: Tensor, horizon: int, dt: float, n: int, spread: float = 1.0) -> Tensor:
@@ -339,17 +422,18 @@ def start_commands(q0: Tensor, horizon: int, dt: float, n: int, spread: float = 
     return torch.cat((q0.new_zeros(1, horizon, D), lines)).expand(B, 1 + n, horizon, D)
 
 
-def draw(task: Task, skill: Skill, arm: PlanarArm, args, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> list[Path]:
+def draw(task: Task, skill: Skill, arm: PlanarArm, args, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor,
+         starts: Tensor | None) -> list[Path]:  # fmt: skip
     """Fig. 1 (Gaussians), Fig. 2 (paths of the first ``--shown`` trials per method in the object
     frame, marked by the scorer) and Fig. 3's bottom left (M1's and M2's paths coloured by
-    phase) into ``--out``."""
+    phase) into ``--out``; ``starts`` are the trials' :func:`initial_commands`."""
     shown = torch.arange(min(args.shown, args.trials))
     paths, successes, final_arms = {}, {}, {}
     for method in args.methods:
-        q = solve(skill, arm, method, q0[shown], obj_pos[shown], obj_angle[shown], args).q  # (n, T, 3)
-        position, angle = arm.fk(q)
+        q = solve(skill, arm, method, q0[shown], obj_pos[shown], obj_angle[shown], args, None if starts is None else starts[shown]).q
+        position, angle = arm.fk(q)  # (n, T, 2), (n, T)
         paths[method] = residuals.object_frame(position, angle, obj_pos[shown], obj_angle[shown])[0]
-        successes[method] = [bool(task.score(position[j], angle[j], obj_pos[j], obj_angle[j])["success"]) for j in range(len(shown))]
+        successes[method] = [bool(score_plan(task, arm, q0[j], q[j], obj_pos[j], obj_angle[j])["success"]) for j in shown.tolist()]
         # The final arm of the first trial, in its object's frame: base, joints and tip.
         links = arm.link_positions(q[0, -1])
         final_arms[method] = residuals.object_frame(links, torch.zeros(links.shape[0], dtype=F64), obj_pos[0], obj_angle[0])[0]

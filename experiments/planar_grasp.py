@@ -77,15 +77,18 @@ class GraspScorer:
     def at(cls, unit: float) -> "GraspScorer":
         return cls(unit * RADII[-1], unit * FINGER_PAD / 2, unit * (GRIPPER_OPENING / 2 - OBJECT_RADIUS))
 
-    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor) -> dict:
-        """Where the object's centre lies in the gripper's frame at the last step (see :class:`planar.Scorer`)."""
+    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor, substeps: int) -> dict:
+        """Where the object's centre lies in the gripper's frame at the last step (see
+        :class:`planar.Scorer`; the motion before it does not count)."""
         p, a = planar.object_frame(position[-1], angle[-1], object_position, object_angle)
         to_object = -p  # from the end effector to the object's centre, object frame
         heading = torch.stack((torch.cos(a), torch.sin(a)))
         along = (to_object * heading).sum().item()
         lateral = (heading[0] * to_object[1] - heading[1] * to_object[0]).item()
+        reason = "along" if abs(along - self.standoff) > self.along_tol else "lateral" if abs(lateral) > self.lateral_tol else None
         return {
-            "success": abs(along - self.standoff) <= self.along_tol and abs(lateral) <= self.lateral_tol,
+            "success": reason is None,
+            "reason": reason,
             "along_error": along - self.standoff,
             "lateral_error": lateral,
         }

@@ -17,7 +17,6 @@ seed in one batch, only these change:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import torch
 
 from experiments import planar, planar_grasp
+from experiments.common import json_options, write_report
 from torchgeom import Skill, ilqr, systems_2d
 
 CONFIGS = {
@@ -58,7 +58,7 @@ def run_seed(seed: int, args: argparse.Namespace) -> list[dict]:
                           joint_limits=arm.joint_limits, max_iter=exp.max_iter, compute_gains=False,
                           damping=damping, u_init=u_init)
             wall, cpu = time.perf_counter() - begin, time.process_time() - begin_cpu
-            scores = [task.score(*arm.fk(result.q[i]), obj_pos[i], obj_angle[i]) for i in range(args.trials)]
+            scores = [planar.score_plan(task, arm, q0[i], result.q[i], obj_pos[i], obj_angle[i]) for i in range(args.trials)]
             rows.append({"seed": seed, "method": method, "config": name, "successes": sum(s["success"] for s in scores),
                          "trials": args.trials, "wall_s": wall, "cpu_s": cpu, "cost_mean": float(result.cost.mean()),
                          "iterations_mean": float(result.iterations.double().mean()),
@@ -98,11 +98,8 @@ def main(argv: list[str] | None = None) -> dict:
             per_seed = " ".join(str(r["successes"]) for r in mine)
             spread = f"{cpu:.2f} ({min(cpus):.2f}-{max(cpus):.2f})"
             print(f"{method:8s} {name:14s} {per_seed:>24s} {total:4d}/{trials:<4d} {wall:14.2f} {spread:>24s}")
-    report = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-              "load_average": [load_before, load_after], "rows": rows, "summary": summary}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2))
-    print(f"wrote {args.out}")
+    report = {"config": json_options(args), "load_average": [load_before, load_after], "rows": rows, "summary": summary}
+    write_report(args.out, report)
     return report
 
 

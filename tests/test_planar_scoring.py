@@ -28,6 +28,13 @@ def to_robot(position: np.ndarray, angle: np.ndarray, object_position, object_an
     return torch.tensor(world, dtype=F64), torch.tensor(angle + object_angle, dtype=F64)
 
 
+def call(scorer, position: torch.Tensor, angle: torch.Tensor, object_position, object_angle, substeps: int = 1) -> dict:
+    """``scorer`` on robot-frame poses ``(T, 2)``, ``(T,)`` at the steps, the hand resting at its
+    first pose before the first step (a motion of ``1 + T`` samples, one per step)."""
+    position, angle = torch.cat((position[:1], position)), torch.cat((angle[:1], angle))
+    return scorer(position, angle, torch.as_tensor(object_position, dtype=F64), torch.as_tensor(object_angle, dtype=F64), substeps)
+
+
 def grasp_score(scorer, along, lateral, pointing=0.0, direction=-2.0, obj=OBJECTS[0]):
     """Score a 5-step approach ending with the object's centre at ``(along, lateral)`` in the
     gripper's frame, the gripper coming from polar angle ``direction`` and turned by ``pointing``."""
@@ -37,7 +44,7 @@ def grasp_score(scorer, along, lateral, pointing=0.0, direction=-2.0, obj=OBJECT
     end = -(along * axis + lateral * normal)  # the end effector, object at the origin
     start = end - 2 * scorer.standoff * axis
     path = np.linspace(start, end, 5)
-    return scorer(*to_robot(path, np.full(5, heading), *obj), torch.tensor(obj[0], dtype=F64), torch.tensor(obj[1], dtype=F64))
+    return call(scorer, *to_robot(path, np.full(5, heading), *obj), obj[0], obj[1])
 
 
 @pytest.mark.parametrize("obj", OBJECTS)
@@ -80,7 +87,7 @@ def test_grasp_scorer_reads_only_the_last_step():
     assert good["success"]
     # Move the object: the same robot-frame path now ends 3 tolerances away.
     path, heading = to_robot(np.array([[0.0, -1.0], [0.0, -s.standoff]]), np.full(2, math.pi / 2), (0.0, 0.0), 0.0)
-    moved = s(path, heading, torch.tensor([0.0, 3 * s.along_tol], dtype=F64), torch.tensor(0.0, dtype=F64))
+    moved = call(s, path, heading, [0.0, 3 * s.along_tol], 0.0)
     assert moved["success"] is False and moved["along_error"] == pytest.approx(3 * s.along_tol)
 
 
@@ -127,7 +134,7 @@ def test_box_scorer_passes_on_the_arc_and_fails_off_it(obj, unit):
     pose = (torch.tensor(obj[0], dtype=F64), torch.tensor(obj[1], dtype=F64))
 
     def score(**kw):
-        return s(*to_robot(*lid_path(s, **kw), *obj), *pose)
+        return call(s, *to_robot(*lid_path(s, **kw), *obj), *pose)
 
     exact = score()
     assert exact["success"] and exact["max_radius_error"] < 1e-9
@@ -158,10 +165,10 @@ def test_box_scorer_allows_the_grasp_steps_and_only_those():
     position, angle = lid_path(s)
     late = position.copy()
     late[s.held_from - 1] *= 1.5  # off the handle one step before it must hold it: allowed
-    assert s(*to_robot(late, angle, (0.0, 0.0), 0.0), torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64))["success"]
+    assert call(s, *to_robot(late, angle, (0.0, 0.0), 0.0), (0.0, 0.0), 0.0)["success"]
     late = position.copy()
     late[s.held_from] *= 1.5  # off the handle once it must hold it: fails
-    assert not s(*to_robot(late, angle, (0.0, 0.0), 0.0), torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64))["success"]
+    assert not call(s, *to_robot(late, angle, (0.0, 0.0), 0.0), (0.0, 0.0), 0.0)["success"]
 
 
 def test_demonstrations_pass_their_own_scorer_at_both_scales():
@@ -172,7 +179,7 @@ def test_demonstrations_pass_their_own_scorer_at_both_scales():
             obj_pos, obj_angle = torch.tensor([0.2, 0.5], dtype=F64) * scale.unit, torch.tensor(0.4, dtype=F64)
             for position, angle in zip(task.positions, task.angles):
                 world, heading = to_robot(position.numpy(), angle.numpy(), obj_pos.numpy(), 0.4)
-                assert task.score(world, heading, obj_pos, obj_angle)["success"], (scale.name, task.name)
+                assert call(task.score, world, heading, obj_pos, obj_angle)["success"], (scale.name, task.name)
 
 
 def meet_arc_at(scorer: BoxScorer, meet: float, at_step: int) -> tuple[np.ndarray, np.ndarray]:
@@ -195,13 +202,13 @@ def test_box_scorer_needs_the_closed_lids_handle_captured(obj):
     pose = (torch.tensor(obj[0], dtype=F64), torch.tensor(obj[1], dtype=F64))
     for meet, ok in [(0.0, True), (0.9 * s.capture_tol, True), (-0.9 * s.capture_tol, True),
                      (1.1 * s.capture_tol, False), (math.radians(18), False), (math.radians(46), False)]:  # fmt: skip
-        result = s(*to_robot(*meet_arc_at(s, meet, 19), *obj), *pose)
+        result = call(s, *to_robot(*meet_arc_at(s, meet, 19), *obj), *pose)
         assert result["success"] is ok, (meet, result)
         assert result["max_radius_error"] < 1e-9 and result["final_angle_deg"] == pytest.approx(100.0)
         assert (result["capture_step"] is not None) is ok
     # Captured exactly at the last step allowed, or arriving three steps late.
-    assert s(*to_robot(*meet_arc_at(s, 0.0, s.held_from), *obj), *pose)["capture_step"] == s.held_from
-    late = s(*to_robot(*meet_arc_at(s, 0.0, s.held_from + 3), *obj), *pose)
+    assert call(s, *to_robot(*meet_arc_at(s, 0.0, s.held_from), *obj), *pose)["capture_step"] == s.held_from
+    late = call(s, *to_robot(*meet_arc_at(s, 0.0, s.held_from + 3), *obj), *pose)
     assert late["capture_step"] is None and not late["success"]
 
 
@@ -209,7 +216,73 @@ def test_box_scorer_holds_the_handle_from_the_capture_on():
     """Captured at step 19, then off the arc at step 20 (before ``held_from``): the handle slipped."""
     s = BoxScorer.at(4.0)
     position, angle = meet_arc_at(s, 0.0, 19)
-    assert s(*to_robot(position, angle, (0.0, 0.0), 0.0), torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64))["success"]
+    assert call(s, *to_robot(position, angle, (0.0, 0.0), 0.0), (0.0, 0.0), 0.0)["success"]
     position[20] *= 1.5
-    result = s(*to_robot(position, angle, (0.0, 0.0), 0.0), torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64))
+    result = call(s, *to_robot(position, angle, (0.0, 0.0), 0.0), (0.0, 0.0), 0.0)
     assert result["capture_step"] == 19 and not result["success"] and result["max_radius_error"] > s.radius_tol
+
+
+def test_motion_samples_the_joints_straight_line_through_each_step(generator):
+    """The states sit at indices ``(t + 1) K``, the start at 0; between them the joints move on a
+    straight line (forward kinematics of a hand-interpolated point agrees), no joint turning more
+    than the resolution between samples, with as few samples as that allows."""
+    arm = planar.SCALES["paper"].arm()
+    q0 = torch.randn(3, dtype=F64, generator=generator)
+    q = q0 + torch.cumsum(0.3 * torch.randn(6, 3, dtype=F64, generator=generator), 0)
+    position, angle, k = planar.motion(arm, q0, q, resolution=0.01)
+    step = torch.cat((q0[None], q)).diff(dim=0).abs().max().item()
+    assert k == math.ceil(step / 0.01) and position.shape == (1 + 6 * k, 2) and angle.shape == (1 + 6 * k,)
+    p, a = arm.fk(torch.cat((q0[None], q)))
+    torch.testing.assert_close(position[::k], p, rtol=0, atol=1e-12)
+    torch.testing.assert_close(angle[::k], a, rtol=0, atol=1e-12)
+    third = arm.fk(q[1] + (3 / k) * (q[2] - q[1]))  # the third sample after q[1]
+    torch.testing.assert_close(position[2 * k + 3], third[0], rtol=0, atol=1e-12)
+    # A plan that does not move has one sample per step.
+    assert planar.motion(arm, q0, q0.expand(4, 3))[2] == 1
+
+
+def test_box_scorer_fails_a_hand_that_enters_the_closed_box_before_the_capture():
+    """The hand comes up to the handle through the box, or past the box's far side: only the
+    second opens the lid. Between two steps on either side of the box the straight motion
+    crosses it, which only the motion's samples between the steps show."""
+    s = BoxScorer.at(4.0)
+    n = planar_box_opening.N_REACH
+    _, angle = lid_path(s)
+    for start, ok in [((0.5 * s.lid, -2 * s.depth), False), ((1.5 * s.lid, -2 * s.depth), True)]:
+        position, _ = lid_path(s)
+        position[:n] = np.linspace(start, (s.lid, 0.0), n)
+        result = call(s, *to_robot(position, angle, (0.3, 3.1), 0.5), (0.3, 3.1), 0.5)
+        assert result["success"] is ok and result["entered_box"] is not ok and (result["reason"] is None) is ok
+        assert result["capture_step"] == s.held_from  # the lid path rests at the handle until then
+    # Two steps: below-left of the box, then below-right; the hand rests there, then reaches the handle.
+    position, _ = lid_path(s)
+    position[:2] = [(-0.5 * s.lid, -0.5 * s.depth), (1.5 * s.lid, -0.5 * s.depth)]
+    position[2:n] = np.linspace(position[1], (s.lid, 0.0), n - 2)
+    world, heading = to_robot(position, angle, (0.0, 0.0), 0.0)
+    assert call(s, world, heading, (0.0, 0.0), 0.0)["success"]  # the steps alone miss the crossing
+    world, heading = torch.cat((world[:1], world)), torch.cat((heading[:1], heading))  # at rest before step 0
+    k = 8
+    fraction = torch.arange(k, dtype=F64) / k
+    dense = torch.cat(((world[:-1, None] + fraction[None, :, None] * world.diff(dim=0)[:, None]).reshape(-1, 2), world[-1:]))
+    dense_heading = torch.cat(((heading[:-1, None] + fraction * heading.diff()[:, None]).reshape(-1), heading[-1:]))
+    result = s(dense, dense_heading, torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64), k)
+    assert not result["success"] and result["reason"] == "entered box"
+    assert result["capture_step"] == s.held_from and result["entered_box"]
+
+
+def test_box_scorer_sees_the_radius_lost_between_steps():
+    """The teacher's joint path at the demo pose opens the lid; the same path with the opening
+    skipped in one step (states on the arc before and after) passes a scorer that reads the
+    steps only, but the arm's straight joint motion leaves the arc in between."""
+    scale = planar.SCALES["paper"]
+    task, arm = planar_box_opening.make_task(scale, 0), scale.arm()
+    q = planar.teach(arm, task)[0]
+    pose = task.demo_pose
+    first = planar.score_plan(task, arm, q[0], q, *pose)
+    assert first["success"] and first["reason"] is None
+    jump = q.clone()
+    jump[24:38] = q[38]  # from 15 degrees open to 90 in one step, then held
+    on_steps = call(task.score, *arm.fk(jump), *pose)
+    assert on_steps["success"] and on_steps["max_radius_error"] < task.score.radius_tol
+    whole = planar.score_plan(task, arm, q[0], jump, *pose)
+    assert not whole["success"] and whole["reason"] == "radius" and whole["max_radius_error"] > task.score.radius_tol

@@ -27,8 +27,9 @@ def test_a_trials_plan_does_not_depend_on_its_batch():
     skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, joint_states=planar.teach(arm, task))
     args = planar.arguments("", "unused").parse_args(["--starts", "3", "--max-iter", "5"])
     q0, pos, ang = planar.trial_setups(task, 0, 3)
-    together = planar.solve(skill, arm, "M2", q0, pos, ang, args)
-    alone = planar.solve(skill, arm, "M2", q0[2:], pos[2:], ang[2:], args)
+    together = planar.solve(skill, arm, "M2", q0, pos, ang, args, planar.initial_commands(skill, arm, task, q0, pos, ang, args))
+    starts = planar.initial_commands(skill, arm, task, q0[2:], pos[2:], ang[2:], args)  # the taught IK alone too
+    alone = planar.solve(skill, arm, "M2", q0[2:], pos[2:], ang[2:], args, starts)
     torch.testing.assert_close(alone.q[0], together.q[2], rtol=0, atol=1e-12)
     assert alone.start[0] == together.start[2]
 
@@ -62,22 +63,65 @@ def test_trial_starts_are_never_a_demonstrations_start():
     torch.testing.assert_close(planar.initial_state(planar.trial_generator(0, 0), avoid=first[None] + 1.0), first)
 
 
-def test_every_trial_starts_from_zero_lines_and_each_demonstrations_motion():
+def test_every_trial_starts_from_zero_lines_and_each_demonstration():
     scale = planar.SCALES["paper"]
     task = planar_grasp.make_task(scale, 0)
     arm = scale.arm()
     skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, joint_states=planar.teach(arm, task))
-    q0 = planar.trial_setups(task, 0, 2)[0]
+    q0, pos, ang = planar.trial_setups(task, 0, 2)
     parse = planar.arguments("", "unused").parse_args
-    u = planar.initial_commands(skill, q0, parse(["--starts", "2"]))
+
+    def starts(*argv):
+        return planar.initial_commands(skill, arm, task, q0, pos, ang, parse(list(argv)))
+
+    u = starts("--starts", "2")
     assert u.shape == (2, 1 + 2 + 6, 60, 3)
     torch.testing.assert_close(u[:, :3], planar.start_commands(q0, 60, 0.1, 2), rtol=0, atol=0)
-    torch.testing.assert_close(u[:, 3:], skill.warm_start(q0, 0.1), rtol=0, atol=0)
+    taught = planar.taught_commands(arm, task, skill.joint_states, q0, pos, ang, 0.1, 10)
+    torch.testing.assert_close(u[:, 3:], taught, rtol=0, atol=0)
+    replay = starts("--warm-starts", "demos")
+    assert replay.shape == (2, 1 + 6, 60, 3)
+    torch.testing.assert_close(replay[:, 1:], skill.warm_start(q0, 0.1), rtol=0, atol=0)
     # The replay starts at the trial's start and ends at the demonstration's final state.
-    end = q0[:, None] + 0.1 * u[:, 3:].sum(2)
+    end = q0[:, None] + 0.1 * replay[:, 1:].sum(2)
     torch.testing.assert_close(end, skill.joint_states[:, -1].expand(2, 6, 3), rtol=0, atol=1e-9)
-    assert planar.initial_commands(skill, q0, parse(["--warm-starts", "none"])) is None
-    assert planar.initial_commands(skill, q0, parse(["--warm-starts", "none", "--starts", "1"])).shape == (2, 2, 60, 3)
+    assert starts("--warm-starts", "none") is None
+    assert starts("--warm-starts", "none", "--starts", "1").shape == (2, 2, 60, 3)
+
+
+def test_the_taught_start_shows_each_demonstration_at_the_trials_turned_object():
+    """From step ``start`` on, the taught start's states put the hand on the demonstration's
+    object-frame poses around the trial's object, moved and turned (carried back by scipy's
+    rotation, an independent transform); before, the joints move on a straight line from the
+    trial's start; the commands integrate to those states."""
+    from scipy.spatial.transform import Rotation
+
+    scale = planar.SCALES["paper"]
+    arm = scale.arm()
+    for module in (planar_grasp, planar_box_opening):
+        task = module.make_task(scale, 2)
+        joints = planar.teach(arm, task)
+        q0 = torch.tensor([[0.3, -1.2, 0.8], [2.9, 1.1, -1.4]], dtype=F64)
+        # Moved and turned within both tasks' trial ranges, where every demonstration stays in reach.
+        # (Turned further, some grasp approaches leave the arm's reach: the start is then best effort.)
+        pos = task.demo_pose[0] + torch.tensor([[0.15, -0.1], [-0.15, -0.1]], dtype=F64)
+        ang = torch.tensor([-0.25, 0.25], dtype=F64)
+        start, dt = 10, 0.1
+        u = planar.taught_commands(arm, task, joints, q0, pos, ang, dt, start)
+        M, T = task.angles.shape
+        assert u.shape == (2, M, T, 3)
+        states = q0[:, None, None] + dt * u.cumsum(2)
+        for b in range(2):
+            position, angle = arm.fk(states[b, :, start:])
+            local = Rotation.from_euler("z", -ang[b].item()).apply(
+                torch.cat((position - pos[b], torch.zeros(*position.shape[:-1], 1, dtype=F64)), -1).reshape(-1, 3).numpy()
+            )[:, :2].reshape(position.shape)
+            torch.testing.assert_close(torch.from_numpy(local), task.positions[:, start:], rtol=0, atol=1e-3)
+            heading = planar.wrap(angle - ang[b] - task.angles[:, start:])
+            torch.testing.assert_close(heading, torch.zeros_like(heading), rtol=0, atol=1e-2)
+        line = states[:, :, : start + 1] - q0[:, None, None]  # the transit: equal joint steps towards the path
+        torch.testing.assert_close(line, line[:, :, -1:] * torch.arange(1, start + 2, dtype=F64)[:, None] / (start + 1))
+        assert (states[:, :, start:].diff(dim=2).abs() < torch.pi / 2).all()  # the teacher's branch, no jumps
 
 
 def test_the_box_holds_the_handle_while_the_gripper_closes_by_default():
@@ -87,7 +131,8 @@ def test_the_box_holds_the_handle_while_the_gripper_closes_by_default():
     torch.testing.assert_close(task.positions[0, anchor[0]], torch.tensor([0.25, 0.0], dtype=F64), rtol=0, atol=0.01)
     assert anchor[1] == planar_box_opening.GRASP_STEPS + 1
     args = planar_box_opening.parse([])
-    assert planar.anchors(args) == [anchor] and args.anchor_cov == "key" and args.starts == planar_box_opening.BOX_STARTS
+    assert planar.anchors(args) == [anchor] and args.anchor_cov == "key"
+    assert args.starts == 0 and args.warm_starts == "taught"  # the starts of every planar task
     assert planar.anchors(planar_box_opening.parse(["--no-anchor"])) == []
     assert planar.anchors(planar_box_opening.parse(["--anchor", "30", "2"])) == [(30, 2)]
     assert planar.anchors(planar.arguments("", "unused").parse_args([])) == []  # the grasp: none
