@@ -1,5 +1,6 @@
 """The planar experiments' multi-start commands: the same starts for every trial."""
 
+import pytest
 import torch
 
 from experiments import planar, planar_box_opening, planar_grasp
@@ -136,3 +137,28 @@ def test_the_box_holds_the_handle_while_the_gripper_closes_by_default():
     assert planar.anchors(planar_box_opening.parse(["--no-anchor"])) == []
     assert planar.anchors(planar_box_opening.parse(["--anchor", "30", "2"])) == [(30, 2)]
     assert planar.anchors(planar.arguments("", "unused").parse_args([])) == []  # the grasp: none
+
+
+def test_a_far_side_box_start_is_a_local_minimum_of_the_old_starts_not_a_cheaper_winding():
+    """Trial 0 of seed 0 starts with the hand on the base's side of the hinge (polar angle about
+    -175 degrees). From the zero commands, 8 lines and the replay its best plan swings the lid
+    round the hinge; from the taught start the same cost is at least 10 times lower and the lid
+    opens: the winding was a local minimum, not the cheaper plan."""
+    scale = planar.SCALES["paper"]
+    arm = scale.arm()
+    task = planar_box_opening.make_task(scale, 0)
+    joints = planar.teach(arm, task)
+    args = planar_box_opening.parse([])
+    with pytest.warns(UserWarning):  # one demonstration
+        skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, anchors=planar.anchors(args),
+                          anchor_cov=args.anchor_cov, joint_states=joints)  # fmt: skip
+    q0, pos, ang = (x[:1] for x in planar.trial_setups(task, 0, 1, avoid=joints[:, 0]))
+    hand, _ = planar.object_frame(*arm.fk(q0[0]), pos[0], ang[0])
+    assert torch.atan2(hand[1], hand[0]) < -0.9 * torch.pi
+    plans = {}
+    for name, argv in (("old", ["--starts", "8", "--warm-starts", "demos"]), ("taught", [])):
+        a = planar_box_opening.parse(argv)
+        result = planar.solve(skill, arm, "M2", q0, pos, ang, a, planar.initial_commands(skill, arm, task, q0, pos, ang, a))
+        plans[name] = result.cost[0].item(), planar.score_plan(task, arm, q0[0], result.q[0], pos[0], ang[0])
+    assert not plans["old"][1]["success"] and plans["taught"][1]["success"]
+    assert plans["taught"][0] < plans["old"][0] / 10
