@@ -257,10 +257,6 @@ def fit_modes(recordings: Sequence[Recording], criterion: str = "logdet", phases
     mode is the plain :func:`fit` of every recording."""
     one = settings(undo)["modes"] == "one"
     labels = torch.zeros(len(recordings), dtype=torch.long) if one else grasp_modes(recordings, frame)
-    if int(labels.max()) == 0:
-        skill = fit(recordings, criterion, phases, frame, close_anchor, undo)
-        skill.demos = list(range(len(recordings)))
-        return [skill]
     skills = []
     for k in range(int(labels.max()) + 1):
         demos = torch.nonzero(labels == k).flatten().tolist()
@@ -305,7 +301,8 @@ def plan(skill: Skill, strategy: str, starts: np.ndarray, positions: np.ndarray,
     rotations = yaw_rotation(torch.from_numpy(yaws))
     # The library's default fade (fusion's, none for single systems) unless --undo fade.
     fade = None if config["fusion_fade"] == FUSION_FADE else config["fusion_fade"]
-    residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions) + rotations @ origin, rotations @ R, fade=fade)
+    residual, precision = skill.residual(panda, strategy, torch.from_numpy(positions) + rotations @ origin, rotations @ R,
+                                         fade=fade, pool=config["fusion_pool"])  # fmt: skip
     warm = None if config["warm_start"] == "zero commands" else skill.warm_start(q0, config["dt"])
     return ilqr(
         residual, q0, skill.n_steps, config["dt"], config["control_weight"], precision,

@@ -235,7 +235,7 @@ def orientations_figure(skills: dict, path: Path) -> Path:
     fig, axes = _grid(len(skills), (4.2, 3.0))
     for ax, (name, entry) in zip(axes, skills.items()):
         skill: Skill = entry["logdet"]
-        _, taught, _, close = panda.aligned(entry["recordings"], skill.frame)
+        _, taught, _, close = panda.aligned(entry["recordings"], skill.frame, getattr(skill, "demos", None))
         _, reference = skill.systems[0].decode(skill.references[0].means)  # (T, 3, 3)
         fitted = skill.fitted_demonstrations(0)[1]
         for m in range(fitted.shape[0]):
@@ -267,11 +267,16 @@ def draw_all(result: dict, out: Path) -> list[Path]:
         reproduction = None
         file = panda.plan_file(out, name, "selected")
         if file.exists():
+            # The earliest trial planned under the first mode, whose references the timeline draws.
+            first_mode = {r["trial"] for r in result["records"]
+                          if r["task"] == name and r["method"] == "selected" and r.get("mode", 0) == 0}  # fmt: skip
             with np.load(file) as data:
-                j = int(np.argmin(data["trial"]))
-                p, R = grasp_points(data["plan"][j], data["object_position"][j], float(data["object_yaw"][j]))
-                origin, F = entry["logdet"].frame
-                reproduction = ((p - origin) @ F, F.T @ R)  # in the skill's frame, as its references
+                rows = [i for i, t in enumerate(data["trial"]) if int(t) in first_mode]
+                if rows:
+                    j = min(rows, key=lambda i: int(data["trial"][i]))
+                    p, R = grasp_points(data["plan"][j], data["object_position"][j], float(data["object_yaw"][j]))
+                    origin, F = entry["logdet"].frame
+                    reproduction = ((p - origin) @ F, F.T @ R)  # in the skill's frame, as its references
         figures.append(timeline_figure(name, entry["logdet"], reproduction, out / f"timeline_{name}.png"))
     return figures
 

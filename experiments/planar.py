@@ -41,7 +41,7 @@ from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
 from torchgeom.robots.ik import cartesian_path, solve_ik
 from torchgeom.rotations import yaw_rotation
-from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE
+from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, FUSION_POOL
 
 F64 = torch.float64
 METHODS = {"M1": "system:0", "M2": "system:1", "selected": "selected", "fusion": "fusion"}
@@ -348,7 +348,8 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
         )  # fmt: skip
         reports.append(f"seed {seed}\n{skill.report()}")
         print(reports[-1])
-        constants = {"scorer": type(task.score).__name__, **dataclasses.asdict(task.score)}
+        constants = {"scorer": type(task.score).__name__, **dataclasses.asdict(task.score),
+                     "motion_resolution": MOTION_RESOLUTION, "fusion_pool": FUSION_POOL}  # fmt: skip
         log.register(
             f"{task.name} seed {seed}",
             {**config, "seed": seed},

@@ -2,6 +2,7 @@
 ``symmetry``), decided in each system's own coordinates."""
 
 import math
+import warnings
 
 import pytest
 import torch
@@ -95,6 +96,34 @@ def test_the_decision_is_each_systems_own_near_the_cylinders_axis(generator):
     assert spread(R) > 170 and spread(turned) < 10
 
 
+def test_every_system_keeps_the_reference_demonstrations_finger_order(generator):
+    """Four grasps on one side of the axis (two of them taught turned) and two on the far side:
+    each system decides its own turns, but towards one reference, the first system's majority."""
+    M, T = 6, 12
+    side = torch.tensor([1.0, 1.0, 1.0, 1.0, -1.0, -1.0], dtype=F64)
+    pos = torch.zeros(M, T, 3, dtype=F64)
+    pos[..., 0] = 0.05 * side[:, None]
+    pos = pos + 0.001 * torch.randn(M, T, 3, dtype=F64, generator=generator)
+    twist = 0.02 * torch.randn(M, T, dtype=F64, generator=generator)
+    R = approach_frame(torch.tensor([0.0, 0.0, -1.0], dtype=F64).expand(M, T, 3), twist)
+    R = torch.where(torch.tensor([False, False, True, True, False, False])[:, None, None, None], R @ HALF_TURN, R)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the cylindrical angle's mean at the cut locus
+        skill = _fit(pos, R)
+    # On the near side, where the three frames agree, every system uses the reference's finger
+    # order (the hand's y axis, along which the fingers close, on the same side): a majority
+    # taken in each system's own coordinates would have turned the cylindrical and spherical
+    # ones the other way there (the far side's two and the near side's two taught turned make
+    # four in those frames).
+    reference_y = R[0, 8, :, 1]
+    for n in range(3):
+        y = skill.fitted_demonstrations(n)[1][:4, 8, :, 1]  # (4, 3) in the object frame
+        assert (y @ reference_y > 0).all(), n
+    # The turns differ per system only where the frames do: the far side's cylindrical frame
+    # turned with the azimuth.
+    assert skill.turned.tolist()[:2] == [[False, False, True, True, False, False], [False, False, True, True, True, True]]
+
+
 def test_the_turned_decisions_survive_save_and_load(generator, tmp_path):
     pos, R, _, turned = _top_grasps(generator)
     skill = _fit(pos, R)
@@ -123,6 +152,10 @@ def test_symmetry_needs_rotations_and_a_step_inside_the_horizon(generator):
     pos, R, _, _ = _top_grasps(generator)
     with pytest.raises(ValueError, match="symmetry_step"):
         Skill.fit(pos, R, systems_3d(), 2, symmetry=HALF_TURN, symmetry_step=12)
+    with pytest.raises(ValueError, match="symmetry_step"):  # checked without a symmetry too
+        Skill.fit(pos, R, systems_3d(), 2, symmetry_step=1.5)
+    with pytest.raises(ValueError, match=r"system must be an int in \[0, the number of systems - 1 = 2\]"):
+        _fit(pos, R).fitted_demonstrations(3)
 
     with pytest.raises(ValueError, match="symmetry needs rotation matrices"):
         Skill.fit(pos[..., :2], torch.zeros(6, 12, dtype=F64), systems_2d(), 2, symmetry=HALF_TURN)

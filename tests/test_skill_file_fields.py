@@ -106,17 +106,24 @@ def test_a_file_from_before_anchors_loads_and_reports(saved, tmp_path):
     assert loaded.report() == skill.report()
 
 
-@pytest.mark.parametrize("value", ["garbage", torch.zeros(2, 6), torch.zeros(3, 6, dtype=torch.bool)])
+# The saved planar skill has 4 demonstrations and 2 systems.
+@pytest.mark.parametrize("value", ["garbage", torch.zeros(2, 4), torch.zeros(3, 4, dtype=torch.bool), torch.zeros(2, 6, dtype=torch.bool)])
 def test_a_mangled_turned_field_is_named(saved, tmp_path, value):
     _, payload = saved
-    with pytest.raises(ValueError, match=r"mangled\.pt: state\.turned: expected None or a boolean tensor \(2, M\)"):
-        _load_with(tmp_path, payload, "turned", value)
+    with pytest.raises(ValueError, match=r"mangled\.pt: state\.turned: expected None or a boolean tensor \(2, M\), M the demonstrations"):
+        _load_with(tmp_path, {**payload, "state": {**payload["state"], "symmetry": torch.diag(torch.tensor([-1.0, -1, 1]))}}, "turned", value)
 
 
-def test_a_symmetry_without_turned_decisions_is_refused(saved, tmp_path):
+@pytest.mark.parametrize("turned, symmetry", [
+    (None, torch.eye(3)),  # a symmetry without decisions
+    (torch.zeros(2, 4, dtype=torch.bool), None),  # decisions without a symmetry
+    (torch.zeros(2, 4, dtype=torch.bool), torch.diag(torch.tensor([-1.0, 1, 1]))),  # not a rotation
+    (torch.zeros(2, 4, dtype=torch.bool), torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])),  # a quarter turn: not its own inverse
+])  # fmt: skip
+def test_a_mangled_symmetry_is_refused(saved, tmp_path, turned, symmetry):
     _, payload = saved
-    with pytest.raises(ValueError, match=r"state\.symmetry: expected a floating tensor \(3, 3\) where turned is given, else None"):
-        _load_with(tmp_path, payload, "symmetry", torch.eye(3))
+    with pytest.raises(ValueError, match=r"state\.symmetry: expected a rotation \(3, 3\) with S @ S = I where turned is given, else None"):
+        _load_with(tmp_path, {**payload, "state": {**payload["state"], "turned": turned}}, "symmetry", symmetry)
 
 
 @pytest.mark.parametrize("value", ["garbage", [(25, 2)], [(3,)], [(1.5, 2)]])

@@ -240,17 +240,20 @@ class Skill:
             symmetry: a rotation ``S (3, 3)`` of the hand's frame that leaves the grasp the same,
                 with ``S @ S = I`` (a parallel gripper: :data:`~torchgeom.rotations.HALF_TURN`
                 about its approach axis), or None (default). Demonstrations taught in either of
-                the two hand orientations it relates are brought to one, in each system's own
-                coordinates: each is used as taught or turned by ``S`` (``R @ S`` at every step),
-                whichever puts its state at ``symmetry_step`` nearer (the system's geodesic
-                distance) that of a reference demonstration, the one that the most
-                demonstrations stay nearest as taught (the first on a tie), so that as few as
-                possible are turned away from the wrist roll they were taught with. Decided per
-                system because a system's orientation is relative to its own frame, which moves
-                with the position: two demonstrations alike in the object frame may be half a
-                turn apart in cylindrical coordinates near their axis. Without it, two clusters
-                half a turn apart have a mean a quarter turn from both, which closes the fingers
-                along the wrong axis. :attr:`turned` holds the decisions.
+                the two hand orientations it relates are brought to one: a reference
+                demonstration keeps its own, the one that the most demonstrations stay nearest
+                as taught in the first system's coordinates (the first on a tie), so that as few
+                as possible are turned away from the wrist roll they were taught with; in each
+                system every other demonstration is used as taught or turned by ``S`` (``R @ S``
+                at every step), whichever puts its state at ``symmetry_step`` nearer (that
+                system's geodesic distance) the reference's. Decided per system because a
+                system's orientation is relative to its own frame, which moves with the
+                position: two demonstrations alike in the object frame may be half a turn apart
+                in cylindrical coordinates near their axis. One reference for all systems keeps
+                them on the same finger order, so that a selection that changes system, or a
+                fusion, never pulls the wrist half a turn both ways. Without the symmetry, two
+                clusters half a turn apart have a mean a quarter turn from both, which closes
+                the fingers along the wrong axis. :attr:`turned` holds the decisions.
             symmetry_step: the step ``symmetry`` is decided at (e.g. where the gripper closes);
                 default the last.
 
@@ -295,9 +298,9 @@ class Skill:
             raise ValueError(f"phase_data must be 'demonstrations' or 'mean', got {phase_data!r}")
         anchors = _check_anchors(anchors, T, terminal_steps)
         joint_states = _prepare_joint_states(joint_states, M, T)
+        symmetry_step = checks.check_int("symmetry_step", symmetry_step, -T, T - 1, "T - 1")
         if symmetry is not None:
             symmetry = _check_symmetry(symmetry, orientations)
-            symmetry_step = checks.check_int("symmetry_step", symmetry_step, -T, T - 1, "T - 1")
         if floor is not None:
             scale = position_scale(positions)
             if scale == 0:
@@ -314,10 +317,12 @@ class Skill:
         _warn_if_not_temporal(h, phase_data)
         weights = h.repeat(1, M)  # (K, M * T): sample (m, t) lies at m * T + t
         gaussians, terminals, refs, regularisation, volumes, scores, anchor_gaussians, turned = [], [], [], [], [], [], [], []
+        reference = None  # the demonstration whose finger order every system keeps
         for system in systems:
             x = system.encode(positions, orientations)  # (M, T, ambient)
             if symmetry is not None:
-                x, flips = _one_orientation(system, x, system.encode(positions, orientations @ symmetry), symmetry_step)
+                turned_x = system.encode(positions, orientations @ symmetry)
+                x, flips, reference = _one_orientation(system, x, turned_x, symmetry_step, reference)
                 turned.append(flips)
             gaussian, P = _fit_with_floor(system, x.reshape(M * T, -1), weights, floor, reg)  # one per phase
             ref = _step_references(system, gaussian, h, references)
@@ -546,9 +551,11 @@ class Skill:
         return torch.softmax(log_likelihood, 0)
 
     def fitted_demonstrations(self, system: int) -> tuple[Tensor, Tensor]:
-        """The demonstrations ``(positions (M, T, p), orientations)`` as system ``system`` was
-        fitted to them: :attr:`demonstrations` with the orientations it turned by :attr:`symmetry`
-        turned (see :meth:`fit`)."""
+        """The demonstrations ``(positions (M, T, p), orientations (M, T, 3, 3) or (M, T))`` as
+        system ``system`` (an index into :attr:`systems`) was fitted to them:
+        :attr:`demonstrations` with the orientations it turned by :attr:`symmetry` turned (see
+        :meth:`fit`)."""
+        system = checks.check_int("system", system, 0, len(self.systems) - 1, "the number of systems - 1")
         positions, orientations = self.demonstrations
         if self.turned is None:
             return positions, orientations
@@ -652,17 +659,20 @@ def _check_symmetry(symmetry: object, orientations: Tensor) -> Tensor:
     return S
 
 
-def _one_orientation(system: CoordinateSystem, x: Tensor, x_turned: Tensor, step: int) -> tuple[Tensor, Tensor]:
+def _one_orientation(system: CoordinateSystem, x: Tensor, x_turned: Tensor, step: int, reference: int | None) -> tuple[Tensor, Tensor, int]:
     """Per demonstration the taught points ``x (M, T, ambient)`` or the turned ``x_turned``,
-    whichever is nearer at ``step`` the reference demonstration (see :meth:`Skill.fit`'s
-    ``symmetry``), and which were turned ``(M,)``."""
+    whichever is nearer at ``step`` the ``reference`` demonstration's (see :meth:`Skill.fit`'s
+    ``symmetry``); None: the demonstration that the most stay nearest as taught (the first on a
+    tie). Returns the points, which were turned ``(M,)`` and the reference."""
     key, key_turned = x[:, step], x_turned[:, step]  # (M, ambient)
     M = key.shape[0]
     pairs = (M, M, key.shape[-1])
-    reference = key[:, None].expand(pairs)  # [j, m]: demonstration m against reference j
-    stays = system.manifold.dist(key[None].expand(pairs), reference) <= system.manifold.dist(key_turned[None].expand(pairs), reference)
-    keep = stays[int(stays.sum(1).argmax())]  # argmax: the first of the largest counts
-    return torch.where(keep[:, None, None], x, x_turned), ~keep
+    against = key[:, None].expand(pairs)  # [j, m]: demonstration m against reference j
+    stays = system.manifold.dist(key[None].expand(pairs), against) <= system.manifold.dist(key_turned[None].expand(pairs), against)
+    if reference is None:
+        reference = int(stays.sum(1).argmax())  # argmax: the first of the largest counts
+    keep = stays[reference]
+    return torch.where(keep[:, None, None], x, x_turned), ~keep, reference
 
 
 def _fit_with_floor(

@@ -161,6 +161,13 @@ def _is_tensor(value: Any, dims: int) -> bool:
     return isinstance(value, Tensor) and value.is_floating_point() and value.dim() == dims
 
 
+def _is_symmetry(value: Any) -> bool:
+    if not (_is_tensor(value, 2) and tuple(value.shape) == (3, 3)):
+        return False
+    eye = torch.eye(3, dtype=value.dtype)
+    return bool((value.T @ value - eye).abs().max() < 1e-6) and bool((value @ value - eye).abs().max() < 1e-6) and float(torch.linalg.det(value)) > 0
+
+
 def _is_list_of(value: Any, kind: type, n: int | None = None) -> bool:
     return isinstance(value, list) and bool(value) and all(isinstance(v, kind) for v in value) and n in (None, len(value))
 
@@ -204,12 +211,13 @@ def _check_state(state: dict[str, Any]) -> None:
         ),
         "anchor_gaussians": (f"None or a list of {N} ManifoldGaussian", lambda v: v is None or _is_list_of(v, ManifoldGaussian, N)),
         "turned": (
-            f"None or a boolean tensor ({N}, M)",
-            lambda v: v is None or (isinstance(v, Tensor) and v.dtype == torch.bool and v.dim() == 2 and len(v) == N),
+            f"None or a boolean tensor ({N}, M), M the demonstrations",
+            lambda v: v is None or (isinstance(v, Tensor) and v.dtype == torch.bool and v.dim() == 2 and len(v) == N
+                                    and v.shape[1] == len(state["demonstrations"][0])),
         ),
         "symmetry": (
-            "a floating tensor (3, 3) where turned is given, else None",
-            lambda v: (v is None) == (state["turned"] is None) and (v is None or (_is_tensor(v, 2) and tuple(v.shape) == (3, 3))),
+            "a rotation (3, 3) with S @ S = I where turned is given, else None",
+            lambda v: (v is None) == (state["turned"] is None) and (v is None or _is_symmetry(v)),
         ),
     }
     for name, (description, ok) in expected.items():

@@ -297,7 +297,8 @@ class SelectedResidual:
 
 
 class StackedResidual:
-    """Every system's residual at once, concatenated: the product of Gaussians (fusion).
+    """Every system's residual at once, concatenated (fusion; :meth:`torchgeom.Skill.residual`
+    pools the systems' precisions).
 
     With the block-diagonal precision of the systems' precisions, the cost is
     ``sum_n ||f_n||^2_{Q_n}``: each system weighted by how consistent the demonstrations
