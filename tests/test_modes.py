@@ -46,7 +46,10 @@ def test_one_wide_band_is_one_mode_whatever_its_width():
     # with three a mode, no cut leaves groups narrower than their gap.
     jittered = ring([0, 21, 44, 58, 83, 100])
     assert find_modes(jittered).tolist() == [0, 0, 1, 1, 2, 2]
-    assert find_modes(jittered, min_size=3).tolist() == [0] * 6
+    one = find_modes(jittered, min_size=3)
+    assert one.tolist() == [0] * 6
+    # Labels are long integers with and without a split (they index lists of skills).
+    assert one.dtype == torch.long and find_modes(jittered).dtype == torch.long
 
 
 def test_the_can_split_and_its_margin_by_hand():
@@ -134,6 +137,10 @@ def test_inputs_are_checked():
         dunn_index(torch.zeros(3, 2), torch.zeros(3, dtype=torch.long), metric="cosine")
     with pytest.raises(ValueError, match=r"points must have shape \(M, M\)"):
         dunn_index(torch.zeros(3, 2), torch.zeros(3, dtype=torch.long), metric="precomputed")
+    with pytest.raises(ValueError, match=r"^points must have shape \(M, d\)"):
+        dunn_index(torch.zeros(3), torch.zeros(3, dtype=torch.long))
+    with pytest.raises(TypeError, match="^points must be a floating-point tensor"):
+        dunn_index(torch.zeros(3, 2, dtype=torch.long), torch.zeros(3, dtype=torch.long))
 
 
 def test_many_identical_points_in_two_places_are_two_modes_exactly():
