@@ -327,13 +327,15 @@ def plan_modes(skills: Sequence[Skill], strategy: str, starts: np.ndarray, posit
     cost = torch.stack([torch.where(torch.tensor([r not in NO_PLAN for r in res.reason]), res.cost, torch.inf)
                         for res in results])  # fmt: skip
     mode = cost.argmin(0)  # (n,): the first of equal costs (every mode without a plan: mode 0)
-    rows, picks = torch.arange(len(mode)), mode.tolist()
-    starts_kept = None if results[0].start is None else torch.stack([r.start for r in results])[mode, rows].numpy()
-    return {"q": torch.stack([r.q for r in results])[mode, rows].numpy(),
-            "reason": [results[m].reason[i] for i, m in enumerate(picks)],
-            "cost": torch.stack([r.cost for r in results])[mode, rows].numpy(),
-            "iterations": torch.stack([r.iterations for r in results])[mode, rows].numpy(),
-            "start": starts_kept, "mode": mode.numpy(), "mode_costs": cost.T.numpy()}  # fmt: skip
+    rows = torch.arange(len(mode))
+
+    def kept(field: str) -> np.ndarray:  # each trial's value from the mode it keeps
+        return torch.stack([getattr(r, field) for r in results])[mode, rows].numpy()
+
+    return {"q": kept("q"), "reason": [results[m].reason[i] for i, m in enumerate(mode.tolist())],
+            "cost": kept("cost"), "iterations": kept("iterations"),
+            "start": None if results[0].start is None else kept("start"), "mode": mode.numpy(),
+            "mode_costs": cost.T.numpy()}  # fmt: skip
 
 
 def plan_file(out: Path, name: str, method: str) -> Path:

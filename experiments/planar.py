@@ -39,6 +39,7 @@ from tqdm import tqdm
 from experiments.common import TrialLog, fingerprint, json_options, print_summary, versions
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
+from torchgeom.control.warm_start import commands_through
 from torchgeom.robots.ik import cartesian_path, solve_ik
 from torchgeom.rotations import yaw_rotation
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, FUSION_POOL
@@ -259,11 +260,9 @@ def taught_commands(arm: PlanarArm, task: Task, joints: Tensor, q0: Tensor, obj_
     any_jump = 2 * TAUGHT_IK["max_step"] * TAUGHT_IK["max_iter"]
     path = cartesian_path(arm, joints[:, start].expand(B, M, 3), world, heading, accept=(math.inf, math.inf),
                           max_joint_jump=any_jump, **TAUGHT_IK)  # fmt: skip
-    s = torch.arange(1, start + 1, dtype=q0.dtype) / (start + 1)
+    s = torch.arange(1, start + 1, dtype=q0.dtype, device=q0.device) / (start + 1)
     line = q0[:, None, None] + s[:, None] * (path[:, :, :1] - q0[:, None, None])
-    states = torch.cat((line, path), 2)  # (B, M, T, 3): the states after u_0 .. u_{T-1}
-    previous = torch.cat((q0[:, None, None].expand(B, M, 1, 3), states[:, :, :-1]), 2)
-    return (states - previous) / dt
+    return commands_through(torch.cat((line, path), 2), q0, dt)  # (B, M, T, 3): the states after u_0 .. u_{T-1}
 
 
 def motion(arm: PlanarArm, q0: Tensor, q: Tensor, resolution: float = MOTION_RESOLUTION) -> tuple[Tensor, Tensor, int]:
@@ -340,12 +339,7 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
     for seed in dict.fromkeys(args.seeds):  # in order, without repeats
         task = make_task(scale, seed)
         joints = teach(arm, task)
-        skill = Skill.fit(
-            task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references,
-            floor=None if args.no_floor else tuple(args.floor), reg=args.reg, terminal_steps=args.terminal_steps,
-            terminal_cov=args.terminal_cov, anchors=anchors(args), anchor_cov=args.anchor_cov,
-            joint_states=joints,
-        )  # fmt: skip
+        skill = fit_skill(task, args, joints)
         reports.append(f"seed {seed}\n{skill.report()}")
         print(reports[-1])
         constants = {"scorer": type(task.score).__name__, **dataclasses.asdict(task.score),
@@ -375,6 +369,16 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
     print(reports[0])
     print_summary({task.name: summary[task.name]})
     return summary
+
+
+def fit_skill(task: Task, args: argparse.Namespace, joints: Tensor) -> Skill:
+    """The task's skill as the command line ``args`` sets it, with the teacher's joint states
+    ``joints (M, T, 3)`` (:func:`teach`) for the warm starts."""
+    return Skill.fit(
+        task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references,
+        floor=None if args.no_floor else tuple(args.floor), reg=args.reg, terminal_steps=args.terminal_steps,
+        terminal_cov=args.terminal_cov, anchors=anchors(args), anchor_cov=args.anchor_cov, joint_states=joints,
+    )  # fmt: skip
 
 
 def anchors(args: argparse.Namespace) -> list[tuple[int, int]]:

@@ -1,9 +1,10 @@
 """Success rate of the planar grasp (experiments.planar_grasp) under the solver's robustness options.
 
 The task, skill, trials, scorer and solver settings are those of ``python -m experiments.planar_grasp``
-at its defaults (its own pieces: ``make_task``, ``trial_setups``, the fitted skill and scorer, its
-command-line defaults for everything else); every configuration solves the same 50 trials of a
-seed in one batch, only these change:
+at its defaults (its own pieces: ``make_task``, ``teach``, ``fit_skill``, ``trial_setups``, the
+scorer, its command-line defaults for everything else) except the warm starts from the
+demonstrations, left out so that the configurations compare the solver alone; every
+configuration solves the same 50 trials of a seed in one batch, only these change:
 
 - ``gauss-newton``: plain Gauss-Newton steps, one (zero) start per problem;
 - ``lm``: Levenberg-Marquardt damping (``damping=--damping``, the solver's default);
@@ -21,11 +22,10 @@ import os
 import time
 from pathlib import Path
 
-import torch
 
 from experiments import planar, planar_grasp
 from experiments.common import json_options, write_report
-from torchgeom import Skill, ilqr, systems_2d
+from torchgeom import ilqr
 
 CONFIGS = {
     "gauss-newton": dict(damping=None, n_starts=0),
@@ -41,10 +41,9 @@ def run_seed(seed: int, args: argparse.Namespace) -> list[dict]:
     scale = planar.SCALES[exp.scale]
     arm = scale.arm(exp.joint_limits)
     task = planar_grasp.make_task(scale, seed)
-    skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, criterion=exp.criterion,
-                      references=exp.references, floor=None if exp.no_floor else tuple(exp.floor), reg=exp.reg,
-                      terminal_steps=exp.terminal_steps, terminal_cov=exp.terminal_cov)
-    q0, obj_pos, obj_angle = planar.trial_setups(task, seed, args.trials)
+    joints = planar.teach(arm, task)
+    skill = planar.fit_skill(task, exp, joints)
+    q0, obj_pos, obj_angle = planar.trial_setups(task, seed, args.trials, avoid=joints[:, 0])
     rows = []
     for method in args.methods:
         residual, precision = skill.residual(arm, planar.METHODS[method], obj_pos, obj_angle, fade=exp.fade)

@@ -60,6 +60,12 @@ def demonstration_commands(
     s = torch.ones(T, dtype=q0.dtype, device=q0.device)
     if shift == "fade":
         s = 1 - torch.arange(T, dtype=q0.dtype, device=q0.device) / (T - 1)
-    targets = d[None] + s[:, None] * offset  # (B, M, T, D): the states q_1 .. q_T
-    previous = torch.cat((q0[:, None, None, :].expand(-1, M, 1, D), targets[:, :, :-1]), -2)
-    return (targets - previous) / dt
+    return commands_through(d[None] + s[:, None] * offset, q0, dt)  # the states q_1 .. q_T
+
+
+def commands_through(states: Tensor, q0: Tensor, dt: float) -> Tensor:
+    """Single-integrator commands ``(B, M, T, D)`` that take each ``q0 (B, D)`` through the
+    states ``(B, M, T, D)`` (``states[:, :, t]`` is the state after command ``t``):
+    ``u_t = (q_{t+1} - q_t) / dt`` with ``q_0 = q0``."""
+    previous = torch.cat((q0[:, None, None, :].expand(-1, states.shape[1], 1, -1), states[:, :, :-1]), -2)
+    return (states - previous) / dt
