@@ -106,6 +106,57 @@ def test_yaw_rotation_matches_scipy_and_follows_the_input_dtype():
     assert yaw_rotation(yaw.float()).dtype == torch.float32
 
 
+YAWS = np.concatenate(([0.0, math.pi, -math.pi, math.pi / 2, 2 * math.pi, -3.0, 1e-9], np.random.default_rng(5).uniform(-7, 7, 500)))
+
+
+def test_yaw_quaternion_matches_pybullet_scipy_and_yaw_rotation():
+    import pybullet
+
+    from torchgeom.rotations import yaw_quaternion, yaw_rotation
+
+    q = yaw_quaternion(torch.from_numpy(YAWS))
+    assert q.shape == (len(YAWS), 4) and q.dtype == torch.float64
+    euler = np.array([pybullet.getQuaternionFromEuler([0.0, 0.0, y]) for y in YAWS])  # (x, y, z, w)
+    np.testing.assert_allclose(q.numpy(), euler[:, [3, 0, 1, 2]], rtol=0, atol=1e-15)
+    scipy = Rotation.from_euler("z", YAWS[:, None]).as_quat()  # (x, y, z, w), w >= 0
+    np.testing.assert_allclose(np.abs(q.numpy()), np.abs(scipy[:, [3, 0, 1, 2]]), rtol=0, atol=1e-15)
+    torch.testing.assert_close(quaternion_to_matrix(q), yaw_rotation(torch.from_numpy(YAWS)), rtol=0, atol=1e-15)
+    # A number is a float64 angle, a tensor keeps its dtype, leading dims are kept.
+    assert torch.equal(yaw_quaternion(0.3), yaw_quaternion(torch.tensor(0.3, dtype=torch.float64)))
+    assert torch.equal(yaw_rotation(0.3), yaw_rotation(torch.tensor(0.3, dtype=torch.float64)))
+    assert yaw_quaternion(torch.zeros(2, 3)).shape == (2, 3, 4) and yaw_quaternion(torch.zeros(2)).dtype == torch.float32
+
+
+def test_quaternion_yaw_inverts_yaw_quaternion_sign_included():
+    from torchgeom.rotations import quaternion_yaw, yaw_quaternion
+
+    q = yaw_quaternion(torch.from_numpy(YAWS))
+    yaw = quaternion_yaw(q)
+    torch.testing.assert_close(yaw_quaternion(yaw), q, rtol=0, atol=1e-15)
+    assert bool((yaw > -2 * math.pi).all() and (yaw <= 2 * math.pi).all())
+    wrapped = torch.remainder(yaw - torch.from_numpy(YAWS) + math.pi, 2 * math.pi) - math.pi
+    assert wrapped.abs().max() < 1e-14  # the same angle, up to whole turns
+    assert quaternion_yaw(3 * q[:5]).allclose(yaw[:5], rtol=0, atol=1e-15)  # any norm
+    assert quaternion_yaw([math.cos(0.2), 0.0, 0.0, math.sin(0.2)]).item() == pytest.approx(0.4, abs=1e-15)
+
+
+def test_quaternion_yaw_names_a_rotation_not_about_z():
+    from torchgeom.rotations import YAW_AXIS_TOLERANCE, quaternion_yaw
+
+    tilted = torch.tensor([[1.0, 0.0, 0.0, 0.0], [math.cos(0.01), math.sin(0.01), 0.0, 0.0]], dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"object_quaternion must hold rotations about z .*1e-06.* got \[0.99"):
+        quaternion_yaw(tilted, "object_quaternion")
+    quaternion_yaw(torch.tensor([1.0, 0.0, 0.9 * YAW_AXIS_TOLERANCE, 0.0], dtype=torch.float64))  # within the tolerance
+    with pytest.raises(ValueError, match=r"q must hold rotations about z"):
+        quaternion_yaw(torch.tensor([1.0, 0.0, 2 * YAW_AXIS_TOLERANCE, 0.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"q must have shape \(\.\.\., 4\)"):
+        quaternion_yaw(torch.zeros(3, dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"q must hold non-zero quaternions"):
+        quaternion_yaw(torch.zeros(4, dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"q must be finite"):
+        quaternion_yaw(torch.tensor([math.nan, 0.0, 0.0, 1.0]))
+
+
 def test_skew_is_the_cross_product_matrix():
     g = torch.Generator().manual_seed(3)
     w, v = torch.randn(2, 5, 3, dtype=torch.float64, generator=g)

@@ -4,6 +4,7 @@ and a trial is the same bit for bit in two fresh processes."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import subprocess
@@ -117,7 +118,8 @@ def test_known_good_grasp_lifts_the_object(name: str) -> None:
 @pytest.mark.parametrize("name", [n for n, g in GRASPS.items() if g[3] is not None])
 def test_grasp_turned_90_degrees_about_the_approach_fails(name: str) -> None:
     verdict = trial(name, "turned")
-    assert not verdict.success and verdict.reason in {"collision", "missed", "slipped"}, (verdict.reason, verdict.details)
+    failures = {"collision", "missed", "not_lifted", "slipped"}
+    assert not verdict.success and verdict.reason in failures, (verdict.reason, verdict.details)
 
 
 @pytest.mark.parametrize("name", list(GRASPS))
@@ -306,6 +308,19 @@ def test_a_grasp_failed_at_closing_ends_there_with_the_scorers_reason() -> None:
             verdict.details["rotation"] > load_object(name).success["knock_angle"])  # fmt: skip
         assert (verdict.reason == "collision") == collided
         assert (verdict.reason == "missed") == (not collided and not all(verdict.details["contacts_closed"]))
+
+
+def test_a_grasp_that_holds_but_cannot_lift_the_object_is_not_lifted() -> None:
+    # The can made 20 kg: 196 N of weight against at most 2 x 40 N x friction 1.0 of the fingers.
+    spec = load_object("chips_can")
+    heavy = dataclasses.replace(spec, mass=20.0)
+    verdict = run_trial(heavy, grasp_plan("chips_can", "good"), DT, q_start=HOME)
+    assert (verdict.success, verdict.reason) == (False, "not_lifted"), (verdict.reason, verdict.details)
+    assert all(verdict.details["contacts_closed"])  # closed on the can ...
+    assert verdict.details["displacement"] < spec.success["knock_distance"]  # ... without knocking it
+    # The hand rose 12 cm; the can stayed on the table, after the lift and after the hold.
+    assert max(verdict.details["rise_lifted"], verdict.details["rise"]) < 0.01
+    assert trial("chips_can", "good").details["rise_lifted"] > spec.success["lift_height"]  # the light can rises
 
 
 def test_a_plan_keeps_its_timing_at_any_dt() -> None:

@@ -126,12 +126,15 @@ def is_int(value: object) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
-def check_int(name: str, value: object, low: int, high: int, high_name: str = "") -> int:
-    """``value`` as an int in ``[low, high]`` (NumPy integers accepted, bools refused), or
-    ``ValueError`` naming ``name`` (and the upper bound as ``high_name``, e.g. ``"T"``)."""
-    if not is_int(value) or not low <= value <= high:
+def check_int(name: str, value: object, low: int, high: int | None = None, high_name: str = "", low_name: str = "") -> int:
+    """``value`` as an int in ``[low, high]`` (``high = None``: no upper bound; NumPy integers
+    accepted, bools and floats refused), or ``ValueError`` naming ``name`` and the bounds (``low_name``,
+    ``high_name`` name them where they come from another argument, e.g. ``"T - 1"``)."""
+    if not is_int(value) or not low <= value or high is not None and not value <= high:
+        lower = f"{low_name} = {low}" if low_name else f"{low}"
         upper = f"{high_name} = {high}" if high_name else f"{high}"
-        raise ValueError(f"{name} must be an int in [{low}, {upper}], got {value!r}")
+        expected = f"an int >= {lower}" if high is None else f"an int in [{lower}, {upper}]"
+        raise ValueError(f"{name} must be {expected}, got {value!r}")
     return int(value)
 
 

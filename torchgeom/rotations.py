@@ -13,6 +13,10 @@ from torchgeom import checks
 #: Matrices with ``||R^T R - I||_max`` and ``|det R - 1|`` within this are accepted as rotations.
 ROTATION_TOLERANCE = 1e-4
 
+#: :func:`quaternion_yaw` accepts a quaternion as a rotation about z when its ``|x|`` and ``|y|``
+#: are at most this times its norm (the z axis tilted by at most about 2.8e-6 rad).
+YAW_AXIS_TOLERANCE = 1e-6
+
 #: Half a turn about z ``(3, 3)``: a parallel gripper's symmetry about its approach axis (the
 #: fingers swap places; the grasp is the same), for :meth:`torchgeom.Skill.fit`'s ``symmetry``.
 HALF_TURN = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
@@ -93,9 +97,47 @@ def rot_z(cos: Tensor, sin: Tensor) -> Tensor:
     return torch.stack([torch.stack(row, -1) for row in rows], -2)
 
 
-def yaw_rotation(yaw: Tensor) -> Tensor:
-    """Rotations about z ``(..., 3, 3)`` by the angles ``yaw (...)`` (rad)."""
+def _angles(yaw: Tensor | float) -> Tensor:
+    """``yaw`` as a tensor: tensors as they are, numbers and arrays as float64."""
+    return yaw if isinstance(yaw, Tensor) else torch.as_tensor(yaw, dtype=torch.float64)
+
+
+def yaw_rotation(yaw: Tensor | float) -> Tensor:
+    """Rotations about z ``(..., 3, 3)`` by the angles ``yaw (...)`` (rad; a number or an array: float64)."""
+    yaw = _angles(yaw)
     return rot_z(torch.cos(yaw), torch.sin(yaw))
+
+
+def yaw_quaternion(yaw: Tensor | float) -> Tensor:
+    """Unit quaternions ``(..., 4)`` ``(w, x, y, z) = (cos(yaw / 2), 0, 0, sin(yaw / 2))`` of the
+    rotations about z by ``yaw (...)`` (rad; a number or an array: float64); :func:`yaw_rotation`'s."""
+    half = _angles(yaw) / 2
+    zero = torch.zeros_like(half)
+    return torch.stack((torch.cos(half), zero, zero, torch.sin(half)), -1)
+
+
+def quaternion_yaw(q: object, name: str = "q") -> Tensor:
+    """The angles ``(...)`` (rad) of rotations about z given as quaternions ``q (..., 4)`` ``(w, x, y, z)``.
+
+    The angle is ``2 atan2(z, w)``, in ``(-2 pi, 2 pi]``: ``q``'s own angle, its sign kept, so
+    :func:`yaw_quaternion` gives back ``q / |q|``. Raises ``ValueError`` naming ``name`` unless
+    every quaternion is finite and non-zero with ``|x|, |y| <= YAW_AXIS_TOLERANCE |q|`` (the
+    frame's z axis then tilts by at most ``2 sqrt(2) YAW_AXIS_TOLERANCE`` rad).
+    """
+    q = checks.as_float_tensor(name, q)
+    checks.check_last_dim(name, q, 4, "(w, x, y, z)")
+    checks.check_finite(name, q)
+    norm = torch.linalg.vector_norm(q, dim=-1)
+    if bool((norm == 0).any()):
+        raise ValueError(f"{name} must hold non-zero quaternions, got a zero one")
+    tilt = q[..., 1:3].abs().amax(-1) / norm
+    if bool((tilt > YAW_AXIS_TOLERANCE).any()):
+        worst = q.reshape(-1, 4)[tilt.reshape(-1).argmax()]
+        raise ValueError(
+            f"{name} must hold rotations about z ((w, x, y, z) with |x|, |y| <= {YAW_AXIS_TOLERANCE:g} |q|), "
+            f"got {worst.tolist()}"
+        )
+    return 2 * torch.atan2(q[..., 3], q[..., 0])
 
 
 def minimal_rotation(a: Tensor, b: Tensor) -> Tensor:

@@ -65,14 +65,23 @@ class Perturbation:
     position: float = 0.02
     yaw: float = math.radians(15)
 
+    def __post_init__(self) -> None:
+        checks.check_nonnegative("Perturbation.position", self.position)
+        checks.check_nonnegative("Perturbation.yaw", self.yaw)
+
     def draw(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
         """``(offset (3,), yaw offset)`` from ``rng`` (three uniform draws)."""
         radius, angle = self.position * math.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * math.pi)
         return radius * np.array([math.cos(angle), math.sin(angle), 0.0]), float(rng.uniform(-self.yaw, self.yaw))
 
+    def perturb(self, position: Sequence[float], yaw: float, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """The object pose ``(position (3,), yaw)`` moved by offsets :meth:`draw` from ``rng``."""
+        offset, turn = self.draw(rng)
+        return np.asarray(position, dtype=np.float64) + offset, float(yaw) + turn
+
     def sample(self, seed: int) -> tuple[np.ndarray, float]:
-        """:meth:`draw` from a generator seeded by ``seed``."""
-        return self.draw(np.random.default_rng(seed))
+        """:meth:`draw` from a generator seeded by ``seed`` (an int >= 0)."""
+        return self.draw(np.random.default_rng(checks.check_int("seed", seed, 0)))
 
 
 _SCENE: Scene | None = None
@@ -99,6 +108,11 @@ def _angle(q1: np.ndarray, q2: np.ndarray) -> float:
     return 2.0 * math.acos(min(1.0, abs(float(np.dot(q1, q2)))))
 
 
+def _close_step(name: str, close_step: object, T: int) -> int:
+    """The plan step ``close_step`` (``None``: the last of ``T``) as an int in ``[0, T - 1]``."""
+    return T - 1 if close_step is None else checks.check_int(name, close_step, 0, T - 1, "T - 1")
+
+
 def _as_plan(plan: object, q_start: object, dt: float, close_step: int | None) -> tuple[np.ndarray, np.ndarray, int, int]:
     if isinstance(plan, torch.Tensor):
         plan = plan.detach().cpu().double().numpy()
@@ -112,15 +126,10 @@ def _as_plan(plan: object, q_start: object, dt: float, close_step: int | None) -
         raise ValueError(f"q_start must have shape (7,), got {q_start.shape}")
     if not (np.isfinite(plan).all() and np.isfinite(q_start).all()):
         raise ValueError("plan and q_start must be finite")
-    if not (isinstance(dt, (int, float)) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-    if dt < TIME_STEP * (1 - 1e-9):
+    if checks.check_positive("dt", dt) < TIME_STEP * (1 - 1e-9):
         raise ValueError(f"dt must be at least one physics step of {TIME_STEP:.6g} s, got {dt!r}")
     T = plan.shape[0]
-    close = T - 1 if close_step is None else close_step
-    if not isinstance(close, (int, np.integer)) or not 0 <= close < T:
-        raise ValueError(f"close_step must be an int in [0, {T - 1}] or None, got {close_step!r}")
-    return plan, q_start, int(close), T
+    return plan, q_start, _close_step("close_step", close_step, T), T
 
 
 def run_trial(
@@ -147,7 +156,7 @@ def run_trial(
         q_start: ``(7,)`` the arm's configuration when the trial starts.
         close_step: the plan step after which the gripper closes (default: the last).
         object_position, object_yaw: the object frame's world pose (default: the spec's).
-        seed: seeds the perturbation (the physics itself is deterministic).
+        seed: an int >= 0, seeds the perturbation (the physics itself is deterministic).
         perturbation: a :class:`Perturbation` of the object's pose, or ``None`` (off).
         solver_reason: a failed plan's reason: the trial is a ``solver`` failure, not run.
         record_frames: keep rendered frames (start, pre-grasp, grasp, lifted / opened).
@@ -160,17 +169,17 @@ def run_trial(
     if not isinstance(spec, ObjectSpec):
         raise TypeError(f"spec must be an ObjectSpec or an object name/path, got {type(spec).__name__}")
     plan, q0, close, T = _as_plan(plan, q_start, dt, close_step)
-    if solver_reason is not None:
-        return Verdict(False, "solver", {"solver_reason": str(solver_reason)})
+    seed = checks.check_int("seed", seed, 0)
     position = np.asarray(spec.position if object_position is None else object_position, dtype=np.float64)
     yaw = float(spec.yaw if object_yaw is None else object_yaw)
     if position.shape != (3,) or not np.isfinite(position).all():
         raise ValueError(f"object_position must be 3 finite numbers, got {object_position!r}")
     if not math.isfinite(yaw):
         raise ValueError(f"object_yaw must be a finite number of radians, got {object_yaw!r}")
+    if solver_reason is not None:
+        return Verdict(False, "solver", {"solver_reason": str(solver_reason)})
     if perturbation is not None:
-        offset, dyaw = perturbation.sample(seed)
-        position, yaw = position + offset, yaw + dyaw
+        position, yaw = perturbation.perturb(position, yaw, np.random.default_rng(seed))
     try:
         return _simulate(spec, plan, float(dt), q0, close, position, yaw, record_frames)
     except pybullet.error as error:
@@ -203,6 +212,8 @@ def physics_steps(T: int, dt: float, step_time: float) -> list[int]:
     """Physics steps of each of ``T`` plan steps of ``dt`` seconds: plan step ``t`` ends at the
     physics step nearest ``(t + 1) dt``, so the plan keeps its planned timing whether or not
     ``dt`` is a whole number of physics steps (recorded rates rarely are); ``dt >= step_time``."""
+    T = checks.check_int("T", T, 1)
+    dt, step_time = checks.check_positive("dt", dt), checks.check_positive("step_time", step_time)
     ends = [round((t + 1) * dt / step_time) for t in range(T)]
     return [b - a for a, b in zip([0] + ends[:-1], ends)]
 
@@ -274,6 +285,7 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
             return _ended(details, max_force, rec, "unreachable")
         details |= lift_errors
         _lift(scene, plan[-1], lift, rec)
+        details["rise_lifted"] = float(scene.object_pose().position[2] - start.position[2])
         scene.step(round(spec.success["hold_time"] / step_time))
         rec.pose()
         end = scene.object_pose()
@@ -281,7 +293,7 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
                     "contacts_end": scene.finger_contacts()}  # fmt: skip
         rec.frame("lifted")
         record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"],
-                             details["contacts_end"], details["rise"])  # fmt: skip
+                             details["contacts_end"], details["rise"], details["rise_lifted"])  # fmt: skip
         success, reason = score_grasp(spec.success, record)
     details["max_force"] = max_force
     details["object_trajectory"] = np.stack(rec.poses)
@@ -292,7 +304,7 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
 
 def _closing_verdict(spec: ObjectSpec, details: dict[str, Any]) -> str:
     """:func:`score_grasp`'s reason for the grasp as it stands at closing (nothing lifted)."""
-    record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"], (False, False), 0.0)
+    record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"], (False, False), 0.0, 0.0)
     return score_grasp(spec.success, record)[1]
 
 
@@ -348,17 +360,17 @@ def run_trials(
     dt: float,
     *,
     q_starts: object,
-    close_steps: Sequence[int | None] | int | None = None,
-    seeds: Sequence[int] | None = None,
+    close_steps: Sequence[int | None] | np.ndarray | int | None = None,
+    seeds: Sequence[int] | np.ndarray | None = None,
     solver_reasons: Sequence[str | None] | None = None,
     perturbation: Perturbation | None = None,
     workers: int = 1,
 ) -> list[Verdict]:
     """:func:`run_trial` for a batch: ``plans (B, T, 7)``, ``q_starts (B, 7)``; per-trial
-    ``close_steps``, ``seeds`` (default ``0..B-1``) and ``solver_reasons`` (``None`` where a
-    plan converged). ``workers > 1`` runs the trials in that many processes (started with
-    ``spawn``: a calling script needs the ``if __name__ == "__main__":`` guard); the verdicts
-    are the same as with one."""
+    ``close_steps`` (``(B,)``, or one int or ``None`` for all), ``seeds`` (``(B,)`` ints >= 0,
+    default ``0..B-1``) and ``solver_reasons`` (``None`` where a plan converged). ``workers > 1``
+    runs the trials in that many processes (started with ``spawn``: a calling script needs the
+    ``if __name__ == "__main__":`` guard); the verdicts are the same as with one."""
     if isinstance(spec, (str, os.PathLike)):
         spec = load_object(spec)
     plans = plans.detach().cpu().double().numpy() if isinstance(plans, torch.Tensor) else np.asarray(plans, dtype=np.float64)
@@ -367,16 +379,16 @@ def run_trials(
     q_starts = np.asarray(q_starts, dtype=np.float64)
     if plans.ndim != 3 or q_starts.shape != (plans.shape[0], 7):
         raise ValueError(f"plans must be (B, T, 7) and q_starts (B, 7), got {plans.shape} and {q_starts.shape}")
-    B = plans.shape[0]
-    closes = list(close_steps) if isinstance(close_steps, Sequence) else [close_steps] * B
+    B, T = plans.shape[:2]
+    closes = [close_steps] * B if np.ndim(close_steps) == 0 else list(close_steps)  # one for all, or one each
     seeds = list(range(B)) if seeds is None else list(seeds)
     reasons = [None] * B if solver_reasons is None else list(solver_reasons)
     for name, values in (("close_steps", closes), ("seeds", seeds), ("solver_reasons", reasons)):
         if len(values) != B:
             raise ValueError(f"{name} must hold {B} entries (one per plan), got {len(values)}")
-    if not checks.is_int(workers) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-    workers = int(workers)
+    closes = [_close_step(f"close_steps[{b}]", c, T) for b, c in enumerate(closes)]
+    seeds = [checks.check_int(f"seeds[{b}]", s, 0) for b, s in enumerate(seeds)]
+    workers = checks.check_int("workers", workers, 1)
     jobs = [
         ((spec, plans[b], dt), dict(q_start=q_starts[b], close_step=closes[b], seed=seeds[b],
                                     perturbation=perturbation, solver_reason=reasons[b]))

@@ -243,9 +243,7 @@ class Family:
 
     def sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         """``n`` grasps in the object frame, drawn with ``rng``."""
-        if not checks.is_int(n) or n < 1:
-            raise ValueError(f"n must be an int >= 1, got {n!r}")
-        return self._sample(int(n), rng)
+        return self._sample(checks.check_int("n", n, 1), rng)
 
     def _sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         raise NotImplementedError(f"{type(self).__name__} must implement _sample")

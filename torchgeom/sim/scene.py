@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from torchgeom.robots import PANDA_PYBULLET_ARM_JOINTS, PANDA_PYBULLET_LINKS, panda_urdf_path
+from torchgeom.rotations import yaw_quaternion
 from torchgeom.sim.objects import ObjectSpec, objects_dir, urdf_path
 from torchgeom.sim.world import Pose, World
 
@@ -79,7 +80,7 @@ class Scene:
         p = np.asarray(spec.position if position is None else position, dtype=np.float64)
         if p.shape != (3,) or not np.isfinite(p).all():
             raise ValueError(f"position must be 3 finite numbers, got {position!r}")
-        return Pose(p, self.world.quaternion_from_yaw(spec.yaw if yaw is None else yaw))
+        return Pose(p, yaw_quaternion(float(spec.yaw if yaw is None else yaw)).numpy())
 
     def _spec(self) -> ObjectSpec:
         if self.spec is None:

@@ -17,7 +17,10 @@ from one side.) Failure reasons, checked in this order:
 - ``excess_force`` (lid): a contact force exceeded the bound;
 - ``lost_contact`` (lid): the fingers lost the lid during the opening;
 - ``not_opened`` (lid): contact kept, but the lid stayed short of the opening angle;
-- ``slipped`` (grasp): held after closing, but not lifted or not held at the end.
+- ``not_lifted`` (grasp): held after closing, but the object never rose ``lift_height``, neither
+  by the end of the lift nor after the hold (the fingers slid along it, or it fell during the lift);
+- ``slipped`` (grasp): lifted by ``lift_height``, but it fell or slid down during the hold, or
+  is not between both fingers at the end.
 """
 
 from __future__ import annotations
@@ -29,7 +32,10 @@ from torchgeom.sim.objects import Success
 
 __all__ = ["Verdict", "GraspRecord", "LidRecord", "REASONS", "score_grasp", "score_lid", "knocked"]
 
-REASONS = ("success", "solver", "unreachable", "simulator", "collision", "missed", "excess_force", "lost_contact", "not_opened", "slipped")
+REASONS = (
+    "success", "solver", "unreachable", "simulator", "collision", "missed", "excess_force", "lost_contact", "not_opened",
+    "not_lifted", "slipped",
+)  # fmt: skip
 
 
 @dataclass
@@ -50,13 +56,15 @@ class Verdict:
 @dataclass
 class GraspRecord:
     """Measurements of a grasp trial: the object's displacement (m) and rotation (rad) from its
-    settled start until closing, finger contacts after closing and after the hold, the rise (m)."""
+    settled start until closing, finger contacts after closing and after the hold, and its rise
+    (m) above its settled start after the hold (``rise``) and at the end of the lift (``rise_lifted``)."""
 
     displacement: float
     rotation: float
     contacts_closed: tuple[bool, bool]
     contacts_end: tuple[bool, bool]
     rise: float
+    rise_lifted: float
 
 
 @dataclass
@@ -80,16 +88,20 @@ def knocked(success: Success, displacement: float, rotation: float) -> bool:
 
 
 def score_grasp(success: Success, record: GraspRecord) -> tuple[bool, str]:
+    """``(success, reason)`` of a grasp trial (the module's reasons, in their order)."""
     if knocked(success, record.displacement, record.rotation):
         return False, "collision"
     if not all(record.contacts_closed):
         return False, "missed"
-    if record.rise < success["lift_height"] or not all(record.contacts_end):
-        return False, "slipped"
-    return True, "success"
+    if record.rise >= success["lift_height"] and all(record.contacts_end):
+        return True, "success"
+    if max(record.rise, record.rise_lifted) < success["lift_height"]:
+        return False, "not_lifted"
+    return False, "slipped"
 
 
 def score_lid(success: Success, record: LidRecord) -> tuple[bool, str]:
+    """``(success, reason)`` of a lid trial (the module's reasons, in their order)."""
     if knocked(success, record.displacement, record.rotation) or record.lid_motion > success["knock_angle"]:
         return False, "collision"
     if not all(record.contacts_closed):

@@ -28,10 +28,9 @@ from torchgeom import checks
 from torchgeom.recordings import SCHEMA_VERSION, Recording
 from torchgeom.robots import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path, rotation_vector
-from torchgeom.rotations import matrix_to_quaternion, yaw_rotation
+from torchgeom.rotations import matrix_to_quaternion, yaw_quaternion, yaw_rotation
 from torchgeom.sim.families import GRASP_DEPTH, Family, Grasp, axis_rotations
 from torchgeom.sim.objects import ObjectSpec, load_object
-from torchgeom.sim.world import World
 
 __all__ = ["HOME", "DT", "Attempt", "TeachResult", "teach", "run_teacher", "replay", "demonstration_plan", "flipped"]
 
@@ -50,7 +49,9 @@ OPEN_HOLD = 0.5
 
 @dataclasses.dataclass(frozen=True)
 class Attempt:
-    """One demonstration attempt: its index, its retry, the outcome and the reason."""
+    """One demonstration attempt: its index, its retry, the outcome and the reason: the replay's
+    verdict reason (:data:`~torchgeom.sim.scoring.REASONS`), ``"ik"`` where the teacher found no
+    path to follow (nothing executed), ``"unchecked"`` when not validated."""
 
     demo: int
     retry: int
@@ -111,7 +112,8 @@ def _smooth_noise(n: int, rng: np.random.Generator, sigma: float) -> np.ndarray:
 
 
 def _object_pose(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray]:
-    return np.asarray(spec.position, dtype=np.float64), yaw_rotation(torch.tensor(float(spec.yaw), dtype=torch.float64)).numpy()
+    """The object frame's nominal position ``(3,)`` and rotation ``(3, 3)``."""
+    return np.asarray(spec.position, dtype=np.float64), yaw_rotation(spec.yaw).numpy()
 
 
 def demonstration_plan(
@@ -219,7 +221,7 @@ def _recording(spec: ObjectSpec, plan: np.ndarray, close_step: int, robot: Panda
     ee_R = R_obj.T @ R
     quat = continuous_quaternions(matrix_to_quaternion(torch.from_numpy(ee_R)).numpy())
     gripper = (np.arange(plan.shape[0]) >= close_step).astype(np.float64)
-    obj_quat = World.quaternion_from_yaw(spec.yaw)
+    obj_quat = yaw_quaternion(spec.yaw).numpy()
     return Recording(
         object_name=spec.name, time=np.arange(plan.shape[0]) * DT, joint_positions=plan, gripper=gripper,
         ee_position=ee_p, ee_quaternion=quat, object_position=p_obj.copy(), object_quaternion=obj_quat,
@@ -256,8 +258,8 @@ def run_teacher(
 
     Args:
         spec: an ``ObjectSpec`` with a ``[teacher]`` family, or an object name or path.
-        n_demos: demonstrations to keep.
-        seed: the seed everything is drawn from.
+        n_demos: demonstrations to keep (an int >= 1).
+        seed: the seed everything is drawn from (an int >= 0).
         max_attempts: cap on the attempts in all (default ``4 * n_demos``).
         validate: execute each demonstration with ``run_trial`` and keep only successes
             (turn off only to inspect paths; such recordings are unchecked).
@@ -269,12 +271,11 @@ def run_teacher(
     spec = load_object(spec) if not isinstance(spec, ObjectSpec) else spec
     if not isinstance(spec.teacher, Family):
         raise ValueError(f"{spec.source}: the object has no [teacher] table, so the teacher cannot demonstrate it")
-    if not checks.is_int(n_demos) or n_demos < 1:
-        raise ValueError(f"n_demos must be an int >= 1, got {n_demos!r}")
-    max_attempts = 4 * n_demos if max_attempts is None else max_attempts
-    if not checks.is_int(max_attempts) or max_attempts < n_demos:
-        raise ValueError(f"max_attempts must be an int >= n_demos = {n_demos}, got {max_attempts!r}")
-    n_demos, max_attempts = int(n_demos), int(max_attempts)
+    n_demos = checks.check_int("n_demos", n_demos, 1)
+    if max_attempts is None:
+        max_attempts = 4 * n_demos
+    max_attempts = checks.check_int("max_attempts", max_attempts, n_demos, low_name="n_demos")
+    seed = checks.check_int("seed", seed, 0)
     robot = Panda()
     salt = zlib.crc32(spec.name.encode())  # each object its own starts and speeds for a seed
     started = time.perf_counter()

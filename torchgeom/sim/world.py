@@ -15,6 +15,8 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
+from torchgeom import checks
+
 __all__ = ["World", "Pose", "Contact", "to_pybullet", "from_pybullet", "TIME_STEP", "SOLVER_ITERATIONS"]
 
 TIME_STEP = 1.0 / 240.0
@@ -59,8 +61,8 @@ class World:
     """
 
     def __init__(self, time_step: float = TIME_STEP, solver_iterations: int = SOLVER_ITERATIONS) -> None:
-        self.time_step = float(time_step)
-        self.solver_iterations = int(solver_iterations)
+        self.time_step = checks.check_positive("time_step", time_step)
+        self.solver_iterations = checks.check_int("solver_iterations", solver_iterations, 1)
         self._client: BulletClient | None = BulletClient(connection_mode=pybullet.DIRECT)
         # Per body: the base's inertial frame in its link frame and its inverse, constant while
         # the body exists (read once: a pose is read after every plan step).
@@ -132,7 +134,8 @@ class World:
         self.client.changeDynamics(body, link, **options)
 
     def step(self, n: int = 1) -> None:
-        for _ in range(n):
+        """Advance the physics by ``n >= 0`` steps of ``time_step``."""
+        for _ in range(checks.check_int("n", n, 0)):
             self.client.stepSimulation()
 
     # -- poses ----------------------------------------------------------------
@@ -165,11 +168,6 @@ class World:
         """The world pose of a link's link frame (``getLinkState(...)[4:6]``, forward kinematics)."""
         state = self.client.getLinkState(body, link, computeForwardKinematics=True)
         return Pose(np.array(state[4], dtype=np.float64), from_pybullet(state[5]))
-
-    @staticmethod
-    def quaternion_from_yaw(yaw: float) -> np.ndarray:
-        """``(w, x, y, z)`` of a turn by ``yaw`` about z (exact; PyBullet's Euler helper rounds to float32)."""
-        return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)], dtype=np.float64)
 
     # -- joints ---------------------------------------------------------------
     def reset_joints(self, body: int, joints: Sequence[int], values: Sequence[float]) -> None:
@@ -213,6 +211,7 @@ class World:
 
     def camera_image(self, width: int, height: int, eye: Sequence[float], target: Sequence[float], fov: float = 50.0) -> np.ndarray:
         """An RGB image ``(height, width, 3)`` uint8 from the CPU TinyRenderer (works in DIRECT mode)."""
+        width, height = checks.check_int("width", width, 1), checks.check_int("height", height, 1)
         c = self.client
         view = c.computeViewMatrix(list(eye), list(target), [0.0, 0.0, 1.0])
         projection = c.computeProjectionMatrixFOV(fov, width / height, 0.05, 5.0)
