@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from scripts.benchmark_ilqr import Benchmark
+from scripts.benchmark_problem import Benchmark
 from torchgeom import ilqr
 
 SIZES = ((1, 20), (50, 5), (1200, 2))

@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> dict:
     import torch
     from threadpoolctl import threadpool_limits
 
-    from scripts.benchmark_ilqr import Benchmark
+    from scripts.benchmark_problem import Benchmark
     from torchgeom import panda_urdf_path
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

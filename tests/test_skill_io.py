@@ -11,7 +11,7 @@ import torch
 
 from torchgeom import Panda, PlanarArm, Skill, ilqr, systems_2d, systems_3d
 from torchgeom.control.residuals import object_frame
-from torchgeom.skill_io import SCHEMA_VERSION, encode, read_skill_file
+from torchgeom.skill_io import SCHEMA_VERSION, encode
 
 F64 = torch.float64
 PANDA = Panda()
@@ -80,7 +80,7 @@ def _strategies(skill: Skill) -> list[str]:
 def test_round_trip_gives_identical_references_selection_residuals_and_plans(dim, criterion, references, tmp_path):
     skill, robot, obj = _skill(dim, criterion, references)
     path = skill.save(tmp_path / "skill.pt", metadata={"note": "x", "starts": torch.ones(2, 3)})
-    loaded, metadata = read_skill_file(path)
+    loaded, metadata = Skill.read(path)
     assert metadata["note"] == "x" and torch.equal(metadata["starts"], torch.ones(2, 3))
     _assert_same_tree(encode(vars(skill)), encode(vars(loaded)))
     assert torch.equal(loaded.selected, skill.selected) and loaded.report() == skill.report()
@@ -124,7 +124,7 @@ def test_unknown_schema_version_is_refused_clearly(tmp_path):
     payload = torch.load(path, weights_only=True)
     payload["schema_version"] = 99
     torch.save(payload, path)
-    with pytest.raises(ValueError, match=r"s\.pt: schema_version is 99 .*reads schema version 1"):
+    with pytest.raises(ValueError, match=r"s\.pt: schema_version is 99 .*reads schema versions \[1, 2\]"):
         Skill.load(path)
 
 

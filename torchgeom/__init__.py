@@ -52,4 +52,4 @@ __all__ = [
     "manifolds",
     "rotations",
 ]
-__version__ = "0.1.0"
+from torchgeom.version import __version__ as __version__  # noqa: E402

@@ -18,12 +18,13 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from torchgeom import checks, demonstrations, rotations
+from torchgeom import checks, demonstrations, rotations, skill_io
 from torchgeom.control.residuals import PoseResidual, Robot, SelectedResidual, StackedResidual
 from torchgeom.control.warm_start import demonstration_commands
 from torchgeom.coordinates import CoordinateSystem
 from torchgeom.gaussian import ManifoldGaussian, spd_inverse
 from torchgeom.phases import DEFAULT_PHASE_REG, PhaseModel, suggest_n_phases
+from torchgeom.references import References
 from torchgeom.regularisation import physical_floor, position_scale
 
 #: Default tie margin of ``criterion="likelihood"`` (log-determinant units: a determinant
@@ -48,14 +49,6 @@ FUSION_FADE = 0.05
 #: demonstrations; they sum to one) or ``"product"`` (every system at its full precision).
 FUSION_POOLS = ("evidence", "product")
 FUSION_POOL = "evidence"
-
-
-@dataclass
-class References:
-    """Per-step references of one coordinate system: ``means (T, ambient_dim)``, ``covs (T, dim, dim)``."""
-
-    means: Tensor
-    covs: Tensor
 
 
 @dataclass
@@ -599,25 +592,47 @@ class Skill:
         return "\n".join(lines)
 
     # -- persistence and devices (torchgeom.skill_io) ------------------------------------
-    def save(self, path: str | os.PathLike, metadata: dict | None = None) -> Path:
-        """Write the skill to ``path`` in the versioned skill file format (:mod:`torchgeom.skill_io`)."""
-        from torchgeom.skill_io import save_skill
+    def state(self) -> dict:
+        """Every attribute, encoded for a skill file (:func:`torchgeom.skill_io.encode`)."""
+        return {name: skill_io.encode(value, name) for name, value in vars(self).items()}
 
-        return save_skill(self, path, metadata)
+    @classmethod
+    def from_state(cls, state: dict) -> "Skill":
+        """The skill of a decoded :meth:`state` (checked: ``ValueError`` naming the first bad field)."""
+        skill = cls.__new__(cls)
+        skill.__dict__.update(skill_io.complete_skill_state(dict(state)))
+        return skill
+
+    def save(self, path: str | os.PathLike, metadata: dict | None = None) -> Path:
+        """Write the skill (and the caller's ``metadata``) to ``path`` in the skill file format
+        (:mod:`torchgeom.skill_io`); returns the path."""
+        return skill_io.write_file(path, "Skill", self.state(), metadata)
+
+    @classmethod
+    def read(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple["Skill", dict]:
+        """The skill saved at ``path`` by :meth:`save` and the metadata saved with it; a file of
+        a multi-mode skill is refused (load it with ``torchgeom.imitation.MultiModeSkill.load``)."""
+        kind, state, metadata = skill_io.read_file(path, map_location)
+        if kind != "Skill":
+            raise ValueError(f"{path}: holds a {kind}; load it with torchgeom.imitation.{kind}.load")
+        try:
+            return cls.from_state(state), metadata
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> "Skill":
-        """The skill saved at ``path`` by :meth:`save` (:func:`torchgeom.skill_io.load_skill`)."""
-        from torchgeom.skill_io import load_skill
-
-        return load_skill(path, map_location)
+        """The skill saved at ``path`` by :meth:`save` (:meth:`read` without the metadata)."""
+        return cls.read(path, map_location)[0]
 
     def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> "Skill":
         """Move every tensor to ``device`` and floating ones to ``dtype``, in place, as
-        ``torch.nn.Module.to``; returns the skill (:func:`torchgeom.skill_io.move`)."""
-        from torchgeom.skill_io import move
-
-        return move(self, device, dtype)
+        ``torch.nn.Module.to``; returns the skill. The Gaussians are rebuilt in the new dtype."""
+        moved = skill_io.move(self.state(), device, dtype)
+        decoded = {name: skill_io.decode(value, name) for name, value in moved.items()}
+        self.__dict__.clear()
+        self.__dict__.update(decoded)
+        return self
 
 
 def _prepare_joint_states(joint_states: Tensor | Sequence[Tensor] | None, M: int, T: int) -> Tensor | None:

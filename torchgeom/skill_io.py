@@ -1,25 +1,30 @@
-"""Skills on disk and on other devices: a versioned file format and the dtype/device move.
+"""Skill files and device moves: a versioned file format, below :class:`~torchgeom.skill.Skill`.
 
 A skill file is ``torch.save`` of one plain dictionary, readable with
 ``torch.load(path, weights_only=True)`` (no pickled classes, so loading a file cannot run code)::
 
-    {"format": "torchgeom.skill", "schema_version": 1, "package_version": "0.1.0",
-     "state": {attribute: value, ...},      # everything the Skill holds, encoded below
+    {"format": "torchgeom.skill", "schema_version": 2, "package_version": "0.1.0",
+     "kind": "Skill" | "MultiModeSkill",   # what the state holds
+     "state": {attribute: value, ...},      # everything the skill holds, encoded below
      "metadata": {...}}                     # the caller's own (e.g. the recordings it came from)
 
-Encoding of the state (each attribute of the :class:`~torchgeom.skill.Skill`): tensors,
-numbers, strings, ``None`` and lists stay as they are; every other value becomes a dictionary
-``{"__type__": NAME, ...}``: ``tuple`` and ``dict`` (``items``), the dataclasses ``References``
-and ``PhaseModel`` (``fields``), ``ManifoldGaussian`` (``manifold``, ``mean``, ``cov``), the
-manifolds ``Euclidean``, ``Sphere``, ``UnitQuaternion``, ``Product`` and the coordinate systems
-(their constructor's numbers, as Python floats). A value of any other type is refused at save
-time, naming the attribute. Tensors are stored exactly, so a loaded skill computes the same
-references, selection, residuals and plans as the one saved, bit for bit.
+A ``"Skill"`` state is the attributes of one :class:`~torchgeom.skill.Skill`; a
+``"MultiModeSkill"`` state holds one such state per mode under ``"modes"`` beside the
+pipeline's own fields (:class:`torchgeom.imitation.MultiModeSkill`). Files of schema version 1
+hold a ``"Skill"`` and still load.
 
-:func:`move` applies ``Tensor.to(device, dtype)`` to every floating tensor of that encoding
-(integer tensors change device only) and decodes it again: the Gaussians are rebuilt and
-validated in the new dtype. Coordinate systems and manifolds hold float64 constants that they
-convert to their inputs' dtype and device when used, so they are not moved.
+Encoding of the state: tensors, numbers, strings, ``None`` and lists stay as they are; every
+other value becomes a dictionary ``{"__type__": NAME, ...}``: ``tuple`` and ``dict``
+(``items``), the dataclasses ``References`` and ``PhaseModel`` (``fields``),
+``ManifoldGaussian`` (``manifold``, ``mean``, ``cov``), the manifolds ``Euclidean``, ``Sphere``,
+``UnitQuaternion``, ``Product`` and the coordinate systems (their constructor's numbers, as
+Python floats). A value of any other type is refused at save time, naming the attribute.
+Tensors are stored exactly, so a loaded skill computes the same references, selection,
+residuals and plans as the one saved, bit for bit.
+
+:func:`move` applies ``Tensor.to(device, dtype)`` to every floating tensor of an encoding
+(integer tensors change device only). Coordinate systems and manifolds hold float64 constants
+that they convert to their inputs' dtype and device when used, so they are not moved.
 """
 
 from __future__ import annotations
@@ -35,16 +40,21 @@ import torch
 from torch import Tensor
 
 from torchgeom import coordinates
+from torchgeom.version import __version__
 from torchgeom.gaussian import ManifoldGaussian
 from torchgeom.manifolds import Euclidean, Manifold, Product, Sphere, UnitQuaternion
 from torchgeom.phases import PhaseModel
-from torchgeom.skill import References, Skill
+from torchgeom.references import References
 
-__all__ = ["FORMAT", "SCHEMA_VERSION", "save_skill", "load_skill", "read_skill_file", "move", "encode", "decode"]
+__all__ = ["FORMAT", "SCHEMA_VERSION", "KINDS", "write_file", "read_file", "check_skill_state", "move", "encode", "decode"]
 
 FORMAT = "torchgeom.skill"
-#: Incremented whenever a file of the previous version would load into a different skill.
-SCHEMA_VERSION = 1
+#: Incremented whenever a file of the previous version would load into a different skill
+#: (2: the ``kind`` field and multi-mode skills; version 1 files hold a ``"Skill"``).
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+#: What a file's state can hold.
+KINDS = ("Skill", "MultiModeSkill")
 
 _DATACLASSES: dict[str, type] = {"References": References, "PhaseModel": PhaseModel}
 _SYSTEMS: dict[str, type] = {
@@ -54,9 +64,7 @@ _SYSTEMS: dict[str, type] = {
 
 
 def _package_version() -> str:
-    import torchgeom
-
-    return torchgeom.__version__
+    return __version__
 
 
 # -- encoding --------------------------------------------------------------------------------
@@ -172,8 +180,8 @@ def _is_list_of(value: Any, kind: type, n: int | None = None) -> bool:
     return isinstance(value, list) and bool(value) and all(isinstance(v, kind) for v in value) and n in (None, len(value))
 
 
-def _check_state(state: dict[str, Any]) -> None:
-    """Every attribute a :class:`Skill` reads is there, of its type, and of sizes consistent with
+def check_skill_state(state: dict[str, Any]) -> None:
+    """Every attribute a :class:`~torchgeom.skill.Skill` reads is there, of its type, and of sizes consistent with
     the others (``N`` systems, ``K`` phases, ``T`` steps); ``ValueError`` naming the first that is not."""
     systems, h = state.get("systems"), state.get("h")
     N = len(systems) if isinstance(systems, list) else None
@@ -234,16 +242,16 @@ def _check_state(state: dict[str, Any]) -> None:
             raise ValueError(f"state.{name}: expected {description}, got {shown}")
 
 
-def _skill_from_state(state: dict[str, Any]) -> Skill:
+def complete_skill_state(state: dict[str, Any]) -> dict[str, Any]:
+    """A decoded Skill state with the fields files of earlier versions lack filled in, checked
+    (:func:`check_skill_state`)."""
     # Files written before anchors existed hold skills without them.
     state.setdefault("anchors", [])
     state.setdefault("anchor_gaussians", None)
     state.setdefault("turned", None)  # and before the symmetry
     state.setdefault("symmetry", None)
-    _check_state(state)
-    skill = Skill.__new__(Skill)
-    skill.__dict__.update(state)
-    return skill
+    check_skill_state(state)
+    return state
 
 
 def _check_finite(data: Any, where: str) -> None:
@@ -260,28 +268,29 @@ def _check_finite(data: Any, where: str) -> None:
 
 
 # -- files -----------------------------------------------------------------------------------
-def save_skill(skill: Skill, path: str | os.PathLike, metadata: dict[str, Any] | None = None) -> Path:
-    """Write ``skill`` (and the caller's ``metadata``: plain tensors, numbers, strings, lists and
-    string-keyed dicts) to ``path``; returns the path."""
-    if not isinstance(skill, Skill):
-        raise TypeError(f"skill must be a Skill, got {type(skill).__name__}")
+def write_file(path: str | os.PathLike, kind: str, state: dict[str, Any], metadata: dict[str, Any] | None = None) -> Path:
+    """Write an encoded ``state`` of ``kind`` (one of :data:`KINDS`) and the caller's
+    ``metadata`` (plain tensors, numbers, strings, lists and string-keyed dicts) to ``path``."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     if metadata is not None and not isinstance(metadata, dict):
         raise TypeError(f"metadata must be a dict or None, got {type(metadata).__name__}")
-    state = {name: encode(value, name) for name, value in vars(skill).items()}
     payload = {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
         "package_version": _package_version(),
+        "kind": kind,
         "state": state,
         "metadata": encode(metadata or {}, "metadata"),
     }
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(payload, path)
     return path
 
 
-def read_skill_file(path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple[Skill, dict[str, Any]]:
-    """The skill of ``path`` and the metadata saved with it.
+def read_file(path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple[str, dict[str, Any], dict[str, Any]]:
+    """``(kind, state, metadata)`` of the skill file ``path``: the state decoded, not checked.
 
     Raises:
         ValueError: naming the file (and the field) when it is not a readable skill file, is of
@@ -297,27 +306,25 @@ def read_skill_file(path: str | os.PathLike, map_location: str | torch.device | 
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{path}: not a torchgeom skill file (its 'format' field is not {FORMAT!r})")
     version = payload.get("schema_version")
-    if version != SCHEMA_VERSION:
+    if version not in READABLE_VERSIONS:
         raise ValueError(
             f"{path}: schema_version is {version!r} (written by torchgeom {payload.get('package_version', '?')}); "
-            f"this torchgeom ({_package_version()}) reads schema version {SCHEMA_VERSION} only: refit the skill "
+            f"this torchgeom ({_package_version()}) reads schema versions {list(READABLE_VERSIONS)}: refit the skill "
             "from its demonstrations, or load it with the torchgeom version that wrote it"
         )
+    kind = payload.get("kind", "Skill")
+    if kind not in KINDS:
+        raise ValueError(f"{path}: field 'kind' is {kind!r}; expected one of {KINDS}")
     state = payload.get("state")
     if not isinstance(state, dict) or not state:
         raise ValueError(f"{path}: field 'state' must be a non-empty dict of the skill's attributes")
     try:
         _check_finite(state, "state")
-        skill = _skill_from_state({name: decode(value, f"state.{name}") for name, value in state.items()})
+        decoded = {name: decode(value, f"state.{name}") for name, value in state.items()}
         metadata = decode(payload.get("metadata", {"__type__": "dict", "items": {}}), "metadata")
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from None
-    return skill, metadata
-
-
-def load_skill(path: str | os.PathLike, map_location: str | torch.device | None = None) -> Skill:
-    """The skill saved at ``path`` (see :func:`read_skill_file`)."""
-    return read_skill_file(path, map_location)[0]
+    return kind, decoded, metadata
 
 
 # -- device and dtype ------------------------------------------------------------------------
@@ -331,9 +338,9 @@ def _map_tensors(data: Any, fn: Callable[[Tensor], Tensor]) -> Any:
     return data
 
 
-def move(skill: Skill, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> Skill:
-    """Move every tensor of ``skill`` to ``device`` and (floating ones) to ``dtype``, in place
-    (as ``torch.nn.Module.to``); returns ``skill``."""
+def move(encoded: Any, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> Any:
+    """An encoding (:func:`encode`) with every tensor moved to ``device`` and floating ones
+    to ``dtype``."""
     if dtype is not None and (not isinstance(dtype, torch.dtype) or not dtype.is_floating_point):
         raise TypeError(f"dtype must be a floating torch.dtype or None, got {dtype!r}")
     device = None if device is None else torch.device(device)
@@ -341,8 +348,4 @@ def move(skill: Skill, device: str | torch.device | None = None, dtype: torch.dt
     def to(t: Tensor) -> Tensor:
         return t.to(device=device, dtype=dtype) if t.is_floating_point() else t.to(device=device)
 
-    state = {name: _map_tensors(encode(value, name), to) for name, value in vars(skill).items()}
-    decoded = {name: decode(value, name) for name, value in state.items()}
-    skill.__dict__.clear()
-    skill.__dict__.update(decoded)
-    return skill
+    return _map_tensors(encoded, to)
