@@ -18,27 +18,26 @@ from __future__ import annotations
 from typing import Sequence
 
 from experiments import panda
+from torchgeom.imitation import LID_SKILL, CloseAnchor
 
 #: The box's pose variation: position within this radius (m), yaw within this many degrees.
 BOX_POSE = (0.03, 15.0)
-#: The dwell reference at the gripper's closing (``Skill.fit(anchors=...)``): the last ``steps``
-#: steps before the fingers close hold the demonstrations' state at closing, with the key
-#: states' own covariance (``"key"``) or the phase's (``"phase"``).
-CLOSE_ANCHOR = {"steps": 10, "cov": "key"}
+#: The dwell reference at the gripper's closing: a lid's skill default (:data:`torchgeom.imitation.LID_SKILL`).
+CLOSE_ANCHOR = LID_SKILL.close_anchor
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = panda.arguments(__doc__.split("\n")[0], "results/box_opening", ["lid_box"], "(the default here)")
     parser.add_argument("--nominal-pose", dest="object_noise", action="store_false",
                         help="keep the box at its nominal pose (default: varied)")  # fmt: skip
-    parser.add_argument("--close-anchor", type=int, default=CLOSE_ANCHOR["steps"],
-                        help=f"steps before closing that hold the demonstrations' state at closing (default {CLOSE_ANCHOR['steps']}; 0: none)")
-    parser.add_argument("--close-anchor-cov", choices=("key", "phase"), default=CLOSE_ANCHOR["cov"],
-                        help=f"covariance of those steps: the closing states' own or the phase's (default {CLOSE_ANCHOR['cov']})")
+    parser.add_argument("--close-anchor", type=int, default=CLOSE_ANCHOR.steps,
+                        help=f"steps before closing that hold the demonstrations' state at closing (default {CLOSE_ANCHOR.steps}; 0: none)")
+    parser.add_argument("--close-anchor-cov", choices=("key", "phase"), default=CLOSE_ANCHOR.cov,
+                        help=f"covariance of those steps: the closing states' own or the phase's (default {CLOSE_ANCHOR.cov})")
     parser.set_defaults(object_noise=True)
     args = parser.parse_args(argv)
-    anchor = {"steps": args.close_anchor, "cov": args.close_anchor_cov} if args.close_anchor else None
-    result = panda.run(args, "box_opening", BOX_POSE, anchor)
+    args.close_anchor = CloseAnchor(args.close_anchor, args.close_anchor_cov) if args.close_anchor else None
+    result = panda.run(args, "box_opening", BOX_POSE)
     pose = "box pose varied" if args.object_noise else "box at its nominal pose"
     panda.publish(result, args.out, "box_opening.md", f"Box opening by physics ({pose}, seed {args.seed})",
                   figures=not args.no_figures)

@@ -29,13 +29,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from experiments import panda  # noqa: E402
 from experiments.teach import _outline  # noqa: E402
 from torchgeom import Panda, Skill  # noqa: E402
+from torchgeom.alignment import align_at_close  # noqa: E402
+from torchgeom.imitation import MultiModeSkill, load_plans  # noqa: E402
+from torchgeom.imitation.multimode import system_labels  # noqa: E402
 from torchgeom.recordings import load_recordings  # noqa: E402
-from torchgeom.sim import load_object  # noqa: E402
 from torchgeom.rotations import yaw_rotation  # noqa: E402
+from torchgeom.sim import load_object  # noqa: E402
 from torchgeom.sim.families import GRASP_DEPTH  # noqa: E402
+from torchgeom.trials import plan_path  # noqa: E402
 
 PHASE_COLOURS = ("tab:red", "tab:green", "tab:blue", "gold", "tab:purple", "tab:brown")
 SYSTEM_COLOURS = ("tab:blue", "tab:orange", "tab:green")
@@ -59,7 +62,7 @@ def coordinates(system_index: int, x: torch.Tensor) -> np.ndarray:
 def grasp_points(plan: np.ndarray, object_position: np.ndarray, object_yaw: float) -> tuple[np.ndarray, np.ndarray]:
     """The hand's pose ``(T, 3)``, ``(T, 3, 3)`` of a joint plan in the object frame."""
     p, R = (x.numpy() for x in Panda().fk(torch.from_numpy(plan)))
-    Ro = yaw_rotation(torch.tensor(float(object_yaw), dtype=torch.float64)).numpy()
+    Ro = yaw_rotation(float(object_yaw)).numpy()
     return (p - object_position) @ Ro, Ro.T @ R
 
 
@@ -88,11 +91,11 @@ def demonstrations_figure(skills: dict, specs: dict, path: Path) -> Path:
     """Fig. 7: the demonstrations' grasp points per object, coloured by phase."""
     fig, axes = _grid(len(skills), (4.6, 4.4), "3d")
     for ax, (name, entry) in zip(axes, skills.items()):
-        modes = entry.get("modes", [entry["logdet"]])
+        modes = entry["skill"].modes
+        origin, R = entry["skill"].frame
         _outline_axes(ax, specs[name])
         every = []
         for mode, skill in enumerate(modes):  # a mode's demonstrations dashed after the first's
-            origin, R = (torch.from_numpy(x) for x in skill.frame)
             positions, rotations = skill.demonstrations[0] @ R.T + origin, R @ skill.demonstrations[1]  # object frame
             points = (positions + GRASP_DEPTH * rotations[..., :, 2]).numpy()  # (M, T, 3)
             phase = skill.h.argmax(0).numpy()
@@ -120,21 +123,21 @@ def determinants_figure(skills: dict, selection: dict, path: Path) -> Path:
     """Fig. 15: ``|Sigma|`` per phase and system (log scale); the selected system's bar outlined."""
     fig, axes = _grid(len(skills), (4.2, 3.2))
     for ax, (name, entry) in zip(axes, skills.items()):
-        skill: Skill = entry["logdet"]
+        skill: Skill = entry["skill"].modes[0]
         logdets = torch.stack([g.logdet() for g in skill.gaussians]).numpy()  # (3, K)
         K = logdets.shape[1]
         chosen = skill.selected_per_phase.tolist()
         width = 0.27
         for n in range(3):
             values = np.exp(logdets[n])
-            bars = ax.bar(np.arange(K) + (n - 1) * width, values, width, color=SYSTEM_COLOURS[n], label=panda.SYSTEM_LABELS[n])
+            bars = ax.bar(np.arange(K) + (n - 1) * width, values, width, color=SYSTEM_COLOURS[n], label=system_labels(3)[n])
             for k, bar in enumerate(bars):
                 if chosen[k] == n:
                     bar.set_edgecolor("k")
                     bar.set_linewidth(1.5)
         ax.set_yscale("log")
         ax.set_xticks(range(K), [f"P{k + 1}" for k in range(K)])
-        n_modes = len(entry.get("modes", [skill]))
+        n_modes = len(entry["skill"].modes)
         shown = f" (bars: mode 1 of {n_modes})" if n_modes > 1 else ""
         ax.set_title(f"{name}: selected {' '.join(selection[name]['selected'])}{shown}", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
@@ -195,20 +198,20 @@ def paths_figure(out: Path, skills: dict, specs: dict, records: Sequence[dict], 
         every = [np.zeros((1, 3))]
         counts = {}
         for method in methods:
-            file = panda.plan_file(out, name, method)
+            file = plan_path(out, name, method)
             if not file.exists():
                 continue
-            with np.load(file) as data:
-                order = np.argsort(data["trial"])[:SHOWN]
-                wins = 0
-                for j in order:
-                    p, R = grasp_points(data["plan"][j], data["object_position"][j], float(data["object_yaw"][j]))
-                    g = p + GRASP_DEPTH * R[:, :, 2]
-                    ok = verdicts.get((name, method, int(data["trial"][j])), False)
-                    wins += ok
-                    ax.plot(*g.T, color=styles.get(method, "k"), lw=1.0, ls="-" if ok else ":")
-                    every.append(g)
-                counts[method] = f"{wins}/{len(order)}"
+            plans, trials, _ = load_plans(file)
+            order = np.argsort(trials)[:SHOWN]
+            wins = 0
+            for j in order:
+                p, R = grasp_points(plans.states[j].numpy(), plans.object_position[j].numpy(), float(plans.object_yaw[j]))
+                g = p + GRASP_DEPTH * R[:, :, 2]
+                ok = verdicts.get((name, method, int(trials[j])), False)
+                wins += ok
+                ax.plot(*g.T, color=styles.get(method, "k"), lw=1.0, ls="-" if ok else ":")
+                every.append(g)
+            counts[method] = f"{wins}/{len(order)}"
         _equal_3d(ax, np.concatenate(every))
         ax.set_title(f"{name}: " + ", ".join(f"{m} {c}" for m, c in counts.items()), fontsize=9)
     handles = [plt.Line2D([], [], color=c, label=m) for m, c in styles.items() if m in methods]
@@ -234,8 +237,9 @@ def orientations_figure(skills: dict, path: Path) -> Path:
     order sits near pi at the closing as taught."""
     fig, axes = _grid(len(skills), (4.2, 3.0))
     for ax, (name, entry) in zip(axes, skills.items()):
-        skill: Skill = entry["logdet"]
-        _, taught, _, close = panda.aligned(entry["recordings"], skill.frame, getattr(skill, "demos", None))
+        skill: Skill = entry["skill"].modes[0]
+        aligned = align_at_close(entry["recordings"], entry["skill"].frame, entry["skill"].mode_demos[0])
+        taught, close = aligned.rotations, aligned.close_step
         _, reference = skill.systems[0].decode(skill.references[0].means)  # (T, 3, 3)
         fitted = skill.fitted_demonstrations(0)[1]
         for m in range(fitted.shape[0]):
@@ -265,19 +269,17 @@ def draw_all(result: dict, out: Path) -> list[Path]:
     ]
     for name, entry in skills.items():
         reproduction = None
-        file = panda.plan_file(out, name, "selected")
+        file = plan_path(out, name, "selected")
         if file.exists():
             # The earliest trial planned under the first mode, whose references the timeline draws.
-            first_mode = {r["trial"] for r in result["records"]
-                          if r["task"] == name and r["method"] == "selected" and r.get("mode", 0) == 0}  # fmt: skip
-            with np.load(file) as data:
-                rows = [i for i, t in enumerate(data["trial"]) if int(t) in first_mode]
-                if rows:
-                    j = min(rows, key=lambda i: int(data["trial"][i]))
-                    p, R = grasp_points(data["plan"][j], data["object_position"][j], float(data["object_yaw"][j]))
-                    origin, F = entry["logdet"].frame
-                    reproduction = ((p - origin) @ F, F.T @ R)  # in the skill's frame, as its references
-        figures.append(timeline_figure(name, entry["logdet"], reproduction, out / f"timeline_{name}.png"))
+            plans, trials, _ = load_plans(file)
+            rows = [i for i in range(len(plans)) if int(plans.mode[i]) == 0]
+            if rows:
+                j = min(rows, key=lambda i: int(trials[i]))
+                p, R = grasp_points(plans.states[j].numpy(), plans.object_position[j].numpy(), float(plans.object_yaw[j]))
+                origin, F = (x.numpy() for x in entry["skill"].frame)
+                reproduction = ((p - origin) @ F, F.T @ R)  # in the skill's frame, as its references
+        figures.append(timeline_figure(name, entry["skill"].modes[0], reproduction, out / f"timeline_{name}.png"))
     return figures
 
 
@@ -291,11 +293,9 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
     for entry in groups.values():
         spec = load_object(entry["config"]["source"])
         recordings = load_recordings(args.out / "demos" / spec.name, spec.name)
-        config = entry["config"]
-        modes = panda.fit_modes(recordings, phases=config["phases"], frame=panda.skill_frame(spec),
-                                close_anchor=config.get("close_anchor"), undo=config.get("undo", []))  # fmt: skip
-        skills[spec.name] = {"logdet": modes[0], "modes": modes, "recordings": recordings}
-        selection[spec.name] = {"selected": panda.selection(modes)}
+        skill = MultiModeSkill.load(args.out / "skills" / f"{spec.name}.skill")  # as the sweep fitted it
+        skills[spec.name] = {"skill": skill, "recordings": recordings}
+        selection[spec.name] = {"selected": skill.selection_labels()}
         specs.append(spec)
     paths = draw_all({"skills": skills, "selection": selection, "records": records, "specs": specs}, args.out)
     for p in paths:

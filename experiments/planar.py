@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,13 +35,14 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from experiments.common import TrialLog, fingerprint, json_options, print_summary, versions
+from experiments.common import json_options
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
 from torchgeom.control import residuals
 from torchgeom.control.warm_start import commands_through
 from torchgeom.robots.ik import cartesian_path, solve_ik
 from torchgeom.rotations import yaw_rotation
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, FUSION_POOL
+from torchgeom.trials import TrialLog, fingerprint, print_summary, trial_entropy, versions
 
 F64 = torch.float64
 METHODS = {"M1": "system:0", "M2": "system:1", "selected": "selected", "fusion": "fusion"}
@@ -295,8 +295,7 @@ def score_plan(task: Task, arm: PlanarArm, q0: Tensor, q: Tensor, obj_pos: Tenso
 
 def trial_generator(seed: int, trial: int) -> torch.Generator:
     """The generator of trial ``trial`` of seed ``seed``, independent of every other trial's."""
-    digest = hashlib.sha256(f"planar trial {seed} {trial}".encode()).digest()
-    return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") >> 1)
+    return torch.Generator().manual_seed(trial_entropy("planar trial", seed, trial) >> 1)
 
 
 def trial_setups(task: Task, seed: int, n: int, avoid: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:

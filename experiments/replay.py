@@ -2,8 +2,8 @@
 
     python -m experiments.replay --out results/table1 --trial chips_can/selected/3
 
-The trial's start, object pose, seed and plan come from its plan file (``plans/*.npz``, named
-in ``trials.jsonl``); the verdict is printed next to the logged one, and the filmstrip (start,
+The trial's start, object pose, seed and plan come from its plan file (``plans/*.npz``, the
+library's plan file format, named in ``trials.jsonl``); the verdict is printed next to the logged one, and the filmstrip (start,
 pre-grasp, grasp, lifted or opened) goes to ``OUT/replays/ID.png``.
 """
 
@@ -14,9 +14,9 @@ import json
 from pathlib import Path
 from typing import Sequence
 
-from experiments import panda
-from torchgeom.control.ilqr import NO_PLAN
+from torchgeom.imitation import load_plans
 from torchgeom.sim import Verdict, filmstrip, load_object
+from torchgeom.trials import execute_plan
 
 
 def replay(out: Path, trial_id: str, *, frames: bool = True) -> tuple[Verdict, dict, Path | None]:
@@ -32,9 +32,8 @@ def replay(out: Path, trial_id: str, *, frames: bool = True) -> tuple[Verdict, d
     record = matches[0]
     config = json.loads((Path(out) / "config.json").read_text())["groups"][f"{record['task']} seed {record['seed']}"]["config"]
     spec = load_object(config["source"])
-    entry = panda.load_plan(Path(out) / record["plan_file"], record["trial"])
-    solver_reason = record["solver"] if record["solver"] in NO_PLAN else None
-    verdict, _ = panda.execute(spec, entry, solver_reason, record_frames=frames)
+    plans, _, seeds = load_plans(Path(out) / record["plan_file"], [record["trial"]])
+    verdict = execute_plan(spec, plans, 0, int(seeds[0]), record_frames=frames)
     path = None
     if frames and verdict.frames:
         path = Path(out) / "replays" / (trial_id.replace("/", "__").replace(":", "-") + ".png")

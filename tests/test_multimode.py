@@ -1,12 +1,19 @@
-"""The Panda experiments' modes: the can's two bands found, one skill per mode on one time base,
-each trial keeping its cheapest mode's plan, ``--undo modes`` the plain fit, the table's note."""
+"""The pipeline's multi-mode skill: the can's two bands found, one skill per mode on one time
+base, each problem keeping its cheapest mode's plan, modes switched off the plain fit, every
+field declared and round-tripped bit for bit, the table's note."""
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
 from experiments import panda
-from torchgeom import ILQRResult
+from torchgeom import ILQRResult, Panda
+from torchgeom.alignment import align_at_close
+from torchgeom.imitation import MultiModeSkill, SkillOptions, SolverOptions, plan, planning
+from torchgeom.imitation.options import CloseAnchor
+from torchgeom.sim import load_object
 
 
 def fake_result(costs, reasons, fill):
@@ -18,26 +25,39 @@ def fake_result(costs, reasons, fill):
     )  # fmt: skip
 
 
-def test_each_trial_keeps_the_plan_of_its_cheapest_mode_among_those_with_a_plan(monkeypatch):
+def fake_skill(modes: list, demos: list[list[int]]) -> MultiModeSkill:
+    """A multi-mode skill of stand-in modes (the solver is replaced too)."""
+    means = torch.zeros(4, 3, dtype=torch.float64)
+    modes = [SimpleNamespace(tag=m, references=[SimpleNamespace(means=means)], systems=[0, 1, 2], n_steps=4) for m in modes]
+    frame = (torch.zeros(3, dtype=torch.float64), torch.eye(3, dtype=torch.float64))
+    return MultiModeSkill(modes, demos, 2, frame, 0.05, torch.zeros(sum(map(len, demos)), 7, dtype=torch.float64), "x", SkillOptions())
+
+
+def test_each_problem_keeps_the_plan_of_its_cheapest_mode_among_those_with_a_plan(monkeypatch):
     results = {
         "a": fake_result([5.0, 1.0, 3.0, 2.0, 7.0], ["converged", "max_iter", "converged", "singular step", "singular step"], 0),
         "b": fake_result([4.0, 2.0, 3.0, 9.0, 8.0], ["max_iter", "converged", "converged", "converged", "singular step"], 1),
     }  # fmt: skip
-    monkeypatch.setattr(panda, "plan", lambda skill, *args: results[skill])
-    solve = panda.plan_modes(["a", "b"], "fusion", np.zeros((5, 7)), np.zeros((5, 3)), np.zeros(5))
-    # trial 2 ties (mode 0); trial 3's cheaper solve gave no plan; trial 4 has none at all (mode 0)
-    assert solve["mode"].tolist() == [1, 0, 0, 1, 0]
-    assert solve["q"][:, 0, 0].tolist() == [1, 0, 0, 1, 0] and solve["start"].tolist() == [1, 0, 0, 1, 0]
-    assert solve["cost"].tolist() == [4.0, 1.0, 3.0, 9.0, 7.0] and solve["iterations"].tolist() == [1, 0, 0, 1, 0]
-    assert solve["reason"] == ["max_iter", "max_iter", "converged", "converged", "singular step"]
+    monkeypatch.setattr(planning, "_solve", lambda mode, *args: results[mode.tag])
+    skill = fake_skill(["a", "b"], [[0, 2, 4], [1, 3]])
+    plans = plan(skill, Panda(), np.zeros((5, 7)), np.zeros(3), object_yaw=np.zeros(5), options=SolverOptions(strategy="fusion", track_from=1, gains=False))
+    # problem 2 ties (mode 0); problem 3's cheaper solve gave no plan; problem 4 has none at all (mode 0)
+    assert plans.mode.tolist() == [1, 0, 0, 1, 0]
+    assert plans.states[:, 0, 0].tolist() == [1, 0, 0, 1, 0]
+    # the kept warm start (index 1 in mode 1, index 0 in mode 0) as an index among all the recordings
+    assert plans.warm_start.tolist() == [3, 0, 0, 3, 0]
+    assert plans.cost.tolist() == [4.0, 1.0, 3.0, 9.0, 7.0] and plans.iterations.tolist() == [1, 0, 0, 1, 0]
+    assert plans.status == ["max_iter", "max_iter", "converged", "converged", "singular step"]
+    assert plans.planned == [True, True, True, True, False]
     inf = float("inf")
-    assert solve["mode_costs"].tolist() == [[5.0, 4.0], [1.0, 2.0], [3.0, 3.0], [inf, 9.0], [inf, inf]]
+    assert plans.mode_costs.tolist() == [[5.0, 4.0], [1.0, 2.0], [3.0, 3.0], [inf, 9.0], [inf, inf]]
 
 
 def test_one_mode_passes_its_solve_through(monkeypatch):
-    monkeypatch.setattr(panda, "plan", lambda skill, *args: fake_result([3.0, 1.0], ["converged"] * 2, 2))
-    solve = panda.plan_modes(["only"], "M1", np.zeros((2, 7)), np.zeros((2, 3)), np.zeros(2))
-    assert solve["mode"].tolist() == [0, 0] and solve["cost"].tolist() == [3.0, 1.0]
+    monkeypatch.setattr(planning, "_solve", lambda mode, *args: fake_result([3.0, 1.0], ["converged"] * 2, 2))
+    plans = plan(fake_skill(["only"], [[0, 1, 2]]), Panda(), np.zeros((2, 7)), np.zeros((2, 3)), options=SolverOptions(track_from=1, gains=False))
+    assert plans.mode.tolist() == [0, 0] and plans.cost.tolist() == [3.0, 1.0] and plans.warm_start.tolist() == [2, 2]
+    assert torch.isfinite(plans.object_yaw).all() and plans.object_yaw.tolist() == [0.0, 0.0]  # identity: upright
 
 
 def test_the_table_names_the_modes_and_separates_their_selections():
@@ -45,7 +65,7 @@ def test_the_table_names_the_modes_and_separates_their_selections():
         "methods": ["selected"], "records": [],
         "summary": {"chips_can": {"selected": {"successes": 9, "trials": 10}}, "bowl": {"selected": {"successes": 10, "trials": 10}}},
         "selection": {"chips_can": {"selected": ["M2", "M2", "|", "M1", "M2"]}, "bowl": {"selected": ["M1", "M1"]}},
-        "skills": {"chips_can": {"modes": ["a", "b"]}, "bowl": {"modes": ["c"]}},
+        "skills": {"chips_can": {"skill": SimpleNamespace(modes=["a", "b"])}, "bowl": {"skill": SimpleNamespace(modes=["c"])}},
     }  # fmt: skip
     table = panda.markdown_table(result, "t")
     assert "| chips_can (modes 2) | 9/10 [M2 M2 | M1 M2] |" in table
@@ -55,33 +75,77 @@ def test_the_table_names_the_modes_and_separates_their_selections():
 @pytest.fixture(scope="module")
 def can(tmp_path_factory):
     out = tmp_path_factory.mktemp("can")
-    recordings, _ = panda.teach_or_load(panda.load_object("chips_can"), out, 0)
+    recordings, _ = panda.teach_or_load(load_object("chips_can"), out, 0)
     return recordings
 
 
 @pytest.mark.pybullet
 @pytest.mark.slow
 def test_the_cans_two_bands_are_two_modes_fitted_on_one_time_base(can):
-    frame = panda.skill_frame(panda.load_object("chips_can"))
-    p, R, q, close = panda.aligned(can, frame)
+    aligned = align_at_close(can)
+    p, q, close = aligned.positions, aligned.joints, aligned.close_step
     side = (torch.atan2(p[:, close, 1], p[:, close, 0]) > 0).long()  # the robot's left front or right
-    labels = panda.grasp_modes(can, frame)
+    skill = MultiModeSkill.fit(can)
+    labels = torch.zeros(6, dtype=torch.long)
+    for k, demos in enumerate(skill.mode_demos):
+        labels[demos] = k
     assert labels.tolist() == (side if side[0] == 0 else 1 - side).tolist() and labels.bincount().tolist() == [3, 3]
-    skills = panda.fit_modes(can, frame=frame)
-    assert [s.demos for s in skills] == [torch.nonzero(labels == k).flatten().tolist() for k in (0, 1)]
-    for skill in skills:
-        assert skill.n_steps == p.shape[1] and skill.close_step == close
-        sub = panda.aligned(can, frame, skill.demos)
-        assert torch.equal(sub[0], p[skill.demos]) and torch.equal(sub[2], q[skill.demos]) and sub[3] == close
-        assert torch.equal(skill.joint_states, q[skill.demos])
+    assert skill.close_step == close and skill.n_steps == p.shape[1]
+    for mode, demos in zip(skill.modes, skill.mode_demos):
+        sub = align_at_close(can, None, demos)
+        assert torch.equal(sub.positions, p[demos]) and torch.equal(sub.joints, q[demos]) and sub.close_step == close
+        assert torch.equal(mode.joint_states, q[demos])
     # each mode's Cartesian reference at closing stands off the axis like its demonstrations
     # (one skill of both bands puts it between them, inside their ring)
     radius = p[:, close, :2].norm(dim=-1)
-    one = panda.fit_modes(can, frame=frame, undo=["modes"])
-    assert len(one) == 1 and one[0].demos == list(range(6))
-    assert one[0].references[0].means[close, :2].norm() < radius.min() - 0.02
-    for skill in skills:
-        assert skill.references[0].means[close, :2].norm() > radius[skill.demos].min() - 0.005
-    plain = panda.fit(can, frame=frame)
-    assert all(torch.equal(a.means, b.means) and torch.equal(a.covs, b.covs) for a, b in zip(plain.references, one[0].references))
-    assert panda.settings(["modes"])["modes"] == "one" and panda.SETTINGS["modes"] == "approach"
+    one = MultiModeSkill.fit(can, SkillOptions(modes=False))
+    assert len(one.modes) == 1 and one.mode_demos == [list(range(6))]
+    assert one.modes[0].references[0].means[close, :2].norm() < radius.min() - 0.02
+    for mode, demos in zip(skill.modes, skill.mode_demos):
+        assert mode.references[0].means[close, :2].norm() > radius[demos].min() - 0.005
+    assert panda.settings(["modes"])[0].modes is False and SkillOptions().modes is True
+
+
+def _same_tree(a, b):
+    from torchgeom.skill_io import encode
+
+    def walk(x, y, where):
+        assert type(x) is type(y), where
+        if isinstance(x, torch.Tensor):
+            assert x.dtype == y.dtype and x.shape == y.shape and torch.equal(x, y), where
+        elif isinstance(x, dict):
+            assert x.keys() == y.keys(), where
+            for k in x:
+                walk(x[k], y[k], f"{where}.{k}")
+        elif isinstance(x, list):
+            assert len(x) == len(y), where
+            for i, (u, v) in enumerate(zip(x, y)):
+                walk(u, v, f"{where}[{i}]")
+        else:
+            assert x == y, where
+
+    walk(a.state(), b.state(), "state")
+    del encode
+
+
+@pytest.mark.pybullet
+@pytest.mark.slow
+def test_a_multi_mode_skill_round_trips_bit_for_bit_and_moves_to_float32(can, tmp_path):
+    options = SkillOptions(close_anchor=CloseAnchor(5, "phase"))
+    skill = MultiModeSkill.fit(can, options, (np.array([0.01, 0.0, 0.02]), np.eye(3)[[1, 0, 2]] * [1, 1, -1]))
+    loaded, metadata = MultiModeSkill.read(skill.save(tmp_path / "can.skill", {"note": "x"}))
+    assert metadata == {"note": "x"} and loaded.options == options and loaded.mode_demos == skill.mode_demos
+    _same_tree(skill, loaded)
+    starts, position = skill.starts[:2] + 0.01, torch.tensor([0.55, 0.0, 0.0], dtype=torch.float64)
+    a, b = (plan(s, Panda(), starts, position, object_yaw=0.3, options=SolverOptions(max_iter=2)) for s in (skill, loaded))
+    assert a.states.equal(b.states) and a.gains.equal(b.gains) and a.mode.equal(b.mode)
+    loaded.to(dtype=torch.float32)
+    assert all(m.references[0].means.dtype == torch.float32 for m in loaded.modes) and loaded.starts.dtype == torch.float32
+    assert loaded.frame[0].dtype == torch.float64  # the frame is the object's: it stays float64
+    with pytest.raises(ValueError, match="holds a MultiModeSkill; load it with torchgeom.imitation.MultiModeSkill.load"):
+        from torchgeom import Skill
+
+        Skill.load(tmp_path / "can.skill")
+    skill.modes[0].save(tmp_path / "bare.skill")
+    with pytest.raises(ValueError, match=r"bare Skill .*refit it from its recordings with `python -m torchgeom fit"):
+        MultiModeSkill.load(tmp_path / "bare.skill")

@@ -164,3 +164,16 @@ def test_skew_is_the_cross_product_matrix():
 
     torch.testing.assert_close((skew(w) @ v[..., None])[..., 0], torch.linalg.cross(w, v), rtol=0, atol=1e-15)
     torch.testing.assert_close(skew(w).transpose(-1, -2), -skew(w), rtol=0, atol=0)
+
+
+def test_rotation_yaw_reads_upright_rotations_and_refuses_tilted_ones():
+    from torchgeom.rotations import quaternion_yaw, rotation_yaw, yaw_quaternion, yaw_rotation
+
+    yaw = torch.linspace(-3.1, 3.1, 13, dtype=torch.float64)
+    torch.testing.assert_close(rotation_yaw(yaw_rotation(yaw)), yaw, rtol=0, atol=1e-15)
+    torch.testing.assert_close(rotation_yaw(yaw_rotation(yaw)), quaternion_yaw(yaw_quaternion(yaw)), rtol=0, atol=1e-15)
+    tilt = torch.tensor([[1.0, 0, 0], [0, math.cos(1e-4), -math.sin(1e-4)], [0, math.sin(1e-4), math.cos(1e-4)]], dtype=torch.float64)
+    turned = yaw_rotation(yaw) @ tilt  # 0.1 mrad off the vertical: not upright
+    assert torch.isnan(rotation_yaw(turned)).all()
+    slight = torch.tensor([[1.0, 0, 0], [0, math.cos(1e-7), -math.sin(1e-7)], [0, math.sin(1e-7), math.cos(1e-7)]], dtype=torch.float64)
+    assert torch.isfinite(rotation_yaw(yaw_rotation(yaw) @ slight)).all()  # within the tolerance of quaternion_yaw

@@ -16,6 +16,12 @@ import numpy as np
 import pytest
 
 from experiments import panda, replay, table1
+from torchgeom.imitation import load_plans, planning
+from torchgeom.trials import executor
+from torchgeom.recordings import load_recordings
+from torchgeom.rotations import HALF_TURN
+from torchgeom.sim import load_object
+from torchgeom.skill import DEFAULT_FLOOR, Skill
 
 pytestmark = [pytest.mark.pybullet, pytest.mark.slow]
 
@@ -33,7 +39,7 @@ def taught(tmp_path_factory):
     """The two objects' demonstrations, taught once for the module."""
     out = tmp_path_factory.mktemp("taught")
     for name in OBJECTS:
-        panda.teach_or_load(panda.load_object(name), out, 0)
+        panda.teach_or_load(load_object(name), out, 0)
     return out / "demos"
 
 
@@ -72,17 +78,18 @@ def test_smoke_sweep_writes_a_summary_and_a_table_that_agree_with_the_log(smoke)
             for reason, n in failures.items():
                 assert f"{reason} {n}" in cell
     for r in records:  # every trial's plan is on disk, with its set-up, and the solve is logged
-        entry = panda.load_plan(smoke / r["plan_file"], r["trial"])
-        assert entry["plan"].shape[1] == 7 and np.isfinite(entry["plan"]).all() and entry["start"].shape == (7,)
-        assert r["iterations"] >= 1 and 0 <= r["start"] < panda.SETTINGS["demonstrations"]
+        plans, trials, _ = load_plans(smoke / r["plan_file"], [r["trial"]])
+        assert plans.states.shape[2] == 7 and plans.states.isfinite().all() and plans.start.shape == (1, 7)
+        assert trials.tolist() == [r["trial"]] and plans.status == [r["solver"]] and float(plans.cost[0]) == r["cost"]
+        assert r["iterations"] >= 1 and 0 <= r["warm_start"] < panda.DEMONSTRATIONS
 
 
 def test_trials_start_from_the_start_gaussian_not_from_a_demonstration(smoke):
-    recordings = panda.load_recordings(smoke / "demos" / "cracker_box")
-    entry = panda.load_plan(smoke / "plans" / "cracker_box__M1.npz", 0)
+    recordings = load_recordings(smoke / "demos" / "cracker_box")
+    plans, _, _ = load_plans(smoke / "plans" / "cracker_box__M1.npz", [0])
     demo_starts = np.stack([r.start for r in recordings])
-    assert np.abs(demo_starts - entry["start"]).max(-1).min() > 1e-3
-    assert np.allclose(entry["object_position"], panda.load_object("cracker_box").position)  # no noise by default
+    assert np.abs(demo_starts - plans.start[0].numpy()).max(-1).min() > 1e-3
+    assert np.allclose(plans.object_position[0].numpy(), load_object("cracker_box").position)  # no noise by default
 
 
 def test_a_rerun_with_another_configuration_is_refused(smoke):
@@ -134,7 +141,7 @@ def test_undo_reaches_the_skill_and_the_solver_and_the_configuration(tmp_path, t
     and only that one, and is recorded in the configuration (so runs that undo different fixes
     never share a log)."""
     seen = {}
-    real_fit = panda.Skill.fit
+    real_fit = Skill.fit
 
     def fit(*args, **kwargs):
         seen.setdefault("fit", []).append(kwargs)
@@ -144,21 +151,24 @@ def test_undo_reaches_the_skill_and_the_solver_and_the_configuration(tmp_path, t
         seen["fades"], seen["u_init"] = [r.fade_length for r in residual.residuals], kwargs["u_init"]
         raise _Planned
 
-    monkeypatch.setattr(panda.Skill, "fit", staticmethod(fit))
-    monkeypatch.setattr(panda, "ilqr", solver)
+    monkeypatch.setattr(Skill, "fit", staticmethod(fit))
+    monkeypatch.setattr(planning, "ilqr", solver)
     out = fresh(tmp_path, taught)
     with pytest.raises(_Planned):
         table1.main(["--objects", "rubiks_cube", "--methods", "fusion", "--trials", "1", "--no-figures", "--out", str(out),
                      *[a for u in undo for a in ("--undo", u)]])  # fmt: skip
     kwargs = seen["fit"][0]
-    assert (kwargs["floor"], kwargs["reg"]) == ((None, 1e-6) if "floor" in undo else (panda.DEFAULT_FLOOR, 0.0))
+    assert (kwargs["floor"], kwargs["reg"]) == ((None, 1e-6) if "floor" in undo else (DEFAULT_FLOOR, 0.0))
     assert all(("symmetry" in k) == ("grasp-orientation" not in undo) for k in seen["fit"])
-    assert all(k["symmetry"] is panda.HALF_TURN for k in seen["fit"] if "symmetry" in k)
+    assert all(k["symmetry"] is HALF_TURN for k in seen["fit"] if "symmetry" in k)
     assert all(f == 0 for f in seen["fades"]) == ("fade" in undo)
     assert (seen["u_init"] is None) == ("warm-start" in undo)
     config = json.loads((out / "config.json").read_text())["groups"]["rubiks_cube seed 0"]["config"]
-    assert config["undo"] == undo and {k: config[k] for k in panda.settings(undo)} == panda.settings(undo)
-    assert any(config[k] != v for k, v in panda.SETTINGS.items()) == bool(undo)  # so is the fingerprint
+    skill, solver = panda.settings(undo)
+    assert config["undo"] == undo and (config["skill"], config["solver"]) == (skill.to_json(), solver.to_json())
+    default_skill, default_solver = panda.settings()
+    changed = (config["skill"], config["solver"]) != (default_skill.to_json(), default_solver.to_json())
+    assert changed == bool(undo)  # so is the fingerprint
 
 
 def test_with_workers_the_solves_run_in_the_workers_and_give_the_same_plans_and_verdicts(smoke, tmp_path, taught, monkeypatch):
@@ -167,7 +177,7 @@ def test_with_workers_the_solves_run_in_the_workers_and_give_the_same_plans_and_
     def plan(*args, **kwargs):
         raise AssertionError("planned in the main process")
 
-    monkeypatch.setattr(panda, "plan", plan)  # the spawned workers import their own
+    monkeypatch.setattr(executor, "plan", plan)  # the spawned workers import their own
     table1.main(["--objects", ",".join(OBJECTS), *SMALL, "--workers", "2", "--out", str(out)])
     mine = {r["id"]: r for r in lines(out / "trials.jsonl")}
     reference = {r["id"]: r for r in lines(smoke / "trials.jsonl")}
@@ -175,5 +185,5 @@ def test_with_workers_the_solves_run_in_the_workers_and_give_the_same_plans_and_
     for key, r in mine.items():
         assert (r["success"], r["reason"], r["cost"]) == (reference[key]["success"], reference[key]["reason"], reference[key]["cost"])
         assert r["details"].get("displacement") == reference[key]["details"].get("displacement")  # the same physics, bit for bit
-        a, b = (panda.load_plan(folder / r["plan_file"], r["trial"])["plan"] for folder in (out, smoke))
-        assert np.array_equal(a, b)
+        a, b = (load_plans(folder / r["plan_file"], [r["trial"]])[0].states for folder in (out, smoke))
+        assert a.equal(b)

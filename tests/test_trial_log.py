@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from experiments import common, planar, planar_grasp
-from experiments.common import TrialLog, fingerprint
+from experiments import planar, planar_grasp
+from torchgeom.trials import log as common
+from torchgeom.trials.log import TrialLog, fingerprint
 
 ROOT = Path(__file__).parents[1]
 

@@ -31,7 +31,7 @@ from torchgeom import checks, demonstrations
 from torchgeom.recordings import N_JOINTS, Recording, object_frame_poses
 from torchgeom.rotations import check_rotation
 
-__all__ = ["Frame", "identity_frame", "hinge_frame", "AlignedDemonstrations", "align_at_close"]
+__all__ = ["Frame", "identity_frame", "hinge_frame", "check_frame", "AlignedDemonstrations", "align_at_close"]
 
 #: A frame in the object frame: ``(origin (3,), rotation (3, 3))``, the rotation's columns its axes.
 Frame = tuple[np.ndarray, np.ndarray]
@@ -110,7 +110,7 @@ def align_at_close(recordings: Sequence[Recording], frame: Frame | None = None,
     rows = _check_demos(demos, len(recordings))
     positions, rotations = object_frame_poses(recordings)
     if frame is not None:
-        origin, R = _check_frame(frame)
+        origin, R = check_frame(frame)
         positions = [(p - origin) @ R for p in positions]
         rotations = [R.T @ r for r in rotations]
     before = max(closes) + 1
@@ -179,8 +179,9 @@ def _check_demos(demos: Sequence[int] | None, M: int) -> list[int] | None:
     return [int(i) for i in rows]
 
 
-def _check_frame(frame: object) -> tuple[Tensor, Tensor]:
-    """``frame`` as float64 tensors, origin ``(3,)`` and rotation ``(3, 3)``, or ``ValueError``."""
+def check_frame(frame: object) -> tuple[Tensor, Tensor]:
+    """``frame`` (arrays or tensors) as float64 tensors, origin ``(3,)`` and rotation ``(3, 3)``,
+    or ``ValueError`` naming the part that is not."""
     if not isinstance(frame, (tuple, list)) or len(frame) != 2:
         raise ValueError(f"frame must be a pair (origin (3,), rotation (3, 3)), got {type(frame).__name__}")
     origin = torch.from_numpy(_vector("frame[0] (the origin)", frame[0]))
@@ -195,6 +196,8 @@ def _vector(name: str, value: object) -> np.ndarray:
 
 def _array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a finite float64 array of ``shape`` (a copy), or ``ValueError`` naming ``name``."""
+    if isinstance(value, Tensor):
+        value = value.detach().cpu().numpy()
     try:
         out = np.array(value, dtype=np.float64)
     except (TypeError, ValueError, RuntimeError) as err:

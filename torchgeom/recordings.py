@@ -216,8 +216,18 @@ def object_frame_poses(recordings: Sequence[Recording]) -> tuple[list[Tensor], l
     return [torch.from_numpy(r.ee_position) for r in recordings], [r.ee_rotation() for r in recordings]
 
 
-def start_gaussian(recordings: Sequence[Recording], reg: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
-    """Mean ``(7,)`` and covariance ``(7, 7)`` of the recordings' start configurations.
+def _starts(recordings: Sequence[Recording] | np.ndarray) -> np.ndarray:
+    """The start configurations ``(M, 7)`` of recordings, or such an array as given."""
+    if isinstance(recordings, np.ndarray):
+        if recordings.ndim != 2 or recordings.shape[1] != N_JOINTS or not np.isfinite(recordings).all():
+            raise ValueError(f"recordings: an array of starts must be finite and (M, {N_JOINTS}), got {recordings.shape}")
+        return recordings.astype(np.float64)
+    return np.stack([r.start for r in recordings])
+
+
+def start_gaussian(recordings: Sequence[Recording] | np.ndarray, reg: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """Mean ``(7,)`` and covariance ``(7, 7)`` of the recordings' start configurations (or of
+    the starts ``(M, 7)`` given instead).
 
     ``reg`` (rad^2) is added to the diagonal: six starts in seven dimensions give a singular
     sample covariance.
@@ -226,12 +236,12 @@ def start_gaussian(recordings: Sequence[Recording], reg: float = 1e-4) -> tuple[
         raise ValueError(f"recordings must hold at least 2 recordings for a covariance, got {len(recordings)}")
     if not reg >= 0:
         raise ValueError(f"reg must be >= 0, got {reg}")
-    starts = np.stack([r.start for r in recordings])
+    starts = _starts(recordings)
     return starts.mean(0), np.cov(starts, rowvar=False) + reg * np.eye(starts.shape[1])
 
 
 def sample_starts(
-    recordings: Sequence[Recording],
+    recordings: Sequence[Recording] | np.ndarray,
     n: int,
     rng: np.random.Generator,
     *,
@@ -239,7 +249,8 @@ def sample_starts(
     min_distance: float = 1e-3,
     joint_limits: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """``(n, 7)`` trial starts drawn from :func:`start_gaussian`, never a demonstration's own.
+    """``(n, 7)`` trial starts drawn from :func:`start_gaussian` of the recordings (or of the
+    starts ``(M, 7)`` given instead), never a demonstration's own.
 
     A draw closer than ``min_distance`` (rad, max over joints) to a demonstration's start, or
     outside ``joint_limits``, is drawn again.
@@ -248,7 +259,7 @@ def sample_starts(
         raise ValueError(f"n must be an int >= 1, got {n!r}")
     n = int(n)
     mean, cov = start_gaussian(recordings, reg)
-    demo_starts = np.stack([r.start for r in recordings])
+    demo_starts = _starts(recordings)
     chol = np.linalg.cholesky(cov)
     out: list[np.ndarray] = []
     for _ in range(1000):

@@ -5,6 +5,8 @@ All functions are batched over leading dimensions and differentiable.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -138,6 +140,15 @@ def quaternion_yaw(q: object, name: str = "q") -> Tensor:
             f"got {worst.tolist()}"
         )
     return 2 * torch.atan2(q[..., 3], q[..., 0])
+
+
+def rotation_yaw(R: Tensor) -> Tensor:
+    """The angles ``(...)`` (rad, in ``(-pi, pi]``) of rotation matrices ``R (..., 3, 3)`` that
+    turn about z (their z axis within ``2 sqrt(2) YAW_AXIS_TOLERANCE`` rad of the vertical, as
+    :func:`quaternion_yaw` accepts), NaN where a rotation tilts more: an object that does not
+    stand upright has no yaw."""
+    upright = torch.linalg.vector_norm(R[..., :2, 2], dim=-1) <= 2 * math.sqrt(2) * YAW_AXIS_TOLERANCE
+    return torch.where(upright, torch.atan2(R[..., 1, 0], R[..., 0, 0]), torch.nan)
 
 
 def minimal_rotation(a: Tensor, b: Tensor) -> Tensor:

@@ -106,6 +106,15 @@ class ObjectSpec:
     def articulated(self) -> bool:
         return self.hinge is not None
 
+    def skill_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """The frame a skill's coordinate systems are attached to, in the object frame,
+        ``(origin (3,), rotation (3, 3))``: the object frame, or for a hinged object the hinge's
+        (:func:`torchgeom.alignment.hinge_frame`: its z axis along the hinge, about which the
+        lid turns)."""
+        from torchgeom.alignment import hinge_frame, identity_frame
+
+        return identity_frame() if self.hinge is None else hinge_frame(self.hinge.position, self.hinge.axis)
+
 
 def objects_dir() -> Path:
     """The bundled object files: ``urdf/objects/`` at the repository root."""
