@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from torchgeom.cli import PLAN_FIELDS, main
 from torchgeom.recordings import Recording, save_recording
@@ -104,9 +103,12 @@ def test_bad_skill_plan_and_start_files_are_refused_by_name(tmp_path, capsys):
     code, _, err = _run(["plan", junk, "--object-pose", 0.5, 0, 0, "--starts", 2, "--out", tmp_path / "p.npz"], capsys)
     assert code == 2 and "junk.skill" in err
     plan = tmp_path / "plan.npz"
-    np.savez(plan, plan_version=1, time=np.arange(3) * 0.05)
+    np.savez(plan, plan_version=2, trial=np.arange(3))
     code, _, err = _run(["execute", plan, "--object", "chips_can"], capsys)
     assert code == 2 and "plan.npz: missing field" in err
+    np.savez(plan, plan_version=1, time=np.arange(3) * 0.05)  # the old command line's plan file
+    code, _, err = _run(["execute", plan, "--object", "chips_can"], capsys)
+    assert code == 2 and "plan.npz: plan_version is 1; this torchgeom reads version 2: plan again" in err
     code, _, err = _run(["execute", tmp_path / "none.npz", "--object", "chips_can"], capsys)
     assert code == 2 and "none.npz: no such plan file" in err
 
@@ -128,6 +130,7 @@ def test_fit_report_plan_execute_on_the_chips_can(chips_can_demos, tmp_path, cap
     code, out, err = _run(["fit", chips_can_demos, "--out", skill], capsys)
     assert code == 0, err
     assert "|Sigma| per phase" in out and "selected per phase: P1 M" in out and skill.exists()
+    assert "closing at step 99, in the object frame" in out and "2 mode(s)" in out  # the can's two bands
     code, out, _ = _run(["report", skill, "--out", tmp_path / "report"], capsys)
     assert code == 0
     for name in ("determinants.png", "timeline.png"):
@@ -143,15 +146,15 @@ def test_fit_report_plan_execute_on_the_chips_can(chips_can_demos, tmp_path, cap
     code, out, err = _run(argv, capsys)
     assert code == 0, err
     with np.load(plans) as data:
-        assert set(PLAN_FIELDS) <= set(data.files)
-        q, time_stamps = data["joint_positions"], data["time"]
-        assert q.shape[0] == 2 and q.shape[2] == 7 and time_stamps.shape == (q.shape[1],)
-        np.testing.assert_allclose(np.diff(time_stamps), 0.05, rtol=1e-9)
+        assert set(PLAN_FIELDS) == set(data.files)
+        q, q0 = data["states"], data["start"]
+        assert q.shape[0] == 2 and q.shape[2] == 7 and q0.shape == (2, 7) and float(data["dt"]) == 0.05
         # The commands integrate to the states, and the gains are there for every step.
-        np.testing.assert_allclose(q[:, 1:], q[:, :1] + 0.05 * np.cumsum(data["commands"], 1), atol=1e-9)
-        assert data["gains"].shape == (2, q.shape[1] - 1, 7, 7) and np.abs(data["gains"]).max() > 0
+        np.testing.assert_allclose(q, q0[:, None] + 0.05 * np.cumsum(data["commands"], 1), atol=1e-9)
+        assert data["gains"].shape == (2, q.shape[1], 7, 7) and np.abs(data["gains"]).max() > 0
         assert list(data["status"]) == ["converged", "converged"], data["status"]
         assert (data["warm_start"] >= 0).all()  # started from a demonstration's joint motion
-    code, out, err = _run(["execute", plans, "--object", "chips_can"], capsys)
+        assert data["mode_costs"].shape == (2, 2) and np.isfinite(data["mode_costs"]).all()  # planned under both modes
+    code, out, err = _run(["execute", plans, "--object", "chips_can", "--workers", 2], capsys)
     assert code == 0, err
     assert "2/2 succeeded on chips_can" in out, out

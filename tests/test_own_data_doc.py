@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from torchgeom.cli import PLAN_FIELDS
+from torchgeom.imitation.planning import PLAN_FIELDS
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "own-data.md"
@@ -70,4 +70,4 @@ def test_the_walk_through_runs_as_written(tmp_path):
             printed = done.stdout
         elif language == "output":
             assert_output_matches(body, printed)
-    assert (tmp_path / "can_report" / "timeline.png").exists() and (tmp_path / "can_plans.npz").exists()
+    assert (tmp_path / "can_report" / "timeline.png").exists() and (tmp_path / "lid_plans.npz").exists()
