@@ -140,21 +140,21 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     parser.add_argument(
-        "--start", type=int, default=10,
+        "--track-from", type=int, default=10,
         help="first step whose references count (default 10 of the planar tasks' 60 steps; the paper's 20 is for the Panda)",
     )  # fmt: skip
     parser.add_argument("--dt", type=float, default=0.1, help="integration step (default 0.1)")
     parser.add_argument("--control-weight", type=float, default=0.1, help="R = w I (default 0.1)")
     parser.add_argument("--max-iter", type=int, default=100, help="Gauss-Newton iterations (default 100)")
     parser.add_argument(
-        "--starts", type=int, default=0,
+        "--line-starts", type=int, default=0,
         help="starts besides the zero commands: joint-space lines of random direction, the same for every "
         "trial (see start_commands); each trial keeps its start of least cost (default 0)",
     )  # fmt: skip
     parser.add_argument(
         "--warm-starts", choices=("taught", "demos", "none"), default="taught",
         help="starts beside the zero commands: taught (default): each demonstration as the teacher shows it at the "
-        "trial's object pose, reached from the trial's start before --start (taught_commands); demos: each "
+        "trial's object pose, reached from the trial's start before --track-from (taught_commands); demos: each "
         "demonstration's joint motion replayed from the trial's start (Skill.warm_start, shift fade); none",
     )  # fmt: skip
     parser.add_argument("--batch", type=int, default=25, help="trials solved at once (default 25)")
@@ -392,22 +392,22 @@ def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor
     residual, precision = skill.residual(arm, METHODS[method], obj_pos, obj_angle, fade=args.fade)
     return ilqr(
         residual, q0, skill.n_steps, args.dt, args.control_weight, precision,
-        start=args.start, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False, u_init=u_init,
+        track_from=args.track_from, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False, u_init=u_init,
     )  # fmt: skip
 
 
 def initial_commands(skill: Skill, arm: PlanarArm, task: Task, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor,
                      args: argparse.Namespace) -> Tensor | None:  # fmt: skip
     """The starts ``(B, S, T, 3)`` of trials from ``q0 (B, 3)`` with objects at ``obj_pos (B, 2)``,
-    ``obj_angle (B,)``: the zero commands, ``--starts`` joint-space lines (:func:`start_commands`),
+    ``obj_angle (B,)``: the zero commands, ``--line-starts`` joint-space lines (:func:`start_commands`),
     then one start per demonstration: with ``--warm-starts taught`` the demonstration shown at the
     trial's object (:func:`taught_commands`), with ``demos`` its joint motion replayed from the
     trial's start (:meth:`Skill.warm_start`). None for the zero commands alone."""
-    if not args.starts and args.warm_starts == "none":
+    if not args.line_starts and args.warm_starts == "none":
         return None
-    commands = start_commands(q0, skill.n_steps, args.dt, args.starts)
+    commands = start_commands(q0, skill.n_steps, args.dt, args.line_starts)
     if args.warm_starts == "taught":
-        warm = taught_commands(arm, task, skill.joint_states, q0, obj_pos, obj_angle, args.dt, args.start)
+        warm = taught_commands(arm, task, skill.joint_states, q0, obj_pos, obj_angle, args.dt, args.track_from)
     elif args.warm_starts == "demos":
         warm = skill.warm_start(q0, args.dt)
     else:
@@ -419,7 +419,7 @@ def start_commands(q0: Tensor, horizon: int, dt: float, n: int, spread: float = 
     """Initial commands ``(B, 1 + n, T, D)``: the zero commands, then ``n`` straight joint-space
     lines to ``q0 + theta`` at constant velocity, ``theta ~ U(-spread, spread)^D`` drawn once from
     a fixed seed: the same starts for every trial, so that a trial's plan does not depend on the
-    batch it is solved in (the solver's own ``n_starts`` draws per row of the batch)."""
+    batch it is solved in (the solver's own ``n_warm_starts`` draws per row of the batch)."""
     B, D = q0.shape
     theta = spread * (2 * torch.rand(n, D, generator=torch.Generator().manual_seed(0), dtype=F64) - 1)
     lines = (theta.to(q0) / (horizon * dt))[:, None].expand(n, horizon, D)
@@ -446,8 +446,8 @@ def draw(task: Task, skill: Skill, arm: PlanarArm, args, q0: Tensor, obj_pos: Te
     demos = skill.demonstrations[0]
     return [
         plotting.planar_gaussians(skill, demos, out / f"{name}_gaussians.png"),
-        plotting.planar_paths(paths, successes, final_arms, demos, task.outline, out / f"{name}_reproductions.png", args.start),
-        plotting.planar_phase_paths(skill, pair, successes, task.outline, out / f"{name}_phases.png", args.start),
+        plotting.planar_paths(paths, successes, final_arms, demos, task.outline, out / f"{name}_reproductions.png", args.track_from),
+        plotting.planar_phase_paths(skill, pair, successes, task.outline, out / f"{name}_phases.png", args.track_from),
     ]
 
 

@@ -4,7 +4,7 @@ The problem: the Franka Panda (D = 7 joints, end link ``panda_hand``) tracks a C
 trajectory (``Cartesian3D``, R^3 x S^3) for T steps. The references are the forward kinematics
 of a minimum-jerk joint-space path from a start to a goal configuration; each problem starts
 from its own random configuration near the start (seeded, inside the joint limits). Residuals
-count from step ``--start`` on (the paper switches references on at the 20th step), joint
+count from step ``--track-from`` on (the paper switches references on at the 20th step), joint
 limits enter as residuals. Every solve runs exactly ``--iterations`` Gauss-Newton iterations
 (``ilqr(..., early_stop=False)``), for each solver (``dense``: the (DT x DT) Cholesky solve of
 eq. 8, at B <= ``--dense-max``; ``riccati``: the O(T D^3) recursion; ``cyclic``: block cyclic
@@ -91,7 +91,7 @@ def numpy_reference(bench: Benchmark, n: int, iterations: int) -> dict:
         for q0 in bench.q0[:n].cpu().numpy():
             begin = time.perf_counter()
             _, cost = rcfs_reference.solve(chain, q0, p_ref, R_ref, bench.weights.cpu().numpy(), bench.args.control_weight,
-                                           bench.args.dt, bench.args.start, limits, 1e3, iterations)
+                                           bench.args.dt, bench.args.track_from, limits, 1e3, iterations)
             walls.append(time.perf_counter() - begin)
             costs.append(cost)
     return {"name": "numpy-rcfs", "problems_timed": n, "per_problem_s": float(np.mean(walls)),
@@ -108,7 +108,7 @@ def crocoddyl_row(args: argparse.Namespace, n: int) -> dict:
     command = [sys.executable, "-m", "scripts.crocoddyl_reference", "--problems", str(n), "--iterations",
                str(args.iterations), "--horizon", str(args.horizon), "--seed", str(args.seed)]
     command += [f"--{k.replace('_', '-')}={getattr(args, k)}" for k in
-                ("dt", "start", "control_weight", "position_weight", "rotation_weight", "spread")]
+                ("dt", "track_from", "control_weight", "position_weight", "rotation_weight", "spread")]
     done = subprocess.run(command, capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent)
     if done.returncode != 0:
         last = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--skill-batch", type=int, default=TARGET_B,
                         help="B of the skill rows (0: skip; default 50)")
     parser.add_argument("--dt", type=float, default=0.05, help="integrator time step in s (default 0.05)")
-    parser.add_argument("--start", type=int, default=20, help="residuals count from this step on (default 20)")
+    parser.add_argument("--track-from", type=int, default=20, help="residuals count from this step on (default 20)")
     parser.add_argument("--control-weight", type=float, default=1e-2, help="R = this times I (default 1e-2)")
     parser.add_argument("--position-weight", type=float, default=1e3,
                         help="precision of the position residual (default 1e3)")
@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> dict:
                              "no peers")
     args = parser.parse_args(argv)
     if args.quick:
-        args.batch_sizes, args.horizon, args.iterations, args.start = [1, 2], 10, 2, 2
+        args.batch_sizes, args.horizon, args.iterations, args.track_from = [1, 2], 10, 2, 2
         args.loop_max, args.repeats, args.skill_batch, args.dense_max = 2, 1, 2, 2
         args.numpy_problems = args.crocoddyl_problems = 0
     for name in ("horizon", "iterations", "loop_max", "repeats"):
@@ -213,8 +213,8 @@ def main(argv: list[str] | None = None) -> dict:
     for name in ("numpy_problems", "crocoddyl_problems", "skill_batch", "dense_max"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
-    if not 0 <= args.start < args.horizon:
-        parser.error(f"--start must lie in [0, {args.horizon}) (the horizon), got {args.start}")
+    if not 0 <= args.track_from < args.horizon:
+        parser.error(f"--track-from must lie in [0, {args.horizon}) (the horizon), got {args.track_from}")
     if min(args.batch_sizes) < 1:
         parser.error(f"--batch-sizes must be >= 1, got {args.batch_sizes}")
     if args.threads < 1:

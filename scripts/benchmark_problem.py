@@ -50,7 +50,7 @@ class Benchmark:
         begin = time.perf_counter()
         result = ilqr(residual or self.residual, q0, self.horizon, self.args.dt, self.args.control_weight,
                       self.precision if precision is None else precision,
-                      start=self.args.start, joint_limits=self.limits, max_iter=iterations,
+                      track_from=self.args.track_from, joint_limits=self.limits, max_iter=iterations,
                       solver=solver, compute_gains=False, early_stop=False, timings=timings, threads=None)
         if q0.is_cuda:
             torch.cuda.synchronize(q0.device)

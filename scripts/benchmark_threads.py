@@ -22,9 +22,9 @@ SIZES = ((1, 20), (50, 5), (1200, 2))
 
 def main() -> list[tuple]:
     args = argparse.Namespace(position_weight=1e3, rotation_weight=1e2, seed=0, spread=0.5, dt=0.05,
-                              control_weight=1e-2, start=20)
+                              control_weight=1e-2, track_from=20)
     bench = Benchmark(100, max(B for B, _ in SIZES), args, torch.device("cpu"))
-    options = dict(start=args.start, joint_limits=bench.limits, compute_gains=False, early_stop=False)
+    options = dict(track_from=args.track_from, joint_limits=bench.limits, compute_gains=False, early_stop=False)
     print("load average", os.getloadavg(), flush=True)
     rows = []
     for B, iterations in SIZES:

@@ -3,7 +3,7 @@
 The problem differs from the project's: Crocoddyl optimises joint torques of the arm's rigid-body
 dynamics (state ``(q, v)``, 14-dimensional, gravity on, forward Euler with the same ``dt`` and
 horizon) instead of joint velocities of a single integrator. The cost keeps what can be kept:
-the same pose references from step ``start`` on with the same position and rotation weights
+the same pose references from step ``track_from`` on with the same position and rotation weights
 (Crocoddyl's SE(3) log residual; its costs carry a factor 1/2), a control regularisation
 ``||tau - g(q_0)||^2`` with the benchmark's control weight (the gravity torque of the start
 configuration: ``ResidualModelControlGrav`` raises MemoryError in crocoddyl 3.2.1 with
@@ -36,11 +36,11 @@ class FDDPReach:
     Args:
         urdf_path: the Panda URDF; end_link: the tracked frame.
         positions, rotations: references ``(T, 3)``, ``(T, 3, 3)`` (numpy).
-        weights: position and rotation weights ``(6,)``; control_weight, dt, start: as the benchmark.
+        weights: position and rotation weights ``(6,)``; control_weight, dt, track_from: as the benchmark.
     """
 
     def __init__(self, urdf_path: str, end_link: str, positions: np.ndarray, rotations: np.ndarray,
-                 weights: np.ndarray, control_weight: float, dt: float, start: int):
+                 weights: np.ndarray, control_weight: float, dt: float, track_from: int):
         import crocoddyl
         import pinocchio as pin
 
@@ -51,13 +51,13 @@ class FDDPReach:
         actuation = crocoddyl.ActuationModelFull(state)
         frame = self.model.getFrameId(end_link)
         self.horizon = positions.shape[0]
-        self._args = (state, actuation, frame, positions, rotations, weights, control_weight, dt, start)
+        self._args = (state, actuation, frame, positions, rotations, weights, control_weight, dt, track_from)
         self._crocoddyl, self._pin = crocoddyl, pin
 
     def _model(self, t: int | None, gravity: np.ndarray):
         """The action model that charges the pose reference ``t`` (None: no pose cost)."""
         crocoddyl, pin = self._crocoddyl, self._pin
-        state, actuation, frame, positions, rotations, weights, control_weight, dt, start = self._args
+        state, actuation, frame, positions, rotations, weights, control_weight, dt, track_from = self._args
         nv = self.model.nv
         costs = crocoddyl.CostModelSum(state, nv)
         costs.addCost("control", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControl(state, gravity)),
@@ -65,7 +65,7 @@ class FDDPReach:
         velocity = crocoddyl.ActivationModelWeightedQuad(np.concatenate([np.zeros(nv), np.ones(nv)]))
         costs.addCost("velocity", crocoddyl.CostModelResidual(state, velocity, crocoddyl.ResidualModelState(state, nv)),
                       1e-3)
-        if t is not None and t >= start:
+        if t is not None and t >= track_from:
             target = pin.SE3(rotations[t], positions[t])
             activation = crocoddyl.ActivationModelWeightedQuad(2 * weights)
             residual = crocoddyl.ResidualModelFramePlacement(state, frame, target, nv)
@@ -101,14 +101,14 @@ def main(argv: list[str] | None = None) -> dict:
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     for name, kind in (("problems", int), ("iterations", int), ("horizon", int), ("seed", int), ("dt", float),
-                       ("start", int), ("control-weight", float), ("position-weight", float),
+                       ("track-from", int), ("control-weight", float), ("position-weight", float),
                        ("rotation-weight", float), ("spread", float)):
         parser.add_argument(f"--{name}", type=kind, required=True)
     args = parser.parse_args(argv)
     bench = Benchmark(args.horizon, args.problems, args, torch.device("cpu"))
     positions, rotations = (x.numpy() for x in bench.reference_pose)
     reach = FDDPReach(panda_urdf_path(), bench.robot.end_link, positions, rotations, bench.weights.numpy(),
-                      args.control_weight, args.dt, args.start)
+                      args.control_weight, args.dt, args.track_from)
     walls, costs, iterations = [], [], []
     cpu = 0.0
     with threadpool_limits(1):

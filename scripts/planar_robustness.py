@@ -8,7 +8,7 @@ configuration solves the same 50 trials of a seed in one batch, only these chang
 
 - ``gauss-newton``: plain Gauss-Newton steps, one (zero) start per problem;
 - ``lm``: Levenberg-Marquardt damping (``damping=--damping``, the solver's default);
-- ``multistart``: Gauss-Newton with the experiment's ``--starts N`` (the zero commands and N
+- ``multistart``: Gauss-Newton with the experiment's ``--line-starts N`` (the zero commands and N
   straight joint-space lines, the same for every trial; each trial keeps its best start);
 - ``lm+multistart``: both.
 
@@ -28,10 +28,10 @@ from experiments.common import json_options, write_report
 from torchgeom import ilqr
 
 CONFIGS = {
-    "gauss-newton": dict(damping=None, n_starts=0),
-    "lm": dict(damping="lm", n_starts=0),
-    "multistart": dict(damping=None, n_starts="n"),
-    "lm+multistart": dict(damping="lm", n_starts="n"),
+    "gauss-newton": dict(damping=None, n_warm_starts=0),
+    "lm": dict(damping="lm", n_warm_starts=0),
+    "multistart": dict(damping=None, n_warm_starts="n"),
+    "lm+multistart": dict(damping="lm", n_warm_starts="n"),
 }
 
 
@@ -50,10 +50,10 @@ def run_seed(seed: int, args: argparse.Namespace) -> list[dict]:
         for name in args.configs:
             config = CONFIGS[name]
             damping = args.damping if config["damping"] == "lm" else None
-            starts = args.n_starts if config["n_starts"] == "n" else 0
+            starts = args.n_starts if config["n_warm_starts"] == "n" else 0
             u_init = planar.start_commands(q0, skill.n_steps, exp.dt, starts) if starts else None
             begin, begin_cpu = time.perf_counter(), time.process_time()
-            result = ilqr(residual, q0, skill.n_steps, exp.dt, exp.control_weight, precision, start=exp.start,
+            result = ilqr(residual, q0, skill.n_steps, exp.dt, exp.control_weight, precision, track_from=exp.track_from,
                           joint_limits=arm.joint_limits, max_iter=exp.max_iter, compute_gains=False,
                           damping=damping, u_init=u_init)
             wall, cpu = time.perf_counter() - begin, time.process_time() - begin_cpu
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--methods", nargs="+", default=list(planar.METHODS), choices=list(planar.METHODS))
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     parser.add_argument("--damping", type=float, default=1e-3, help="initial Levenberg-Marquardt factor (default 1e-3)")
-    parser.add_argument("--n-starts", type=int, default=3, help="the experiment's --starts of the multi-start configurations (default 3)")
+    parser.add_argument("--n-starts", type=int, default=3, help="the experiment's --line-starts of the multi-start configurations (default 3)")
     parser.add_argument("--out", type=Path, default=Path("results/planar_robustness.json"))
     args = parser.parse_args(argv)
     load_before = os.getloadavg()[0]

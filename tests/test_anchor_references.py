@@ -81,7 +81,7 @@ def test_the_plan_is_at_the_grasp_at_the_anchored_step(generator):
     for name, options in {"none": {}, "phase": {"anchors": [(KEY, 3)]}, "key": {"anchors": [(KEY, 3)], "anchor_cov": "key"}}.items():
         skill = Skill.fit(pos, ang, systems_2d(), 3, **options)
         residual, precision = skill.residual(arm, "system:0", obj_pos, obj_angle)
-        result = ilqr(residual, q0, T, 0.1, 0.1, precision, start=5, max_iter=50, compute_gains=False)
+        result = ilqr(residual, q0, T, 0.1, 0.1, precision, track_from=5, max_iter=50, compute_gains=False)
         p = residuals.object_frame(*arm.fk(result.q), obj_pos, obj_angle)[0]  # (B, T, 2)
         errors[name] = (p[:, KEY] - pos[:, KEY].mean(0)).norm(dim=-1)
     assert (errors["none"] > 0.05).all(), errors

@@ -112,7 +112,7 @@ def test_a_panda_solve_with_the_cyclic_step_follows_the_riccati_one():
     q0 = start + 0.5 * (2 * torch.rand(4, 7, generator=torch.Generator().manual_seed(0), dtype=F64) - 1)
     R = torch.diag(torch.linspace(5e-3, 2e-2, 7, dtype=F64))
     args = (residual, q0, T, 0.05, R, precision)
-    kwargs = dict(joint_limits=panda.joint_limits, start=3, max_iter=15)
+    kwargs = dict(joint_limits=panda.joint_limits, track_from=3, max_iter=15)
     cyclic, riccati = ilqr(*args, solver="cyclic", **kwargs), ilqr(*args, solver="riccati", **kwargs)
     assert cyclic.reason == riccati.reason
     assert cyclic.iterations.tolist() == riccati.iterations.tolist()

@@ -85,7 +85,7 @@ def test_fusion_equals_selection_where_the_cylindrical_chart_fades(generator):
 
 def _solve(skill, strategy, q0, **options):
     residual, precision = skill.residual(Slider(), strategy, **options)
-    return ilqr(residual, q0, skill.n_steps, 0.1, 0.1, precision, start=5, max_iter=50, compute_gains=False)
+    return ilqr(residual, q0, skill.n_steps, 0.1, 0.1, precision, track_from=5, max_iter=50, compute_gains=False)
 
 
 def test_fusion_of_top_grasps_on_the_panda_converges(generator):
@@ -97,6 +97,6 @@ def test_fusion_of_top_grasps_on_the_panda_converges(generator):
     q0 = home + 0.1 * torch.randn(2, 7, dtype=F64, generator=generator)
     residual, precision = skill.residual(panda, "fusion", torch.tensor([0.5, 0.0, 0.0], dtype=F64))
     # The default Levenberg-Marquardt damping needs about 33 iterations here (Gauss-Newton 18).
-    result = ilqr(residual, q0, 20, 0.1, 0.1, precision, start=5, joint_limits=panda.joint_limits, max_iter=60, compute_gains=False)
+    result = ilqr(residual, q0, 20, 0.1, 0.1, precision, track_from=5, joint_limits=panda.joint_limits, max_iter=60, compute_gains=False)
     assert result.reason == ["converged", "converged"], result.reason
     assert (result.cost < 10).all(), result.cost

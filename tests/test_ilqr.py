@@ -197,7 +197,7 @@ def test_optimum_matches_scipy_least_squares(case):
     limits, weight = None, 0.0
     if case == "start_diag_weight_limits":
         Q = Q + torch.diag_embed(torch.full((T, 2), 2.0, dtype=torch.float64))  # track everywhere ...
-        kwargs["start"] = 5  # ... but from the 6th step on
+        kwargs["track_from"] = 5  # ... but from the 6th step on
         active[:5] = 0.0
         R = torch.diag(torch.tensor([1e-2, 3e-2, 5e-2], dtype=torch.float64))
         limits = (torch.tensor([-1.0, -1.0, -0.3]), torch.tensor([1.0, 1.0, 0.3]))
@@ -290,8 +290,8 @@ class Noisy(Reach):
 def test_residuals_before_start_do_not_count():
     Q = reach_precision() + torch.eye(2, dtype=torch.float64)  # every step weighted
     start = 8
-    clean = ilqr(Reach(TARGETS), q0_batch(4), T, DT, 1e-2, Q, start=start)
-    noisy = ilqr(Noisy(TARGETS, start), q0_batch(4), T, DT, 1e-2, Q, start=start)
+    clean = ilqr(Reach(TARGETS), q0_batch(4), T, DT, 1e-2, Q, track_from=start)
+    noisy = ilqr(Noisy(TARGETS, start), q0_batch(4), T, DT, 1e-2, Q, track_from=start)
     mask = torch.arange(T) >= start
     masked = ilqr(Noisy(TARGETS, start), q0_batch(4), T, DT, 1e-2, Q, active=mask)
     assert clean.converged.all()
@@ -366,7 +366,7 @@ def _call(**change):
         (dict(control_weight=torch.ones(4, dtype=torch.float64)), "control_weight"),
         (dict(control_weight=-1.0), "control_weight"),
         (dict(u_init=torch.zeros(4, T + 1, 3, dtype=torch.float64)), "u_init"),
-        (dict(start=T + 1), "start"),
+        (dict(track_from=T + 1), "track_from"),
         (dict(active=torch.ones(T - 1, dtype=torch.bool)), "active"),
         (dict(solver="lu"), "solver"),
         (dict(horizon=2.5), "horizon"),
@@ -491,11 +491,11 @@ def test_multi_start_keeps_each_problems_best_start(gen):
     best = ilqr(TakeReach(FAR), q0_batch(B), T, DT, 1e-2, Q, u_init=starts)
     singles = [ilqr(TakeReach(FAR), q0_batch(B), T, DT, 1e-2, Q, u_init=starts[:, s]) for s in range(S)]
     costs = torch.stack([r.cost for r in singles], 1)  # (B, S)
-    assert best.start.tolist() == costs.argmin(1).tolist()
-    assert len(set(best.start.tolist())) > 1  # the best start differs between problems
+    assert best.warm_start.tolist() == costs.argmin(1).tolist()
+    assert len(set(best.warm_start.tolist())) > 1  # the best start differs between problems
     torch.testing.assert_close(best.cost, costs.min(1).values, atol=1e-12, rtol=1e-10)
     for b in range(B):
-        chosen = singles[best.start[b]]
+        chosen = singles[best.warm_start[b]]
         torch.testing.assert_close(best.u[b], chosen.u[b], atol=1e-10, rtol=0)
         assert best.reason[b] == chosen.reason[b]
         # The batch runs as long as its slowest start; a finished start repeats its final cost.
@@ -511,17 +511,17 @@ def test_generated_starts_are_zero_and_lines_inside_the_limits():
     q0 = q0_batch(4)
     one = ilqr(TakeReach(FAR), q0, T, DT, 1e-2, reach_precision(), joint_limits=(lower, upper), max_iter=0)
     many = ilqr(TakeReach(FAR), q0, T, DT, 1e-2, reach_precision(), joint_limits=(lower, upper), max_iter=0,
-                n_starts=5, start_spread=3.0)
+                n_warm_starts=5, warm_start_spread=3.0)
     # No iteration: each problem returns its best initial guess, never worse than the zero start.
-    assert (many.cost <= one.cost).all() and many.start.max() <= 5
-    from torchgeom.control.ilqr import _starts
+    assert (many.cost <= one.cost).all() and many.warm_start.max() <= 5
+    from torchgeom.control.ilqr import _warm_starts
 
-    starts = _starts(TakeReach(FAR), q0, T, DT, (lower, upper), None, 5, 3.0)
+    starts = _warm_starts(TakeReach(FAR), q0, T, DT, (lower, upper), None, 5, 3.0)
     assert starts.shape == (4, 6, T, 3) and (starts[:, 0] == 0).all()
     end = q0[:, None] + DT * starts.sum(2)  # q_T of each line
     assert (end >= lower - 1e-12).all() and (end <= upper + 1e-12).all()
     assert (starts[:, 1:].diff(dim=2) == 0).all()  # constant velocity: straight lines
-    given = _starts(TakeReach(FAR), q0, T, DT, None, torch.ones(4, T, 3, dtype=torch.float64), 2, 3.0)
+    given = _warm_starts(TakeReach(FAR), q0, T, DT, None, torch.ones(4, T, 3, dtype=torch.float64), 2, 3.0)
     assert (given[:, 0] == 1).all() and (given[:, 1] == 0).all() and given.shape[1] == 3
 
 
@@ -536,9 +536,9 @@ def test_threads_are_restored_after_the_call():
     [
         (dict(u_init=torch.zeros(4, 2, T + 1, 3, dtype=torch.float64)), "u_init"),
         (dict(u_init=torch.zeros(3, 2, T, 3, dtype=torch.float64)), "u_init"),
-        (dict(n_starts=-1), "n_starts"),
-        (dict(n_starts=2), "take"),  # Reach has no take: it cannot repeat its problems
-        (dict(start_spread=0.0), "start_spread"),
+        (dict(n_warm_starts=-1), "n_warm_starts"),
+        (dict(n_warm_starts=2), "take"),  # Reach has no take: it cannot repeat its problems
+        (dict(warm_start_spread=0.0), "warm_start_spread"),
         (dict(damping=-1.0), "damping"),
         (dict(ls_candidates=0, residual=TakeReach(TARGETS)), "ls_candidates"),
         (dict(threads=0), "threads"),

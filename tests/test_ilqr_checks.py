@@ -23,7 +23,7 @@ def _panda_problem(B, spread, seed=0):
 
 
 def _solve(residual, q0, precision, **options):
-    return ilqr(residual, q0, T, 0.05, 1e-2, precision, joint_limits=PANDA.joint_limits, start=3, **options)
+    return ilqr(residual, q0, T, 0.05, 1e-2, precision, joint_limits=PANDA.joint_limits, track_from=3, **options)
 
 
 class _ScaledJacobian:
@@ -120,7 +120,7 @@ def test_per_problem_inputs_of_another_batch_name_the_input():
     for fewer_or_more in (2, 5):
         wrong = PoseResidual(PANDA, residual.system, residual.means.expand(fewer_or_more, *residual.means.shape))
         with pytest.raises(ValueError, match=rf"means \(given for {fewer_or_more}\).*B = 3"):
-            _solve(wrong, q0, precision, n_starts=2)
+            _solve(wrong, q0, precision, n_warm_starts=2)
 
 
 @pytest.mark.parametrize("value", [0, -1, 1.5, True])

@@ -21,7 +21,7 @@ def fake_result(costs, reasons, fill):
     return ILQRResult(
         u=torch.zeros(B, 4, 7), q=torch.full((B, 4, 7), float(fill)), cost=torch.tensor(costs, dtype=torch.float64),
         cost_history=torch.zeros(1, B), iterations=torch.full((B,), fill), converged=torch.ones(B, dtype=torch.bool),
-        reason=list(reasons), gains=None, start=torch.full((B,), fill),
+        reason=list(reasons), gains=None, warm_start=torch.full((B,), fill),
     )  # fmt: skip
 
 

@@ -26,13 +26,13 @@ def test_a_trials_plan_does_not_depend_on_its_batch():
     task = planar_box_opening.make_task(scale, 0)
     arm = scale.arm()
     skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, joint_states=planar.teach(arm, task))
-    args = planar.arguments("", "unused").parse_args(["--starts", "3", "--max-iter", "5"])
+    args = planar.arguments("", "unused").parse_args(["--line-starts", "3", "--max-iter", "5"])
     q0, pos, ang = planar.trial_setups(task, 0, 3)
     together = planar.solve(skill, arm, "M2", q0, pos, ang, args, planar.initial_commands(skill, arm, task, q0, pos, ang, args))
     starts = planar.initial_commands(skill, arm, task, q0[2:], pos[2:], ang[2:], args)  # the taught IK alone too
     alone = planar.solve(skill, arm, "M2", q0[2:], pos[2:], ang[2:], args, starts)
     torch.testing.assert_close(alone.q[0], together.q[2], rtol=0, atol=1e-12)
-    assert alone.start[0] == together.start[2]
+    assert alone.warm_start[0] == together.warm_start[2]
 
 
 def test_the_teachers_joint_states_follow_the_demonstrations_at_the_demo_pose():
@@ -75,7 +75,7 @@ def test_every_trial_starts_from_zero_lines_and_each_demonstration():
     def starts(*argv):
         return planar.initial_commands(skill, arm, task, q0, pos, ang, parse(list(argv)))
 
-    u = starts("--starts", "2")
+    u = starts("--line-starts", "2")
     assert u.shape == (2, 1 + 2 + 6, 60, 3)
     torch.testing.assert_close(u[:, :3], planar.start_commands(q0, 60, 0.1, 2), rtol=0, atol=0)
     taught = planar.taught_commands(arm, task, skill.joint_states, q0, pos, ang, 0.1, 10)
@@ -87,7 +87,7 @@ def test_every_trial_starts_from_zero_lines_and_each_demonstration():
     end = q0[:, None] + 0.1 * replay[:, 1:].sum(2)
     torch.testing.assert_close(end, skill.joint_states[:, -1].expand(2, 6, 3), rtol=0, atol=1e-9)
     assert starts("--warm-starts", "none") is None
-    assert starts("--warm-starts", "none", "--starts", "1").shape == (2, 2, 60, 3)
+    assert starts("--warm-starts", "none", "--line-starts", "1").shape == (2, 2, 60, 3)
 
 
 def test_the_taught_start_shows_each_demonstration_at_the_trials_turned_object():
@@ -133,7 +133,7 @@ def test_the_box_holds_the_handle_while_the_gripper_closes_by_default():
     assert anchor[1] == planar_box_opening.GRASP_STEPS + 1
     args = planar_box_opening.parse([])
     assert planar.anchors(args) == [anchor] and args.anchor_cov == "key"
-    assert args.starts == 0 and args.warm_starts == "taught"  # the starts of every planar task
+    assert args.line_starts == 0 and args.warm_starts == "taught"  # the starts of every planar task
     assert planar.anchors(planar_box_opening.parse(["--no-anchor"])) == []
     assert planar.anchors(planar_box_opening.parse(["--anchor", "30", "2"])) == [(30, 2)]
     assert planar.anchors(planar.arguments("", "unused").parse_args([])) == []  # the grasp: none
@@ -156,7 +156,7 @@ def test_a_far_side_box_start_is_a_local_minimum_of_the_old_starts_not_a_cheaper
     hand, _ = planar.object_frame(*arm.fk(q0[0]), pos[0], ang[0])
     assert torch.atan2(hand[1], hand[0]) < -0.9 * torch.pi
     plans = {}
-    for name, argv in (("old", ["--starts", "8", "--warm-starts", "demos"]), ("taught", [])):
+    for name, argv in (("old", ["--line-starts", "8", "--warm-starts", "demos"]), ("taught", [])):
         a = planar_box_opening.parse(argv)
         result = planar.solve(skill, arm, "M2", q0, pos, ang, a, planar.initial_commands(skill, arm, task, q0, pos, ang, a))
         plans[name] = result.cost[0].item(), planar.score_plan(task, arm, q0[0], result.q[0], pos[0], ang[0])

@@ -158,7 +158,7 @@ def test_fusion_reduces_to_selection_when_one_precision_dominates():
     dominated = torch.zeros(T, 6, 6, dtype=F64)
     dominated[:, :3, :3] = 1e-9 * P[0]
     dominated[:, 3:, 3:] = P[1]
-    kw = dict(horizon=T, dt=0.1, control_weight=1.0, start=10, max_iter=8)
+    kw = dict(horizon=T, dt=0.1, control_weight=1.0, track_from=10, max_iter=8)
     fused = ilqr(StackedResidual(parts), q0, precision=dominated, **kw)
     alone = ilqr(parts[1], q0, precision=P[1], **kw)
     assert (alone.cost_history[-1] < 0.1 * alone.cost_history[0]).all()  # the solves made progress

@@ -50,7 +50,7 @@ def _plan(skill: Skill, robot, obj, strategy: str, dtype=F64, max_iter: int = 3)
     q0 = skill.joint_states[:2, 0].to(dtype) + 0.02  # on the skill's device
     residual, precision = skill.residual(robot, strategy, *(x.to(q0) for x in obj))
     limits = getattr(robot, "joint_limits", None)
-    return ilqr(residual, q0, skill.n_steps, DT, 0.1, precision, start=5, joint_limits=limits,
+    return ilqr(residual, q0, skill.n_steps, DT, 0.1, precision, track_from=5, joint_limits=limits,
                 u_init=skill.warm_start(q0, DT), max_iter=max_iter)  # fmt: skip
 
 
@@ -93,7 +93,7 @@ def test_round_trip_gives_identical_references_selection_residuals_and_plans(dim
         assert torch.equal(f1, f2) and torch.equal(J1, J2), strategy
     for strategy in ("selected", "fusion"):
         a, b = _plan(skill, robot, obj, strategy), _plan(loaded, robot, obj, strategy)
-        for name in ("u", "q", "cost", "gains", "start"):
+        for name in ("u", "q", "cost", "gains", "warm_start"):
             assert torch.equal(getattr(a, name), getattr(b, name)), (strategy, name)
         assert a.reason == b.reason
 

@@ -23,7 +23,7 @@ def test_the_planar_grasp_ends_at_the_demonstrated_radius():
     for steps in (0, 3):
         skill = Skill.fit(positions, angles, systems_2d(), 3, terminal_steps=steps)
         residual, precision = skill.residual(arm, "system:1", obj_pos, obj_angle)
-        result = ilqr(residual, q0, skill.n_steps, 0.1, 0.1, precision, start=10,
+        result = ilqr(residual, q0, skill.n_steps, 0.1, 0.1, precision, track_from=10,
                       joint_limits=arm.joint_limits, max_iter=30, compute_gains=False)  # fmt: skip
         p = torch.stack([planar.object_frame(*arm.fk(result.q[b]), obj_pos[b], obj_angle[b])[0][-1] for b in range(8)])
         errors[steps], costs[steps] = (p.norm(dim=-1) - final_radius).abs(), result.cost

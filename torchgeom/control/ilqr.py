@@ -63,8 +63,9 @@ class ILQRResult:
         gains: feedback gains ``K_t`` of the Riccati pass linearised at the returned
             plan, ``(B, T, D, D)``, so that ``du_t = k_t + K_t dq_t`` around it
             (zeros where that linearisation fails); None if not requested.
-        start: with several starts per problem, the index of the start kept, ``(B,)``
-            int64 (the given starts first, then the generated ones); None otherwise.
+        warm_start: with several warm starts (initial commands) per problem, the index of
+            the one kept, ``(B,)`` int64 (the given ones first, then the generated ones); None
+            otherwise.
     """
 
     u: Tensor
@@ -75,7 +76,7 @@ class ILQRResult:
     converged: Tensor
     reason: list[str]
     gains: Tensor | None
-    start: Tensor | None = None
+    warm_start: Tensor | None = None
 
 
 def rollout(q0: Tensor, u: Tensor, dt: float) -> Tensor:
@@ -254,7 +255,7 @@ def _integer(name: str, value: object, minimum: int) -> int:
     return value
 
 
-def _validate(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits,
+def _validate(residual, q0, horizon, dt, control_weight, precision, active, track_from, joint_limits,
               limit_weight, u_init, max_iter, solver):
     """Check the user inputs of :func:`ilqr`; return the problem (tensors in q0's dtype and
     device), the initial commands, their states and costs (from the residual evaluated for the
@@ -300,10 +301,10 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
         if active.shape != (T,) or active.dtype != torch.bool:
             raise ValueError(f"active must be a bool tensor of shape ({T},), got {active.dtype} {tuple(active.shape)}")
         mask = mask & active
-    start = _integer("start", start, 0)
-    if start > T:
-        raise ValueError(f"start must be an integer in [0, {T}] (the horizon), got {start}")
-    mask[:start] = False
+    track_from = _integer("track_from", track_from, 0)
+    if track_from > T:
+        raise ValueError(f"track_from must be an integer in [0, {T}] (the horizon), got {track_from}")
+    mask[:track_from] = False
 
     limits = None
     if joint_limits is not None:
@@ -344,18 +345,19 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, star
     return problem, u, q, problem.cost(q, u, f), max_iter
 
 
-def _starts(residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_init, n_starts: int,
-            start_spread: float) -> Tensor | None:
-    """The initial commands ``(B, S, T, D)`` of a multi-start solve, or None for one start.
+def _warm_starts(residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_init, n_warm_starts: int,
+                 warm_start_spread: float) -> Tensor | None:
+    """The initial commands ``(B, S, T, D)`` of a solve from several warm starts per problem, or
+    None for one.
 
-    The given starts come first (``u_init`` of shape ``(B, T, D)`` or ``(B, S, T, D)``, or the
-    zero commands when it is None); ``n_starts`` generated ones follow: the zero commands
+    The given warm starts come first (``u_init`` of shape ``(B, T, D)`` or ``(B, S, T, D)``, or the
+    zero commands when it is None); ``n_warm_starts`` generated ones follow: the zero commands
     (when ``u_init`` was given), then straight joint-space lines from ``q0`` to
-    ``q0 + theta``, ``theta ~ U(-start_spread, start_spread)^D`` (seeded, clamped into the
+    ``q0 + theta``, ``theta ~ U(-warm_start_spread, warm_start_spread)^D`` (seeded, clamped into the
     joint limits), at constant velocity over the horizon.
     """
     given = None if u_init is None else checks.as_float_tensor("u_init", u_init).detach().to(q0)
-    if n_starts == 0 and (given is None or given.dim() != 4):
+    if n_warm_starts == 0 and (given is None or given.dim() != 4):
         return None
     B, D = q0.shape
     if given is None:
@@ -367,11 +369,11 @@ def _starts(residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_init,
         if given.dim() != 4 or given.shape[0] != B or given.shape[2:] != (horizon, D):
             raise ValueError(f"u_init must have shape (B, T, D) = {(B, horizon, D)} or (B, S, T, D) = "
                              f"{(B, 'S', horizon, D)}, got {tuple(given.shape)}")
-        extra = [torch.zeros(B, 1, horizon, D, dtype=q0.dtype, device=q0.device)] if n_starts > 0 else []
-    n_lines = n_starts - len(extra)
+        extra = [torch.zeros(B, 1, horizon, D, dtype=q0.dtype, device=q0.device)] if n_warm_starts > 0 else []
+    n_lines = n_warm_starts - len(extra)
     if n_lines > 0:
         generator = torch.Generator().manual_seed(0)
-        theta = start_spread * (2 * torch.rand(B, n_lines, D, generator=generator, dtype=torch.float64) - 1)
+        theta = warm_start_spread * (2 * torch.rand(B, n_lines, D, generator=generator, dtype=torch.float64) - 1)
         end = q0[:, None] + theta.to(q0)
         if joint_limits is not None:
             lower, upper = (torch.as_tensor(x).to(q0) for x in joint_limits)
@@ -393,12 +395,12 @@ def ilqr(
     precision: Tensor,
     *,
     active: Tensor | None = None,
-    start: int = 0,
+    track_from: int = 0,
     joint_limits: Sequence[Tensor] | None = None,
     limit_weight: float = 1e3,
     u_init: Tensor | None = None,
-    n_starts: int = 0,
-    start_spread: float = 1.0,
+    n_warm_starts: int = 0,
+    warm_start_spread: float = 1.0,
     max_iter: int = 100,
     tol: float | None = None,
     step_tol: float | None = None,
@@ -428,16 +430,16 @@ def ilqr(
         control_weight: R, a scalar, ``(D,)`` (diagonal) or ``(D, D)``, positive definite.
         precision: Q_t, ``(T, r, r)`` or ``(B, T, r, r)``, symmetric PSD (symmetrised).
         active: ``(T,)`` bool mask of the time steps whose residuals count.
-        start: residuals at time indices ``< start`` do not count (the paper: 20th step).
+        track_from: residuals at time indices ``< track_from`` do not count (the paper: 20th step).
         joint_limits: ``(lower (D,), upper (D,))``; violations are residuals of weight
             ``limit_weight`` at every step.
-        u_init: initial commands ``(B, T, D)``, or ``(B, S, T, D)`` for S starts per problem;
-            zeros by default.
-        n_starts: generated starts added to the given ones (default 0): the zero commands
-            (if ``u_init`` was given), then straight joint-space lines of random direction.
-            All starts are solved together in one batch; each problem keeps its start of
-            least final cost (``ILQRResult.start`` says which).
-        start_spread: half-width in radians of the generated lines' joint displacement.
+        u_init: initial commands (warm starts) ``(B, T, D)``, or ``(B, S, T, D)`` for S per
+            problem; zeros by default.
+        n_warm_starts: generated warm starts added to the given ones (default 0): the zero
+            commands (if ``u_init`` was given), then straight joint-space lines of random
+            direction. All are solved together in one batch; each problem keeps the one of
+            least final cost (``ILQRResult.warm_start`` says which).
+        warm_start_spread: half-width in radians of the generated lines' joint displacement.
         max_iter: maximum number of rounds; a damped retry after a failed line search is a
             round (it reuses the round's linearisation, with a larger damping), so a problem
             has at most ``max_iter`` accepted steps and usually fewer.
@@ -490,8 +492,8 @@ def ilqr(
     begin = time.perf_counter()
     charged = 0.0 if timings is None else sum(timings.get(key, 0.0) for key in _Clock.KEYS)
     with _thread_setting(None if threads is None else _integer("threads", threads, 1)):
-        result = _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight,
-                       u_init, n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor,
+        result = _ilqr(residual, q0, horizon, dt, control_weight, precision, active, track_from, joint_limits, limit_weight,
+                       u_init, n_warm_starts, warm_start_spread, max_iter, tol, step_tol, solver, damping, ls_factor,
                        ls_max_steps, ls_candidates, armijo, compute_gains, early_stop, timings)
     if timings is not None:  # what the phases' clock did not see (checks, starts, the best start's pick)
         charged = sum(timings[key] for key in _Clock.KEYS) - charged
@@ -513,13 +515,13 @@ def _thread_setting(threads: int | None) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, joint_limits, limit_weight, u_init,
-          n_starts, start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps, ls_candidates,
+def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, track_from, joint_limits, limit_weight, u_init,
+          n_warm_starts, warm_start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps, ls_candidates,
           armijo, compute_gains, early_stop, timings) -> ILQRResult:
     """:func:`ilqr` at the thread setting in force."""
-    n_starts = _integer("n_starts", n_starts, 0)
-    start_spread = checks.check_positive("start_spread", start_spread)
-    options = dict(active=active, start=start, joint_limits=joint_limits, limit_weight=limit_weight,
+    n_warm_starts = _integer("n_warm_starts", n_warm_starts, 0)
+    warm_start_spread = checks.check_positive("warm_start_spread", warm_start_spread)
+    options = dict(active=active, track_from=track_from, joint_limits=joint_limits, limit_weight=limit_weight,
                    max_iter=max_iter, tol=tol, step_tol=step_tol, solver=solver, damping=damping,
                    ls_factor=ls_factor, ls_max_steps=ls_max_steps, ls_candidates=ls_candidates, armijo=armijo,
                    compute_gains=compute_gains, early_stop=early_stop, timings=timings)
@@ -530,7 +532,7 @@ def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, j
     _check_problem_counts(residual, q0.shape[0])  # before the starts' take() repeats the problems
     T = _integer("horizon", horizon, 1)
     dt = checks.check_positive("dt", dt)
-    starts = _starts(residual, q0, T, dt, joint_limits, u_init, n_starts, start_spread)
+    starts = _warm_starts(residual, q0, T, dt, joint_limits, u_init, n_warm_starts, warm_start_spread)
     if starts is None or starts.shape[1] == 1:
         u_init = u_init if starts is None else starts[:, 0]
         return _solve(residual, q0, T, dt, control_weight, precision, u_init=u_init, **options)
@@ -551,7 +553,7 @@ def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, start, j
     return ILQRResult(u=many.u[rows], q=many.q[rows], cost=many.cost[rows], cost_history=many.cost_history[:, rows],
                       iterations=many.iterations[rows], converged=many.converged[rows],
                       reason=[many.reason[r] for r in rows_list],
-                      gains=None if many.gains is None else many.gains[rows], start=best)
+                      gains=None if many.gains is None else many.gains[rows], warm_start=best)
 
 
 def _check_problem_counts(residual, B: int) -> None:
@@ -563,12 +565,12 @@ def _check_problem_counts(residual, B: int) -> None:
         raise ValueError(f"the residual's per-problem inputs {', '.join(wrong)} must have B = {B} problems, those of q0")
 
 
-def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, start, joint_limits, limit_weight,
+def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, track_from, joint_limits, limit_weight,
            u_init, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps, ls_candidates, armijo,
            compute_gains, early_stop, timings) -> ILQRResult:
-    """:func:`ilqr` for one start per problem."""
+    """:func:`ilqr` for one warm start per problem."""
     clock = _Clock(timings)
-    problem, u, q, cost, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, start,
+    problem, u, q, cost, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, track_from,
                                      joint_limits, limit_weight, u_init, max_iter, solver)
     q0, dt = problem.q0, problem.dt
     clock.cuda = q0.device if q0.is_cuda else None

@@ -173,7 +173,7 @@ def plan(
     warm = torch.full((B,), -1, dtype=torch.long, device=q0.device)
     if options.warm_starts:  # the kept solve's start, as an index among all the recordings
         demos = [torch.tensor(d, device=q0.device) for d in skill.mode_demos]
-        warm = torch.stack([demos[m][s] for m, s in zip(mode.tolist(), kept("start").tolist())])
+        warm = torch.stack([demos[m][s] for m, s in zip(mode.tolist(), kept("warm_start").tolist())])
     return Plan(
         start=q0, states=kept("q"), commands=kept("u"), gains=kept("gains") if options.gains else None,
         close_step=skill.close_step, dt=skill.dt, status=[results[m].reason[i] for i, m in enumerate(mode.tolist())],
@@ -189,7 +189,7 @@ def _solve(skill, robot: Robot, q0: Tensor, position: Tensor, rotation: Tensor, 
     residual, precision = skill.residual(robot, options.strategy, position, rotation, fade=fade, pool=options.fusion_pool)
     warm = skill.warm_start(q0, dt) if options.warm_starts else None
     return ilqr(
-        residual, q0, skill.n_steps, dt, options.control_weight, precision, start=options.track_from,
+        residual, q0, skill.n_steps, dt, options.control_weight, precision, track_from=options.track_from,
         joint_limits=robot.joint_limits, u_init=warm, max_iter=options.max_iter, compute_gains=options.gains,
     )  # fmt: skip
 
