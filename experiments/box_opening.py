@@ -15,10 +15,11 @@ files, resume and replay as ``experiments.table1``.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
 from experiments import panda
-from torchgeom.imitation import LID_SKILL, CloseAnchor
+from torchgeom.imitation import LID_SKILL, CloseAnchor, object_defaults
 
 #: The box's pose variation: position within this radius (m), yaw within this many degrees.
 BOX_POSE = (0.03, 15.0)
@@ -36,8 +37,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                         help=f"covariance of those steps: the closing states' own or the phase's (default {CLOSE_ANCHOR.cov})")
     parser.set_defaults(object_noise=True)
     args = parser.parse_args(argv)
-    args.close_anchor = CloseAnchor(args.close_anchor, args.close_anchor_cov) if args.close_anchor else None
-    result = panda.run(args, "box_opening", BOX_POSE)
+    anchor = CloseAnchor(args.close_anchor, args.close_anchor_cov) if args.close_anchor else None
+    result = panda.run(args, "box_opening", BOX_POSE, lambda spec: dataclasses.replace(object_defaults(spec), close_anchor=anchor))
     pose = "box pose varied" if args.object_noise else "box at its nominal pose"
     panda.publish(result, args.out, "box_opening.md", f"Box opening by physics ({pose}, seed {args.seed})",
                   figures=not args.no_figures)

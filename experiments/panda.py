@@ -23,7 +23,7 @@ import json
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 
@@ -32,7 +32,7 @@ from torchgeom.recordings import Recording, load_recordings
 from torchgeom.robots import Panda
 from torchgeom.sim import ObjectSpec, load_object
 from torchgeom.sim.execute import CLOSE_TIME, LIFT, LIFT_TIME, SETTLE_TIME
-from torchgeom.trials import Cell, Timing, TrialLog, draw_setups, fingerprint, plan_path, run_sweep, versions
+from torchgeom.trials import SimCell, Timing, TrialLog, draw_setups, fingerprint, plan_path, run_sweep, versions
 
 #: Table I's methods: one system each (the paper's baselines), the paper's selection, fusion.
 STRATEGIES = {"M1": "system:0", "M2": "system:1", "M3": "system:2", "selected": "selected", "fusion": "fusion"}
@@ -127,16 +127,6 @@ def teach_or_load(spec: ObjectSpec, out: Path, seed: int) -> tuple[list[Recordin
     return load_recordings(folder, spec.name), time.perf_counter() - started
 
 
-def skill_options(spec: ObjectSpec, args: argparse.Namespace) -> SkillOptions:
-    """The skill's options for ``spec`` (:func:`torchgeom.imitation.object_defaults`: a lid's
-    hold the closing state), with the phases and the close anchor of the command line."""
-    options = object_defaults(spec)
-    anchor = getattr(args, "close_anchor", "default")
-    if anchor != "default":
-        options = dataclasses.replace(options, close_anchor=anchor)
-    return dataclasses.replace(options, phases=args.phases)
-
-
 # -- a whole experiment ---------------------------------------------------------------------
 def scorer_constants(spec: ObjectSpec) -> dict:
     """What the simulator's verdict depends on besides the plan: the object file and the trial's timing."""
@@ -146,10 +136,12 @@ def scorer_constants(spec: ObjectSpec) -> dict:
     }  # fmt: skip
 
 
-def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) -> dict:
+def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
+        skill_options: Callable[[ObjectSpec], SkillOptions] = object_defaults) -> dict:  # fmt: skip
     """Teach, fit, plan, execute and log every object and method of the command line; returns
     ``{"summary", "skills", "selection", "timing", "methods", "records", "specs"}`` for the
-    caller's table and figures."""
+    caller's table and figures. ``skill_options``: each object's skill options (default the
+    library's, :func:`torchgeom.imitation.object_defaults`), fitted with ``--phases``."""
     torch.set_num_threads(1)
     specs, methods = parse_lists(args)
     trial_options = TrialOptions(object_noise=noise_levels if args.object_noise else None)
@@ -161,16 +153,14 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) 
         recordings, seconds = teach_or_load(spec, args.out, args.seed)
         timing.teaching += seconds
         started = time.perf_counter()
-        options, solver = settings(args.undo, skill_options(spec, args))
+        options, solver = settings(args.undo, dataclasses.replace(skill_options(spec), phases=args.phases))
         frame = spec.skill_frame()
         skill = MultiModeSkill.fit(recordings, options, frame)
-        skill.save(args.out / "skills" / f"{spec.name}.skill")
         skills[spec.name] = {"skill": skill, "recordings": recordings}
         chosen = {"selected": skill.selection_labels()}
         object_methods = [(m, skill, STRATEGIES[m]) for m in methods]
         if "selected" in methods:
             other = MultiModeSkill.fit(recordings, dataclasses.replace(options, criterion="likelihood"), frame)
-            other.save(args.out / "skills" / f"{spec.name}.likelihood.skill")
             skills[spec.name]["likelihood"] = other
             chosen[LIKELIHOOD] = other.selection_labels()
             if chosen[LIKELIHOOD] != chosen["selected"]:
@@ -182,15 +172,19 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float]) 
                   "trials": trial_options.to_json(), "undo": sorted(set(args.undo)), "seed": args.seed,
                   "source": spec.source, "mode_demos": skill.mode_demos,
                   "skill_frame": "object" if spec.hinge is None else "hinge"}  # fmt: skip
-        demos = [torch.from_numpy(r.joint_positions) for r in recordings]
+        demos = [[torch.from_numpy(getattr(r, k)) for k in ("time", "joint_positions", "gripper", "ee_position", "ee_quaternion")]
+                 for r in recordings]  # everything the fit and the trials read of them
         log.register(f"{spec.name} seed {args.seed}", config, fingerprint(config, demos, scorer_constants(spec), versions()))
+        for name, fitted in (("", skill), (".likelihood", skills[spec.name].get("likelihood"))):
+            if fitted is not None:  # after the log accepted this configuration: the figures load them
+                fitted.save(args.out / "skills" / f"{spec.name}{name}.skill")
         fields = {"task": spec.name, "seed": args.seed, "object_noise": trial_options.object_noise is not None}
         for method, fitted, strategy in object_methods:
             columns.setdefault(method, None)
             todo = sorted(set(range(args.trials)) - log.done(task=spec.name, method=method, seed=args.seed))
             setups = draw_setups(spec.name, fitted.starts, spec.position, spec.yaw, args.seed, todo, trial_options, limits)
-            cells.append(Cell(spec, method, fitted, dataclasses.replace(solver, strategy=strategy), setups,
-                              plan_path(args.out, spec.name, method), fields))  # fmt: skip
+            cells.append(SimCell(spec, method, fitted, dataclasses.replace(solver, strategy=strategy), setups,
+                                 plan_path(args.out, spec.name, method), fields, args.out))  # fmt: skip
     run_sweep(cells, log, args.workers, timing)
     timing.total = time.perf_counter() - wall
     (args.out / "determinants.txt").write_text("\n\n".join(reports) + "\n")

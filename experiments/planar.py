@@ -33,7 +33,6 @@ from typing import Callable, Protocol
 
 import torch
 from torch import Tensor
-from tqdm import tqdm
 
 from experiments.common import json_options
 from torchgeom import PlanarArm, Skill, ilqr, plotting, systems_2d
@@ -42,7 +41,7 @@ from torchgeom.control.warm_start import commands_through
 from torchgeom.robots.ik import cartesian_path, solve_ik
 from torchgeom.rotations import yaw_rotation
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, FUSION_POOL
-from torchgeom.trials import TrialLog, fingerprint, print_summary, trial_entropy, versions
+from torchgeom.trials import TrialLog, fingerprint, print_summary, run_sweep, trial_entropy, versions
 
 F64 = torch.float64
 METHODS = {"M1": "system:0", "M2": "system:1", "selected": "selected", "fusion": "fusion"}
@@ -311,6 +310,45 @@ def trial_setups(task: Task, seed: int, n: int, avoid: Tensor | None = None) -> 
     return torch.stack(q0), torch.stack(pos), torch.stack(ang)
 
 
+@dataclass
+class PlanarCell:
+    """A batch of one method's trials of a seed, planned in one solve and scored in-process
+    (a :class:`torchgeom.trials.Cell` of :func:`torchgeom.trials.run_sweep`)."""
+
+    task: Task
+    skill: Skill
+    arm: PlanarArm
+    method: str
+    seed: int
+    trials: Tensor  #: (B,) long, the trial indices
+    q0: Tensor  #: (B, 3)
+    obj_pos: Tensor  #: (B, 2)
+    obj_angle: Tensor  #: (B,)
+    u_init: Tensor | None  #: (B, S, T, 3) warm starts, or None
+    args: argparse.Namespace
+
+    @property
+    def label(self) -> str:
+        return f"{self.task.name} seed {self.seed} {self.method}"
+
+    def __len__(self) -> int:
+        return len(self.trials)
+
+    def plan(self):
+        return solve(self.skill, self.arm, self.method, self.q0, self.obj_pos, self.obj_angle, self.args, self.u_init)
+
+    def jobs(self, result, seconds: float) -> list:
+        return [({"task": self.task.name, "method": self.method, "seed": self.seed, "trial": int(i),
+                  "solver": result.reason[j], "cost": result.cost[j].item()},
+                 (_score_job, (self.task, self.arm, self.q0[j], result.q[j], self.obj_pos[j], self.obj_angle[j])))
+                for j, i in enumerate(self.trials.tolist())]  # fmt: skip
+
+
+def _score_job(job: tuple) -> dict:
+    """:func:`score_plan` of one trial ``(task, arm, q0, q, obj_pos, obj_angle)``."""
+    return score_plan(*job)
+
+
 def result_config(args: argparse.Namespace) -> dict:
     """The options that determine a trial's result, JSON-able."""
     return json_options(args, NEUTRAL_OPTIONS)
@@ -350,16 +388,14 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
         )
         q0, obj_pos, obj_angle = trial_setups(task, seed, args.trials, avoid=joints[:, 0])
         starts = initial_commands(skill, arm, task, q0, obj_pos, obj_angle, args)
+        cells = []
         for method in args.methods:
             todo = sorted(set(range(args.trials)) - log.done(task=task.name, method=method, seed=seed))
-            chunks = [todo[i : i + args.batch] for i in range(0, len(todo), args.batch)]
-            for chunk in tqdm(chunks, desc=f"{task.name} seed {seed} {method}"):
-                idx = torch.tensor(chunk)
-                result = solve(skill, arm, method, q0[idx], obj_pos[idx], obj_angle[idx], args, None if starts is None else starts[idx])
-                for j, i in enumerate(chunk):
-                    record = score_plan(task, arm, q0[i], result.q[j], obj_pos[i], obj_angle[i])
-                    log.append({"task": task.name, "method": method, "seed": seed, "trial": i, **record,
-                                "solver": result.reason[j], "cost": result.cost[j].item()})  # fmt: skip
+            for k in range(0, len(todo), args.batch):
+                idx = torch.tensor(todo[k : k + args.batch], dtype=torch.long)
+                cells.append(PlanarCell(task, skill, arm, method, seed, idx, q0[idx], obj_pos[idx], obj_angle[idx],
+                                        None if starts is None else starts[idx], args))  # fmt: skip
+        run_sweep(cells, log)
         if seed == args.seeds[0] and not args.no_plots:
             figures = draw(task, skill, arm, args, q0, obj_pos, obj_angle, starts)
             print("figures: " + ", ".join(str(f) for f in figures))

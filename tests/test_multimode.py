@@ -139,9 +139,16 @@ def test_a_multi_mode_skill_round_trips_bit_for_bit_and_moves_to_float32(can, tm
     starts, position = skill.starts[:2] + 0.01, torch.tensor([0.55, 0.0, 0.0], dtype=torch.float64)
     a, b = (plan(s, Panda(), starts, position, object_yaw=0.3, options=SolverOptions(max_iter=2)) for s in (skill, loaded))
     assert a.states.equal(b.states) and a.gains.equal(b.gains) and a.mode.equal(b.mode)
+    converged = plan(loaded, Panda(), starts, position, object_yaw=0.3)  # float64, the defaults
     loaded.to(dtype=torch.float32)
     assert all(m.references[0].means.dtype == torch.float32 for m in loaded.modes) and loaded.starts.dtype == torch.float32
     assert loaded.frame[0].dtype == torch.float64  # the frame is the object's: it stays float64
+    c = plan(loaded, Panda(), starts, position, object_yaw=0.3)
+    assert c.states.dtype == torch.float32 and c.gains.dtype == torch.float32 and c.mode.equal(converged.mode)
+    assert c.status == converged.status == ["converged", "converged"]
+    # the same optimum: measured 3e-4 rad apart, costs equal to 1e-5
+    assert (c.states.double() - converged.states).abs().max() < 1e-3
+    torch.testing.assert_close(c.cost.double(), converged.cost, rtol=1e-4, atol=0)
     with pytest.raises(ValueError, match="holds a MultiModeSkill; load it with torchgeom.imitation.MultiModeSkill.load"):
         from torchgeom import Skill
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from experiments import panda, replay, table1
-from torchgeom.imitation import load_plans, planning
+from torchgeom.imitation import MultiModeSkill, load_plans, planning
 from torchgeom.trials import executor
 from torchgeom.recordings import load_recordings
 from torchgeom.rotations import HALF_TURN
@@ -81,7 +81,8 @@ def test_smoke_sweep_writes_a_summary_and_a_table_that_agree_with_the_log(smoke)
         plans, trials, _ = load_plans(smoke / r["plan_file"], [r["trial"]])
         assert plans.states.shape[2] == 7 and plans.states.isfinite().all() and plans.start.shape == (1, 7)
         assert trials.tolist() == [r["trial"]] and plans.status == [r["solver"]] and float(plans.cost[0]) == r["cost"]
-        assert r["iterations"] >= 1 and 0 <= r["warm_start"] < panda.DEMONSTRATIONS
+        skill = MultiModeSkill.load(smoke / "skills" / f"{r['task']}.skill")  # as the sweep fitted it
+        assert r["iterations"] >= 1 and r["warm_start"] in skill.mode_demos[r["mode"]]  # a recording of the kept mode
 
 
 def test_trials_start_from_the_start_gaussian_not_from_a_demonstration(smoke):

@@ -32,6 +32,7 @@ import torch
 from torchgeom.imitation import LID_SKILL, CloseAnchor, MultiModeSkill, SolverOptions, TrialOptions, object_defaults
 from torchgeom.imitation import load_plans, plan as plan_skill, save_plans
 from torchgeom.imitation.options import SYSTEMS, SkillOptions, check_strategy
+from torchgeom.imitation.multimode import MIN_DEMONSTRATIONS, system_names
 from torchgeom.imitation.planning import PLAN_FIELDS
 from torchgeom.recordings import Recording, load_recording
 from torchgeom.robots import Panda
@@ -40,8 +41,6 @@ from torchgeom.skill import Skill
 
 __all__ = ["main", "parser", "PLAN_FIELDS"]
 
-#: Fewer recordings give no spread to learn from (and no covariance of the starts).
-MIN_DEMONSTRATIONS = 2
 #: Recordings whose time steps differ by more than this share are refused (one plan has one dt).
 DT_TOLERANCE = 0.05
 SKILL_DEFAULTS, SOLVER_DEFAULTS = SkillOptions(), SolverOptions()
@@ -49,6 +48,25 @@ SKILL_DEFAULTS, SOLVER_DEFAULTS = SkillOptions(), SolverOptions()
 
 class CommandError(Exception):
     """A user error: printed as ``torchgeom <command>: error: <message>``, exit status 2."""
+
+
+#: The flag that sets each option field, so that an option's error names the flag.
+FLAGS = {"SkillOptions.systems": "--systems", "SkillOptions.phases": "--phases", "SkillOptions.reg": "--reg",
+         "SkillOptions.terminal_steps": "--terminal-steps", "CloseAnchor.steps": "--close-anchor",
+         "SolverOptions.control_weight": "--control-weight", "SolverOptions.track_from": "--track-from",
+         "options.track_from": "--track-from", "SolverOptions.max_iter": "--max-iter"}  # fmt: skip
+
+
+def _options(make, *args, **kwargs):
+    """``make(*args, **kwargs)`` (options, or plans from them); a ``ValueError`` that names an
+    option field (``SolverOptions.max_iter``) is told with the flag that sets it (``--max-iter``)."""
+    try:
+        return make(*args, **kwargs)
+    except ValueError as err:
+        message = str(err)
+        for field, flag in FLAGS.items():
+            message = message.replace(field, flag)
+        raise CommandError(message) from None
 
 
 def _object(args: argparse.Namespace, required: bool = True):
@@ -109,8 +127,8 @@ def _skill_options(args: argparse.Namespace, spec) -> SkillOptions:
         anchor = CloseAnchor(args.close_anchor, args.close_anchor_cov) if args.close_anchor else None
     elif anchor is not None:
         anchor = CloseAnchor(anchor.steps, args.close_anchor_cov)
-    return dataclasses.replace(
-        base, systems=names, phases=args.phases if args.phases == "bic" else int(args.phases), criterion=args.criterion,
+    return _options(
+        dataclasses.replace, base, systems=names, phases=args.phases if args.phases == "bic" else int(args.phases), criterion=args.criterion,
         references=args.references, reg=args.reg, terminal_steps=args.terminal_steps, modes=not args.no_modes,
         symmetry=not args.no_symmetry, close_anchor=anchor,
     )  # fmt: skip
@@ -180,7 +198,7 @@ def _figures(skill: Skill, dt: float, out: Path, suffix: str = "") -> list[Path]
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
 
-    names = [f"M{n + 1} {s.name}" for n, s in enumerate(skill.systems)]
+    names = system_names(skill.systems)
     colours = plt.get_cmap("tab10").colors
     stability = skill.stability()
     scores = torch.stack([torch.cat([g.logdet() for g in skill._parts(n)]) for n in range(len(skill.systems))])
@@ -247,6 +265,9 @@ def _start_file(path: Path, dof: int) -> np.ndarray:
         q = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as err:
         raise CommandError(f"{path}: not a readable .npy array ({err})") from None
+    if not isinstance(q, np.ndarray):  # an .npz archive
+        q.close()
+        raise CommandError(f"{path}: not a .npy array (an .npz archive?); save the starts with numpy.save")
     q = q[None] if q.ndim == 1 else q
     if q.ndim != 2 or q.shape[1] != dof or q.shape[0] < 1 or q.dtype.kind not in "fiu":
         raise CommandError(f"{path}: the start must be a numeric ({dof},) or (B, {dof}) array of joint angles, got {q.dtype} {q.shape}")
@@ -256,7 +277,7 @@ def _start_file(path: Path, dof: int) -> np.ndarray:
 
 
 def plan(args: argparse.Namespace) -> None:
-    from torchgeom.trials import draw_setups
+    from torchgeom.trials import draw_setups, trial_seed
 
     skill, _ = _read_skill(args.skill)
     if skill.systems[0].spatial_dim != 3:
@@ -283,7 +304,8 @@ def plan(args: argparse.Namespace) -> None:
     panda = Panda()
     if args.start is not None:
         starts = _start_file(args.start, skill.starts.shape[1])
-        trials, seeds = np.arange(len(starts)), args.seed + np.arange(len(starts))
+        trials = np.arange(len(starts))
+        seeds = np.array([trial_seed(args.seed, i) for i in trials])
         source = f"from {args.start}"
     else:
         if args.starts < 1:
@@ -292,12 +314,10 @@ def plan(args: argparse.Namespace) -> None:
         setups = draw_setups(skill.object_name, skill.starts, position.numpy(), 0.0, args.seed, range(args.starts), TrialOptions(), limits)
         starts, trials, seeds = setups.starts, setups.trials, setups.seeds
         source = f"drawn from the demonstrations' start Gaussian (seed {args.seed})"
-    if not 0 <= args.track_from < skill.n_steps:
-        raise CommandError(f"--track-from: got {args.track_from}; give a step in [0, {skill.n_steps}) (the skill has {skill.n_steps} steps)")
-    options = dataclasses.replace(SOLVER_DEFAULTS, strategy=strategy, control_weight=args.control_weight,
-                                  track_from=args.track_from, max_iter=args.max_iter, warm_starts=not args.no_warm_starts)  # fmt: skip
+    options = _options(dataclasses.replace, SOLVER_DEFAULTS, strategy=strategy, control_weight=args.control_weight,
+                       track_from=args.track_from, max_iter=args.max_iter, warm_starts=not args.no_warm_starts)  # fmt: skip
     skill.to(device=device, dtype=dtype)
-    plans = plan_skill(skill, panda, starts, position, **pose, options=options)
+    plans = _options(plan_skill, skill, panda, starts, position, **pose, options=options)
     save_plans(args.out, plans, trials, seeds)
     warm = f"warm starts from the {len(skill.starts)} demonstrations" if options.warm_starts else "zero initial commands"
     print(f"{len(plans)} start(s) {source}; {skill.n_steps} steps of {skill.dt:.3g} s, strategy {strategy}, "

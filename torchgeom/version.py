@@ -1,3 +1,4 @@
-"""The package's version (one place: the package, its skill files and the trial log read it)."""
+"""The package's version, for code that must not import the package (its skill files); keep it
+equal to ``pyproject.toml``'s (a test checks)."""
 
 __version__ = "0.1.0"

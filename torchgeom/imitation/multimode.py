@@ -30,23 +30,32 @@ import torch
 from torch import Tensor
 
 from torchgeom import coordinates, skill_io
-from torchgeom.alignment import align_at_close, check_frame, identity_frame
+from torchgeom.alignment import AlignedDemonstrations, align_at_close, check_frame, identity_frame
 from torchgeom.imitation.options import SYSTEMS, SkillOptions
 from torchgeom.modes import find_modes
 from torchgeom.recordings import Recording
 from torchgeom.rotations import HALF_TURN
 from torchgeom.skill import Skill
 
-__all__ = ["MultiModeSkill", "system_labels"]
+__all__ = ["MultiModeSkill", "MIN_DEMONSTRATIONS", "system_labels", "system_names"]
 
 #: Time stamps are written with rounding errors (``k * dt`` in float64): the skill's step is
 #: their median rounded to this many significant digits.
 DT_DIGITS = 12
 
 
+#: Fewer recordings give no spread to learn from (and no covariance of the starts).
+MIN_DEMONSTRATIONS = 2
+
+
 def system_labels(n: int) -> list[str]:
     """``["M1", ..., "Mn"]``: the paper's names of the systems, simplest first."""
     return [f"M{i + 1}" for i in range(n)]
+
+
+def system_names(systems: Sequence[coordinates.CoordinateSystem]) -> list[str]:
+    """``["M1 cartesian", ...]``: each system's label and name."""
+    return [f"{label} {s.name}" for label, s in zip(system_labels(len(systems)), systems)]
 
 
 @dataclass(eq=False)
@@ -93,8 +102,8 @@ class MultiModeSkill:
         """
         if not isinstance(options, SkillOptions):
             raise TypeError(f"options must be a SkillOptions, got {type(options).__name__}")
-        if len(recordings) < 2:
-            raise ValueError(f"recordings: a skill needs at least 2 demonstrations, got {len(recordings)}")
+        if len(recordings) < MIN_DEMONSTRATIONS:
+            raise ValueError(f"recordings: a skill needs at least {MIN_DEMONSTRATIONS} demonstrations, got {len(recordings)}")
         frame = check_frame(identity_frame() if frame is None else frame)
         aligned = align_at_close(recordings, frame)
         if options.modes:
@@ -102,7 +111,7 @@ class MultiModeSkill:
         else:
             labels = torch.zeros(len(recordings), dtype=torch.long)
         mode_demos = [torch.nonzero(labels == k).flatten().tolist() for k in range(int(labels.max()) + 1)]
-        modes = [_fit_mode(recordings, frame, demos, options) for demos in mode_demos]
+        modes = [_fit_mode(aligned, demos, options) for demos in mode_demos]
         dt = float(f"{float(np.median([r.dt for r in recordings])):.{DT_DIGITS}g}")
         starts = torch.from_numpy(np.stack([r.start for r in recordings]))
         return cls(modes, mode_demos, aligned.close_step, frame, dt, starts, recordings[0].object_name, options)
@@ -133,7 +142,7 @@ class MultiModeSkill:
 
     def describe(self) -> str:
         """One line per mode: its demonstrations and the system selected per phase."""
-        names = [f"M{i + 1} {s.name}" for i, s in enumerate(self.systems)]
+        names = system_names(self.systems)
         return "\n".join(
             f"mode {k}: demonstrations {demos}; selected per phase: "
             + ", ".join(f"P{p + 1} {names[i]}" for p, i in enumerate(chosen))
@@ -226,16 +235,16 @@ class MultiModeSkill:
 
     def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> "MultiModeSkill":
         """Move every mode's tensors (and :attr:`starts`) to ``device`` and ``dtype``, in place;
-        returns the skill. The skill frame stays float64 on the CPU: it is data of the object."""
+        returns the skill. The skill frame stays float64 on the CPU: it is data of the object
+        (:func:`~torchgeom.imitation.plan` converts it to the solve's dtype and device)."""
         for skill in self.modes:
             skill.to(device, dtype)
         self.starts = skill_io.move(self.starts, device, dtype)
         return self
 
 
-def _fit_mode(recordings: Sequence[Recording], frame: tuple[Tensor, Tensor], demos: list[int], options: SkillOptions) -> Skill:
-    """The skill of the recordings ``demos`` (one mode) on the time base of them all."""
-    aligned = align_at_close(recordings, frame, demos)
+def _fit_mode(aligned: AlignedDemonstrations, demos: list[int], options: SkillOptions) -> Skill:
+    """The skill of the demonstrations ``demos`` (one mode) on the time base of them all."""
     close = aligned.close_step
     extra: dict[str, Any] = {}
     if options.symmetry:
@@ -243,8 +252,8 @@ def _fit_mode(recordings: Sequence[Recording], frame: tuple[Tensor, Tensor], dem
     if options.close_anchor is not None:
         extra.update(anchors=[(close, options.close_anchor.steps)], anchor_cov=options.close_anchor.cov)
     return Skill.fit(
-        aligned.positions, aligned.rotations, [SYSTEMS[name]() for name in options.systems], options.phases,
-        references=options.references, floor=options.floor, reg=options.reg, terminal_steps=options.terminal_steps,
-        criterion=options.criterion, joint_states=aligned.joints, **extra,
+        aligned.positions[demos], aligned.rotations[demos], [SYSTEMS[name]() for name in options.systems],
+        options.phases, references=options.references, floor=options.floor, reg=options.reg,
+        terminal_steps=options.terminal_steps, criterion=options.criterion, joint_states=aligned.joints[demos], **extra,
     )  # fmt: skip
 

@@ -152,7 +152,7 @@ class SkillOptions(_Json):
         if not (isinstance(self.reg, (int, float)) and self.reg >= 0 and math.isfinite(self.reg)):
             raise ValueError(f"SkillOptions.reg must be a finite number >= 0, got {self.reg!r}")
         _int_at_least("SkillOptions.terminal_steps", self.terminal_steps, 0)
-        _int_at_least("SkillOptions.mode_min_size", self.mode_min_size, 1)
+        _int_at_least("SkillOptions.mode_min_size", self.mode_min_size, 2)  # torchgeom.modes' least
         for name in ("modes", "symmetry"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"SkillOptions.{name} must be True or False, got {getattr(self, name)!r}")
@@ -220,19 +220,20 @@ class TrialOptions(_Json):
     def __post_init__(self) -> None:
         if self.object_noise is not None and len(self.object_noise) != 2:
             raise ValueError(f"TrialOptions.object_noise must be None or (radius m, yaw deg), got {self.object_noise!r}")
-        try:
-            self.perturbation()  # checks the levels
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"TrialOptions.object_noise: {err}") from None
+        if self.object_noise is not None:
+            try:
+                self.perturbation()  # checks the levels
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"TrialOptions.object_noise: {err}") from None
         checks.check_positive("TrialOptions.start_reg", self.start_reg)
         checks.check_positive("TrialOptions.start_min_distance", self.start_min_distance)
 
     def perturbation(self):
         """The :class:`torchgeom.sim.Perturbation` of :attr:`object_noise`, or None."""
-        from torchgeom.sim.execute import Perturbation  # the simulator only where noise is asked for
-
         if self.object_noise is None:
             return None
+        from torchgeom.sim.execute import Perturbation  # the simulator only where noise is asked for
+
         return Perturbation(self.object_noise[0], math.radians(self.object_noise[1]))
 
 

@@ -154,8 +154,9 @@ def plan(
     check_strategy(options.strategy, len(skill.systems))
     reference = skill.modes[0].references[0].means
     q0 = torch.as_tensor(starts).to(reference)
-    if q0.dim() != 2 or not q0.isfinite().all():
-        raise ValueError(f"starts must be finite (B, D) joint states, got shape {tuple(q0.shape)}")
+    D = skill.starts.shape[-1]
+    if q0.dim() != 2 or q0.shape[0] < 1 or q0.shape[1] != D or not q0.isfinite().all():
+        raise ValueError(f"starts must be finite (B >= 1, {D}) joint states (the skill's joints), got shape {tuple(q0.shape)}")
     B = q0.shape[0]
     position, rotation, yaw = _object_poses(object_position, object_rotation, object_yaw, B, q0)
     if not options.track_from < skill.n_steps:
@@ -239,23 +240,30 @@ _ROWS = ("trial", "seed", "start", "states", "commands", "gains", "status", "cos
          "mode_costs", "warm_start", "object_position", "object_rotation", "object_yaw")  # fmt: skip
 
 
-def save_plans(path: str | os.PathLike, plans: Plan, trials: Sequence[int] | None = None, seeds: Sequence[int] | None = None) -> Path:
-    """Write ``plans`` to the plan file ``path`` (atomically), adding to the plans it holds:
-    a trial already there is replaced. ``trials``: each plan's trial index (default ``0..B-1``);
-    ``seeds``: each trial's simulator seed (default its trial index)."""
+def save_plans(path: str | os.PathLike, plans: Plan, trials: Sequence[int] | None = None, seeds: Sequence[int] | None = None,
+               *, add: bool = False) -> Path:  # fmt: skip
+    """Write ``plans`` to the plan file ``path`` (atomically). ``trials``: each plan's trial
+    index, distinct (default ``0..B-1``); ``seeds``: each trial's simulator seed (default its
+    trial index). ``add``: keep the plans the file holds, a trial already there replaced (a
+    sweep adds each batch of trials as it is planned); they must be plans alike (the same
+    steps, joints, modes, close step, time step, object and strategy). Default: replace the file."""
     path = Path(path)
     trials = np.arange(len(plans)) if trials is None else np.asarray(trials)
     seeds = trials if seeds is None else np.asarray(seeds)
-    if trials.shape != (len(plans),) or seeds.shape != (len(plans),):
-        raise ValueError(f"trials and seeds must hold one entry per plan ({len(plans)}), got {trials.shape} and {seeds.shape}")
+    if trials.shape != (len(plans),) or seeds.shape != (len(plans),) or trials.dtype.kind not in "iu" or seeds.dtype.kind not in "iu":
+        raise ValueError(f"trials and seeds must hold one integer per plan ({len(plans)}), got {trials.shape} and {seeds.shape}")
+    if len(np.unique(trials)) != len(trials):
+        raise ValueError(f"trials must be distinct, got {trials.tolist()}")
     new = _arrays(plans, trials, seeds)
-    if path.exists():
+    if add and path.exists():
         old = _read(path)
         for k in ("close_step", "dt", "object_name", "strategy"):
             if not np.array_equal(old[k], new[k]):
                 raise ValueError(f"{path}: holds plans of another {k} ({old[k]!r}, adding {new[k]!r}); write them to another file")
-        if ("gains" in old) != ("gains" in new):
-            raise ValueError(f"{path}: holds plans {'with' if 'gains' in old else 'without'} gains; add plans alike")
+        for k in ("states", "gains", "mode_costs"):  # steps and joints; gains or none; modes
+            if (k in old) != (k in new) or (k in old and old[k].shape[1:] != new[k].shape[1:]):
+                shapes = [x[k].shape[1:] if k in x else None for x in (old, new)]
+                raise ValueError(f"{path}: holds {k} of shape (B, ...) {shapes[0]}, adding {shapes[1]}; write them to another file")
         keep = ~np.isin(old["trial"], new["trial"])
         new = {k: np.concatenate((old[k][keep], v)) if k in _ROWS else v for k, v in new.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -318,11 +326,13 @@ def load_plans(path: str | os.PathLike, trials: Sequence[int] | None = None) -> 
         raise ValueError(f"{path}: dt is {dt}, expected a positive number of seconds")
     rows = np.arange(B)
     if trials is not None:
+        if not len(trials):
+            raise ValueError(f"trials: give at least one trial of {path}, or None for all")
         where = {int(t): i for i, t in enumerate(data["trial"])}
         absent = [t for t in trials if int(t) not in where]
         if absent:
             raise ValueError(f"{path}: no trial {absent[0]} (it holds {sorted(where)[:5]}...)")
-        rows = np.array([where[int(t)] for t in trials])
+        rows = np.array([where[int(t)] for t in trials], dtype=np.int64)
     tensor = lambda k: torch.from_numpy(data[k][rows])  # noqa: E731
     plans = Plan(
         start=tensor("start"), states=tensor("states"), commands=tensor("commands"),

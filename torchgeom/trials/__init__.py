@@ -1,11 +1,13 @@
 """Trials of a skill in the simulator: their set-ups, the resumable log, the parallel executor."""
 
-from torchgeom.trials.executor import Cell, Timing, execute_plan, execute_plans, plan_path, run_sweep
+from torchgeom.trials.executor import Cell, SimCell, Timing, TrialJob, execute_plan, execute_plans, plan_path, run_sweep
 from torchgeom.trials.log import TrialLog, fingerprint, print_summary, versions
 from torchgeom.trials.setups import TrialSetups, draw_setups, trial_entropy, trial_generator, trial_seed
 
 __all__ = [
     "Cell",
+    "SimCell",
+    "TrialJob",
     "Timing",
     "execute_plan",
     "execute_plans",

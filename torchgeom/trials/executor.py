@@ -1,11 +1,15 @@
-"""Sweeps of trials: plan every cell (an object and a method) in one batched solve, execute its
-trials in the simulator, in parallel processes, and log each verdict as it comes.
+"""Sweeps of trials: plan every cell (a batch of trials planned together, e.g. an object and a
+method) in one batched solve, run its trials, in parallel processes, and log each record as it
+comes.
 
-A cell's plans are written to its plan file before any of its trials runs, and each verdict is
-appended to the :class:`~torchgeom.trials.log.TrialLog` as soon as it is scored, so a sweep
-killed at any moment loses only trials not yet logged, which a resume runs. With ``workers >
-1`` the solves run in the worker processes too, one per worker at a time, each cell's trials
-submitted as soon as its plans are saved; the plans and verdicts are those of one process.
+:func:`run_sweep` knows cells only by :class:`Cell`'s three calls, so the Panda sweeps
+(:class:`SimCell`: plans in the library's plan files, trials in PyBullet) and the planar
+experiments (their own cells, scored in-process) run the same loop. A cell's plans are written
+before any of its trials runs, and each record is appended to the
+:class:`~torchgeom.trials.log.TrialLog` as soon as its trial is scored, so a sweep killed at any
+moment loses only trials not yet logged, which a resume runs. With ``workers > 1`` the solves
+run in the worker processes too, one per worker at a time, each cell's trials submitted as soon
+as its plans are saved; the plans and records are those of one process.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Protocol, Sequence
 
 import torch
 from tqdm import tqdm
@@ -29,7 +33,11 @@ from torchgeom.sim import ObjectSpec, Verdict, run_trial
 from torchgeom.trials.log import TrialLog
 from torchgeom.trials.setups import TrialSetups
 
-__all__ = ["Cell", "Timing", "execute_plan", "execute_plans", "plan_path", "run_sweep"]
+__all__ = ["Cell", "SimCell", "Timing", "TrialJob", "execute_plan", "execute_plans", "plan_path", "run_sweep"]
+
+#: A trial to run: ``(function, argument)``; the function (module-level, so that it pickles)
+#: returns the record's outcome, a dict with ``success`` at least.
+TrialJob = tuple[Callable[[Any], dict], Any]
 
 
 def plan_path(out: Path, task: str, method: str) -> Path:
@@ -51,9 +59,25 @@ class Timing:
     simulation_cpu: float = 0.0
 
 
+class Cell(Protocol):
+    """A batch of trials planned together."""
+
+    label: str  #: shown on the progress bar
+
+    def __len__(self) -> int:
+        """The number of trials still to run."""
+
+    def plan(self) -> Any:
+        """Plan every trial (in a worker process with ``workers > 1``: the cell pickles)."""
+
+    def jobs(self, planned: Any, seconds: float) -> list[tuple[dict, TrialJob]]:
+        """In the driver, after :meth:`plan` took ``seconds``: save the plans, then per trial
+        the record's fields and the job that scores it."""
+
+
 @dataclasses.dataclass
-class Cell:
-    """One object and method to run.
+class SimCell:
+    """Trials of one object and method in the simulator, planned in one batched solve per mode.
 
     Attributes:
         spec: the object.
@@ -63,6 +87,7 @@ class Cell:
         setups: the trials still to run.
         plan_file: where their plans are written.
         fields: record fields every trial of the cell logs (task, seed, ...).
+        folder: the sweep's folder (the records name the plan file relative to it).
     """
 
     spec: ObjectSpec
@@ -72,14 +97,39 @@ class Cell:
     setups: TrialSetups
     plan_file: Path
     fields: dict[str, Any]
+    folder: Path
+
+    @property
+    def label(self) -> str:
+        return f"{self.spec.name} {self.method}"
+
+    def __len__(self) -> int:
+        return len(self.setups)
+
+    def plan(self) -> Plan:
+        s = self.setups
+        return plan(self.skill, Panda(), s.starts, s.object_positions, object_yaw=s.object_yaws, options=self.solver)
+
+    def jobs(self, planned: Plan, seconds: float) -> list[tuple[dict, TrialJob]]:
+        save_plans(self.plan_file, planned, self.setups.trials, self.setups.seeds, add=True)
+        out = []
+        for j, i in enumerate(self.setups.trials.tolist()):
+            fields = {
+                **self.fields, "method": self.method, "trial": i, "id": f"{self.spec.name}/{self.method}/{i}",
+                **trial_fields(planned, j), "plan_file": str(self.plan_file.relative_to(self.folder)),
+                "plan_seconds": seconds / len(self),
+            }  # fmt: skip
+            out.append((fields, (_simulate_job, (self.spec, planned.select([j]), int(self.setups.seeds[j])))))
+        return out
 
 
 def execute_plan(spec: ObjectSpec, plans: Plan, row: int, seed: int, record_frames: bool = False) -> Verdict:
     """Run plan ``row`` of ``plans`` in the simulator (a ``solver`` failure, not run, where the
     solver gave no plan); ``seed`` seeds the trial."""
+    numpy = lambda t: t.detach().cpu().double().numpy()  # noqa: E731  (plans of a skill on any device)
     return run_trial(
-        spec, plans.states[row].numpy(), plans.dt, q_start=plans.start[row].numpy(), close_step=plans.close_step,
-        object_position=plans.object_position[row].numpy(), object_yaw=float(plans.object_yaw[row]), seed=int(seed),
+        spec, numpy(plans.states[row]), plans.dt, q_start=numpy(plans.start[row]), close_step=plans.close_step,
+        object_position=numpy(plans.object_position[row]), object_yaw=float(plans.object_yaw[row]), seed=int(seed),
         solver_reason=None if plans.planned[row] else plans.status[row], record_frames=record_frames,
     )  # fmt: skip
 
@@ -101,24 +151,30 @@ def _verdict_job(job: tuple[ObjectSpec, Plan, int]) -> Verdict:
     return execute_plan(spec, plans, 0, seed)
 
 
+def _simulate_job(job: tuple[ObjectSpec, Plan, int]) -> dict:
+    """A simulated trial's outcome for its record: success, reason and the verdict's details."""
+    verdict = _verdict_job(job)
+    details = {k: v for k, v in verdict.details.items() if isinstance(v, (int, float, str, bool, list))}
+    return {"success": verdict.success, "reason": verdict.reason, "details": details}
+
+
 def _worker_init() -> None:
     torch.set_num_threads(1)
 
 
-def _plan_job(job: tuple[MultiModeSkill, SolverOptions, TrialSetups]) -> tuple[Plan, float, float]:
-    """One cell's solves (in a worker or here): the plans, their wall and CPU seconds."""
-    skill, solver, setups = job
+def _plan_job(cell: Cell) -> tuple[Any, float, float]:
+    """One cell's solve (in a worker or here): what it planned, its wall and CPU seconds."""
     started, started_cpu = time.perf_counter(), time.process_time()
-    plans = plan(skill, Panda(), setups.starts, setups.object_positions, object_yaw=setups.object_yaws, options=solver)
-    return plans, time.perf_counter() - started, time.process_time() - started_cpu
+    planned = cell.plan()
+    return planned, time.perf_counter() - started, time.process_time() - started_cpu
 
 
-def _execute_job(job: tuple[ObjectSpec, Plan, int]) -> tuple[bool, str, dict, float, float]:
-    """One trial in a worker: ``(success, reason, details, wall seconds, CPU seconds)``."""
+def _trial_job(job: TrialJob) -> tuple[dict, float, float]:
+    """One trial (in a worker or here): its outcome, wall and CPU seconds."""
     started, started_cpu = time.perf_counter(), time.process_time()
-    verdict = _verdict_job(job)
-    details = {k: v for k, v in verdict.details.items() if isinstance(v, (int, float, str, bool, list))}
-    return verdict.success, verdict.reason, details, time.perf_counter() - started, time.process_time() - started_cpu
+    function, argument = job
+    outcome = function(argument)
+    return outcome, time.perf_counter() - started, time.process_time() - started_cpu
 
 
 def trial_fields(plans: Plan, row: int) -> dict[str, Any]:
@@ -130,48 +186,39 @@ def trial_fields(plans: Plan, row: int) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def run_sweep(cells: list[Cell], log: TrialLog, workers: int = 1, timing: Timing | None = None,
+def run_sweep(cells: Sequence[Cell], log: TrialLog, workers: int = 1, timing: Timing | None = None,
               on_record: Callable[[dict], None] | None = None) -> Timing:  # fmt: skip
-    """Plan and execute every cell's trials, logging each verdict as it finishes (a progress
-    bar shows the running success); returns the time spent (added to ``timing`` if given).
-    A record holds the cell's ``fields``, ``method``, ``trial``, ``id``, the plan's
-    (:func:`trial_fields`), the plan file (relative to the log's folder), the verdict and the
-    seconds spent; ``on_record`` sees each record after it is logged."""
+    """Plan and run every cell's trials, logging each record as it finishes (a progress bar
+    shows the running success); returns the time spent (added to ``timing`` if given). A record
+    holds the fields of :meth:`Cell.jobs`, the trial's outcome and the seconds it took
+    (``sim_seconds``, ``sim_cpu_seconds``); ``on_record`` sees each record after it is logged."""
     timing = Timing() if timing is None else timing
-    bar = tqdm(total=sum(len(c.setups) for c in cells), desc="trials", unit="trial")
+    bar = tqdm(total=sum(len(c) for c in cells), desc="trials", unit="trial")
     wins = done = 0
     pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init) if workers > 1 else None
     pending: dict = {}  # future -> ("plan", cell) or ("trial", the trial's record fields)
 
-    def planned(cell: Cell, outcome: tuple[Plan, float, float]) -> None:
+    def planned(cell: Cell, outcome: tuple[Any, float, float]) -> None:
         """Save a cell's plans, then run (or submit) its trials."""
         plans, seconds, cpu = outcome
         timing.planning += seconds
         timing.planning_cpu += cpu
-        save_plans(cell.plan_file, plans, cell.setups.trials, cell.setups.seeds)
-        name = cell.spec.name
-        for j, i in enumerate(cell.setups.trials.tolist()):
-            fields = {
-                **cell.fields, "method": cell.method, "trial": i, "id": f"{name}/{cell.method}/{i}", **trial_fields(plans, j),
-                "plan_file": str(cell.plan_file.relative_to(log.folder)), "plan_seconds": seconds / len(cell.setups),
-            }  # fmt: skip
-            job = (cell.spec, plans.select([j]), int(cell.setups.seeds[j]))
+        for fields, job in cell.jobs(plans, seconds):
             if pool is None:
-                record(fields, _execute_job(job))
+                record(fields, _trial_job(job))
             else:
-                pending[pool.submit(_execute_job, job)] = ("trial", fields)
+                pending[pool.submit(_trial_job, job)] = ("trial", fields)
 
-    def record(fields: dict, outcome: tuple) -> None:
+    def record(fields: dict, outcome: tuple[dict, float, float]) -> None:
         nonlocal wins, done
-        success, reason, details, sim_seconds, sim_cpu = outcome
+        result, sim_seconds, sim_cpu = outcome
         timing.simulation += sim_seconds
         timing.simulation_cpu += sim_cpu
-        entry = {**fields, "success": success, "reason": reason, "sim_seconds": sim_seconds,
-                 "sim_cpu_seconds": sim_cpu, "details": details}  # fmt: skip
+        entry = {**fields, **result, "sim_seconds": sim_seconds, "sim_cpu_seconds": sim_cpu}
         log.append(entry)
         if on_record is not None:
             on_record(entry)
-        wins += success
+        wins += bool(entry["success"])
         done += 1
         bar.set_postfix_str(f"success {wins}/{done} ({100 * wins / done:.0f}%)")
         bar.update()
@@ -179,14 +226,13 @@ def run_sweep(cells: list[Cell], log: TrialLog, workers: int = 1, timing: Timing
     def submit_plan(queue: list[Cell]) -> None:
         """Plan the next cell of ``queue`` here, or submit its solve to the pool."""
         cell = queue.pop(0)
-        job = (cell.skill, cell.solver, cell.setups)
         if pool is None:
-            bar.set_description(f"{cell.spec.name} {cell.method}: planning {len(cell.setups)}")
-            planned(cell, _plan_job(job))
+            bar.set_description(f"{cell.label}: planning {len(cell)}")
+            planned(cell, _plan_job(cell))
         else:
-            pending[pool.submit(_plan_job, job)] = ("plan", cell)
+            pending[pool.submit(_plan_job, cell)] = ("plan", cell)
 
-    queue = [c for c in cells if len(c.setups)]
+    queue = [c for c in cells if len(c)]
     try:
         if pool is None:
             while queue:
