@@ -96,6 +96,24 @@ def assert_close(actual: torch.Tensor, expected: torch.Tensor, factor: float = 1
     torch.testing.assert_close(actual, expected.to(actual.dtype), **tol, msg=lambda m: f"{msg}\n{m}")
 
 
+def assert_same_tree(a, b, where: str = "state") -> None:
+    """Two encodings (a skill's state) equal bit for bit: tensors of one dtype and shape with equal
+    entries, dicts with the same keys, lists of the same length, other values equal (NaN to NaN)."""
+    assert type(a) is type(b), where
+    if isinstance(a, torch.Tensor):
+        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            assert_same_tree(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_tree(x, y, f"{where}[{i}]")
+    else:
+        assert a == b or (a != a and b != b), where
+
+
 @pytest.fixture
 def tol():
     """The :func:`tolerance` helper, for tests that want the numbers."""

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from experiments import panda
+from conftest import assert_same_tree
 from torchgeom import ILQRResult, Panda
 from torchgeom.alignment import align_at_close
 from torchgeom.imitation import MultiModeSkill, SkillOptions, SolverOptions, plan, planning
@@ -106,28 +107,6 @@ def test_the_cans_two_bands_are_two_modes_fitted_on_one_time_base(can):
     assert panda.settings(["modes"])[0].modes is False and SkillOptions().modes is True
 
 
-def _same_tree(a, b):
-    from torchgeom.skill_io import encode
-
-    def walk(x, y, where):
-        assert type(x) is type(y), where
-        if isinstance(x, torch.Tensor):
-            assert x.dtype == y.dtype and x.shape == y.shape and torch.equal(x, y), where
-        elif isinstance(x, dict):
-            assert x.keys() == y.keys(), where
-            for k in x:
-                walk(x[k], y[k], f"{where}.{k}")
-        elif isinstance(x, list):
-            assert len(x) == len(y), where
-            for i, (u, v) in enumerate(zip(x, y)):
-                walk(u, v, f"{where}[{i}]")
-        else:
-            assert x == y, where
-
-    walk(a.state(), b.state(), "state")
-    del encode
-
-
 @pytest.mark.pybullet
 @pytest.mark.slow
 def test_a_multi_mode_skill_round_trips_bit_for_bit_and_moves_to_float32(can, tmp_path):
@@ -135,7 +114,7 @@ def test_a_multi_mode_skill_round_trips_bit_for_bit_and_moves_to_float32(can, tm
     skill = MultiModeSkill.fit(can, options, (np.array([0.01, 0.0, 0.02]), np.eye(3)[[1, 0, 2]] * [1, 1, -1]))
     loaded, metadata = MultiModeSkill.read(skill.save(tmp_path / "can.skill", {"note": "x"}))
     assert metadata == {"note": "x"} and loaded.options == options and loaded.mode_demos == skill.mode_demos
-    _same_tree(skill, loaded)
+    assert_same_tree(skill.state(), loaded.state())
     starts, position = skill.starts[:2] + 0.01, torch.tensor([0.55, 0.0, 0.0], dtype=torch.float64)
     a, b = (plan(s, Panda(), starts, position, object_yaw=0.3, options=SolverOptions(max_iter=2)) for s in (skill, loaded))
     assert a.states.equal(b.states) and a.gains.equal(b.gains) and a.mode.equal(b.mode)

@@ -11,6 +11,7 @@ import torch
 
 from torchgeom import Panda, PlanarArm, Skill, ilqr, systems_2d, systems_3d
 from torchgeom.control.residuals import object_frame
+from conftest import assert_same_tree
 from torchgeom.skill_io import SCHEMA_VERSION, encode
 
 F64 = torch.float64
@@ -54,22 +55,6 @@ def _plan(skill: Skill, robot, obj, strategy: str, dtype=F64, max_iter: int = 3)
                 u_init=skill.warm_start(q0, DT), max_iter=max_iter)  # fmt: skip
 
 
-def _assert_same_tree(a, b, where="state"):
-    assert type(a) is type(b), where
-    if isinstance(a, torch.Tensor):
-        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), where
-    elif isinstance(a, dict):
-        assert a.keys() == b.keys(), where
-        for k in a:
-            _assert_same_tree(a[k], b[k], f"{where}.{k}")
-    elif isinstance(a, list):
-        assert len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b)):
-            _assert_same_tree(x, y, f"{where}[{i}]")
-    else:
-        assert a == b or (a != a and b != b), where
-
-
 def _strategies(skill: Skill) -> list[str]:
     return ["selected", "fusion"] + [f"system:{i}" for i in range(len(skill.systems))]
 
@@ -82,7 +67,7 @@ def test_round_trip_gives_identical_references_selection_residuals_and_plans(dim
     path = skill.save(tmp_path / "skill.pt", metadata={"note": "x", "starts": torch.ones(2, 3)})
     loaded, metadata = Skill.read(path)
     assert metadata["note"] == "x" and torch.equal(metadata["starts"], torch.ones(2, 3))
-    _assert_same_tree(encode(vars(skill)), encode(vars(loaded)))
+    assert_same_tree(encode(vars(skill)), encode(vars(loaded)))
     assert torch.equal(loaded.selected, skill.selected) and loaded.report() == skill.report()
     q = skill.joint_states[:2]
     for strategy in _strategies(skill):
@@ -102,7 +87,7 @@ def test_round_trip_keeps_the_terminal_reference_and_the_warm_starts(tmp_path):
     skill, robot, obj = _skill(3, "logdet", "blended", terminal_steps=4, terminal_cov="final")
     assert skill.terminal is not None
     loaded = Skill.load(skill.save(tmp_path / "s.pt"))
-    _assert_same_tree(encode(vars(skill)), encode(vars(loaded)))
+    assert_same_tree(encode(vars(skill)), encode(vars(loaded)))
     q0 = skill.joint_states[:, 0]
     assert torch.equal(skill.warm_start(q0, DT), loaded.warm_start(q0, DT))
     assert torch.equal(skill.stability().flip_factor, loaded.stability().flip_factor)
@@ -196,7 +181,7 @@ def test_to_keeps_a_float64_skill_and_refuses_integer_dtypes():
     skill, robot, obj = _skill(2, "logdet", "stepwise")
     before = encode(vars(skill))
     skill.to(device="cpu", dtype=F64)
-    _assert_same_tree(before, encode(vars(skill)))
+    assert_same_tree(before, encode(vars(skill)))
     with pytest.raises(TypeError, match="dtype must be a floating"):
         skill.to(dtype=torch.int32)
 

@@ -612,13 +612,8 @@ class Skill:
     def read(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple["Skill", dict]:
         """The skill saved at ``path`` by :meth:`save` and the metadata saved with it; a file of
         a multi-mode skill is refused (load it with ``torchgeom.imitation.MultiModeSkill.load``)."""
-        kind, state, metadata = skill_io.read_file(path, map_location)
-        if kind != "Skill":
-            raise ValueError(f"{path}: holds a {kind}; load it with torchgeom.imitation.{kind}.load")
-        try:
-            return cls.from_state(state), metadata
-        except ValueError as err:
-            raise ValueError(f"{path}: {err}") from None
+        refusal = "holds a MultiModeSkill; load it with torchgeom.imitation.MultiModeSkill.load"
+        return skill_io.read_as(path, "Skill", cls.from_state, refusal, map_location)
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> "Skill":

@@ -46,7 +46,7 @@ from torchgeom.manifolds import Euclidean, Manifold, Product, Sphere, UnitQuater
 from torchgeom.phases import PhaseModel
 from torchgeom.references import References
 
-__all__ = ["FORMAT", "SCHEMA_VERSION", "KINDS", "write_file", "read_file", "check_skill_state", "move", "encode", "decode"]
+__all__ = ["FORMAT", "SCHEMA_VERSION", "KINDS", "write_file", "read_file", "read_as", "check_skill_state", "move", "encode", "decode"]
 
 FORMAT = "torchgeom.skill"
 #: Incremented whenever a file of the previous version would load into a different skill
@@ -287,6 +287,19 @@ def write_file(path: str | os.PathLike, kind: str, state: dict[str, Any], metada
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(payload, path)
     return path
+
+
+def read_as(path: str | os.PathLike, kind: str, from_state: Callable[[dict[str, Any]], Any], refusal: str,
+            map_location: str | torch.device | None = None) -> tuple[Any, dict[str, Any]]:
+    """``(from_state(state), metadata)`` of the skill file ``path``, which must hold a ``kind``
+    (else ``ValueError`` with ``refusal``); every error names the file."""
+    found, state, metadata = read_file(path, map_location)
+    if found != kind:
+        raise ValueError(f"{path}: {refusal}")
+    try:
+        return from_state(state), metadata
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
 
 
 def read_file(path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple[str, dict[str, Any], dict[str, Any]]:

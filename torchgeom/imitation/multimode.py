@@ -216,17 +216,9 @@ class MultiModeSkill:
     def read(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple["MultiModeSkill", dict]:
         """The skill saved at ``path`` by :meth:`save` and its metadata. A file of a bare
         :class:`Skill` (e.g. written before multi-mode skills) is refused with how to refit."""
-        kind, state, metadata = skill_io.read_file(path, map_location)
-        if kind != "MultiModeSkill":
-            raise ValueError(
-                f"{path}: holds a bare Skill (no close step, skill frame or modes); refit it from its "
-                "recordings with `python -m torchgeom fit DEMOS --out SKILL` or MultiModeSkill.fit, "
-                "or load it with Skill.load"
-            )
-        try:
-            return cls.from_state(state), metadata
-        except ValueError as err:
-            raise ValueError(f"{path}: {err}") from None
+        refusal = ("holds a bare Skill (no close step, skill frame or modes); refit it from its recordings with "
+                   "`python -m torchgeom fit DEMOS --out SKILL` or MultiModeSkill.fit, or load it with Skill.load")  # fmt: skip
+        return skill_io.read_as(path, "MultiModeSkill", cls.from_state, refusal, map_location)
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> "MultiModeSkill":
