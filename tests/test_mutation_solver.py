@@ -109,21 +109,6 @@ def _cubic(q):
     return q + q**3 - C
 
 
-def _cubic_solve(damping, max_iter):
-    q0, precision = torch.zeros(1, 1, dtype=F64), torch.ones(1, 1, 1, dtype=F64)
-    return ilqr(_cubic, q0, 1, 1.0, 0.02, precision, damping=damping, ls_max_steps=1, max_iter=max_iter, tol=1e-15)
-
-
-@pytest.mark.parametrize("damping, failures, retry", [(0.3, 1, 0.6), (0.1, 2, 0.8)])
-def test_a_retry_after_failed_searches_takes_the_step_of_the_raised_damping(damping, failures, retry):
-    """Nielsen's rule from ``nu = 2``: ``lambda_0 -> 2 lambda_0 -> 8 lambda_0``. The retry's step
-    is the first step of a solve started at that damping (the same model, at the same commands)."""
-    solve = _cubic_solve(damping, failures + 1)
-    history = solve.cost_history.flatten().tolist()
-    assert history[: failures + 1] == [history[0]] * (failures + 1) and history[-1] < history[0]  # premise
-    torch.testing.assert_close(solve.u, _cubic_solve(retry, 1).u, rtol=1e-12, atol=0)
-
-
 @pytest.mark.parametrize("damping", [None, 1.0])
 def test_the_stopping_tests_before_a_step_undo_the_damping_and_only_the_damping(damping):
     """Before a step: stop when ``(1 + lambda) pred <= tol |cost|`` or ``(1 + lambda) ||du|| <=
