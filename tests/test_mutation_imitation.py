@@ -2,33 +2,44 @@
 (docs/testing.md, "Mutation testing"): every option field's bounds, types and the field its
 error names; the JSON round trip of nested options and tuples; the strategy check; plan()'s
 choice of mode, what it passes to each mode's solve and to the solver, the object poses'
-broadcasting; and the plan file's checks, field by field.
+broadcasting; the plan file's checks, field by field; and the trial set-ups' generators.
 
 The per-mode solve and the solver are stood in for (``planning._solve``, ``planning.ilqr``):
 these tests check what plan() does with their results, not the optimum (tests/test_multimode.py
-and tests/test_table1.py plan for real). Nothing here imports pybullet, experiments/ or scripts/.
+and tests/test_table1.py plan for real). Nothing here imports experiments/ or scripts/ (mutmut's
+copy of the tree holds the package and the tests only).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
-import sys
-import types
-from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
-from torchgeom import ILQRResult, checks
+from torchgeom import ILQRResult
 from torchgeom.imitation import (
-    LID_SKILL, CloseAnchor, MultiModeSkill, Plan, SkillOptions, SolverOptions, TrialOptions, load_plans, object_defaults,
-    plan, planning, save_plans,
+    LID_SKILL,
+    CloseAnchor,
+    MultiModeSkill,
+    Plan,
+    SkillOptions,
+    SolverOptions,
+    TrialOptions,
+    load_plans,
+    object_defaults,
+    plan,
+    planning,
+    save_plans,
 )  # fmt: skip
 from torchgeom.imitation.options import check_strategy, json_value
+from torchgeom.recordings import sample_starts
 from torchgeom.rotations import yaw_rotation
+from torchgeom.sim import Perturbation
 
 F64 = torch.float64
 
@@ -139,30 +150,10 @@ def test_solver_options_accept_each_fields_bounds():
             assert getattr(options, name) == value, kwargs
 
 
-@dataclass(frozen=True)
-class _Perturbation:
-    """Stands in for :class:`torchgeom.sim.Perturbation` (whose module imports pybullet): the
-    same fields, the same checks."""
-
-    position: float
-    yaw: float
-
-    def __post_init__(self) -> None:
-        checks.check_nonnegative("Perturbation.position", self.position)
-        checks.check_nonnegative("Perturbation.yaw", self.yaw)
-
-
-@pytest.fixture
-def no_simulator(monkeypatch):
-    module = types.ModuleType("torchgeom.sim.execute")
-    module.Perturbation = _Perturbation
-    monkeypatch.setitem(sys.modules, "torchgeom.sim.execute", module)
-
-
-def test_trial_options_noise_is_a_radius_and_degrees_of_yaw(no_simulator):
+def test_trial_options_noise_is_a_radius_and_degrees_of_yaw():
     noise = TrialOptions(object_noise=(0.03, 90.0)).perturbation()
-    assert isinstance(noise, _Perturbation) and noise.position == 0.03 and noise.yaw == pytest.approx(math.pi / 2, abs=1e-15)
-    assert TrialOptions(object_noise=(0, 0)).perturbation() == _Perturbation(0, 0.0)
+    assert isinstance(noise, Perturbation) and noise.position == 0.03 and noise.yaw == pytest.approx(math.pi / 2, abs=1e-15)
+    assert TrialOptions(object_noise=(0, 0)).perturbation() == Perturbation(0, 0.0)
     assert TrialOptions().perturbation() is None and TrialOptions(start_reg=1.0).object_noise is None
 
 
@@ -178,7 +169,7 @@ def test_trial_options_noise_is_a_radius_and_degrees_of_yaw(no_simulator):
         (dict(start_min_distance=0.0), r"^TrialOptions.start_min_distance must be"),
     ],
 )  # fmt: skip
-def test_trial_options_refuse_each_bad_field_by_name(no_simulator, kwargs, message):
+def test_trial_options_refuse_each_bad_field_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         TrialOptions(**kwargs)
 
@@ -314,6 +305,16 @@ def test_plan_solves_on_the_skills_dtype(monkeypatch):
     plans = plan(skill, ROBOT, np.zeros((1, 7)), np.zeros(3, dtype=np.float64), options=SolverOptions(track_from=1))
     assert plans.start.dtype == torch.float32 and plans.object_position.dtype == torch.float32
     assert plans.object_rotation.dtype == torch.float32 and plans.object_yaw.dtype == torch.float32
+
+
+def test_float32_object_poses_are_planned_for_on_a_float64_skill(monkeypatch):
+    yaw = np.array([0.25, -0.5], dtype=np.float32)
+    p = poses(monkeypatch, 2, np.zeros(3, dtype=np.float32), object_yaw=yaw)
+    assert p.object_yaw.dtype == F64 and p.object_rotation.dtype == F64 and p.object_position.dtype == F64
+    assert p.object_yaw.tolist() == yaw.astype(np.float64).tolist()
+    p = poses(monkeypatch, 2, np.zeros(3), yaw_rotation(torch.tensor(0.25)))  # a float32 rotation
+    assert p.object_rotation.dtype == F64 and p.object_yaw.dtype == F64
+    assert p.object_yaw.tolist() == pytest.approx([0.25, 0.25], abs=1e-7)  # the rotation's float32 rounding
 
 
 @pytest.mark.parametrize(
@@ -542,3 +543,91 @@ def test_an_empty_file_and_a_pickled_field_are_refused(tmp_path):
         load_plans(tampered(tmp_path, status=np.array(["converged", 1, None], dtype=object)))
     with pytest.raises(ValueError, match=r"nothing\.npz: no such plan file"):
         load_plans(tmp_path / "nothing.npz")
+
+
+# -- trial set-ups -------------------------------------------------------------------------------
+DEMO_STARTS = np.random.default_rng(7).normal(0.0, 0.2, (6, 7))
+
+
+@pytest.fixture(scope="module")
+def setups():
+    """:mod:`torchgeom.trials.setups`."""
+    from torchgeom.trials import setups
+
+    return setups
+
+
+def test_a_trials_generator_is_seeded_by_sha256_of_its_parts_joined_by_spaces(setups):
+    digest = hashlib.sha256(b"panda trial box 3 4").digest()
+    assert setups.trial_entropy("panda trial", "box", 3, 4) == int.from_bytes(digest[:8], "little") < 2**64
+    assert setups.trial_entropy("a b") == setups.trial_entropy("a", "b") != setups.trial_entropy("ab")
+    expected = np.random.default_rng(int.from_bytes(digest[:8], "little")).random(3)
+    assert setups.trial_generator("box", 3, 4).random(3).tolist() == expected.tolist()
+    assert setups.trial_seed(2, 5) == 2_000_011 and setups.trial_seed(0, 7) == 7 and setups.trial_seed(1, 0) == 1_000_003
+
+
+def replayed(setups, tag, seed, trial, options=TrialOptions(), joint_limits=None):
+    """Trial ``trial``'s start, drawn from its own generator as draw_setups documents it."""
+    rng = setups.trial_generator(tag, seed, trial)
+    start = sample_starts(DEMO_STARTS, 1, rng, reg=options.start_reg, min_distance=options.start_min_distance,
+                          joint_limits=joint_limits)[0]  # fmt: skip
+    return start, rng
+
+
+def test_each_trial_draws_its_start_from_its_own_generator_at_the_nominal_pose(setups):
+    drawn = setups.draw_setups("box", torch.from_numpy(DEMO_STARTS), (0.5, 0.1, 0.0), 0.3, 11, [4, 0, 9])
+    assert len(drawn) == 3 and drawn.trials.tolist() == [4, 0, 9] and drawn.trials.dtype == np.int64
+    assert drawn.seeds.tolist() == [setups.trial_seed(11, i) for i in (4, 0, 9)] and drawn.seeds.dtype == np.int64
+    for k, i in enumerate((4, 0, 9)):
+        assert drawn.starts[k].tolist() == replayed(setups, "box", 11, i)[0].tolist()
+    assert drawn.object_positions.tolist() == [[0.5, 0.1, 0.0]] * 3 and drawn.object_yaws.tolist() == [0.3] * 3
+    alone = setups.draw_setups("box", DEMO_STARTS, (0.5, 0.1, 0.0), 0.3, 11, [9])  # independent of the other trials
+    assert alone.starts.tolist() == drawn.starts[2:].tolist() and alone.seeds.tolist() == [setups.trial_seed(11, 9)]
+    other = setups.draw_setups("can", DEMO_STARTS, (0.5, 0.1, 0.0), 0.3, 11, [9])
+    assert other.starts.tolist() != alone.starts.tolist()
+    whole = setups.draw_setups("box", DEMO_STARTS, [1, 0, 0], 0, 11, [9])  # a place and yaw given as ints
+    assert whole.object_positions.dtype == np.float64 and whole.object_positions.tolist() == [[1.0, 0.0, 0.0]]
+    assert whole.object_yaws.dtype == np.float64
+
+
+def test_the_start_gaussians_ridge_distance_and_joint_limits_are_passed_on(setups):
+    options = TrialOptions(start_reg=0.05, start_min_distance=0.3)
+    lower, upper = DEMO_STARTS.min(0) - 0.05, DEMO_STARTS.max(0) + 0.05
+    drawn = setups.draw_setups("box", DEMO_STARTS, (0.0, 0.0, 0.0), 0.0, 1, range(4), options, (lower, upper))
+    for i in range(4):
+        assert drawn.starts[i].tolist() == replayed(setups, "box", 1, i, options, (lower, upper))[0].tolist()
+    assert ((drawn.starts >= lower) & (drawn.starts <= upper)).all()
+    assert (np.abs(drawn.starts[:, None] - DEMO_STARTS[None]).max(-1) >= 0.3).all()
+
+
+def test_object_noise_perturbs_each_trials_pose_with_its_generator_after_its_start(setups):
+    options = TrialOptions(object_noise=(0.02, 180.0))
+    drawn = setups.draw_setups("box", DEMO_STARTS, (0.5, 0.1, 0.0), 0.3, 2, [0, 5], options)
+    for k, i in enumerate((0, 5)):
+        start, rng = replayed(setups, "box", 2, i, options)
+        position, yaw = Perturbation(0.02, math.pi).perturb((0.5, 0.1, 0.0), 0.3, rng)  # the same generator, next
+        assert drawn.starts[k].tolist() == start.tolist()
+        assert drawn.object_positions[k].tolist() == position.tolist() and drawn.object_yaws[k] == yaw
+    assert not np.allclose(drawn.object_positions[0], drawn.object_positions[1])  # each trial its own offset
+
+
+def test_no_trials_give_empty_set_ups_and_bad_indices_are_refused_by_position(setups):
+    empty = setups.draw_setups("box", DEMO_STARTS, (0.0, 0.0, 0.0), 0.0, 1, [])
+    assert len(empty) == 0 and empty.starts.shape == (0, 7) and empty.object_positions.shape == (0, 3)
+    assert empty.object_yaws.shape == (0,) and empty.seeds.shape == (0,) and empty.seeds.dtype == np.int64
+    assert empty.trials.shape == (0,) and empty.trials.dtype == np.int64
+    assert setups.draw_setups("box", DEMO_STARTS, (0.0, 0.0, 0.0), 0.0, 1, [2**62]).trials.tolist() == [2**62]
+    for bad in (-1, 2**62 + 1, 1.0, True):
+        with pytest.raises(ValueError, match=r"^trials\[1\] must be an int in \[0, 4611686018427387904\]"):
+            setups.draw_setups("box", DEMO_STARTS, (0.0, 0.0, 0.0), 0.0, 1, [0, bad])
+
+
+def test_python_numbers_reach_a_float64_skill_unrounded(monkeypatch):
+    """Lists and floats go straight to the skill's dtype: never through float32 on the way."""
+    seen = []
+    monkeypatch.setattr(planning, "_solve", lambda mode, robot, q0, position, rotation, dt, options: seen.append(
+        (q0, position)) or fake_result(1, [1.0], ["converged"], 0))  # fmt: skip
+    plans = plan(fake_skill(["a"], [[0, 1, 2, 3, 4]]), ROBOT, [[0.1] * 7], [0.55, 0.0, 0.1], object_yaw=0.3,
+                 options=SolverOptions(track_from=1, gains=False))  # fmt: skip
+    assert plans.object_yaw.tolist() == [0.3] and plans.object_position.tolist() == [[0.55, 0.0, 0.1]]
+    assert plans.start.tolist() == [[0.1] * 7] and seen[0][0].dtype == F64

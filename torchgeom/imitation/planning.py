@@ -153,7 +153,7 @@ def plan(
         raise TypeError(f"options must be a SolverOptions, got {type(options).__name__}")
     check_strategy(options.strategy, len(skill.systems))
     reference = skill.modes[0].references[0].means
-    q0 = torch.as_tensor(starts).to(reference)
+    q0 = torch.as_tensor(starts, dtype=reference.dtype, device=reference.device)  # numbers straight to the skill's dtype
     D = skill.starts.shape[-1]
     if q0.dim() != 2 or q0.shape[0] < 1 or q0.shape[1] != D or not q0.isfinite().all():
         raise ValueError(f"starts must be finite (B >= 1, {D}) joint states (the skill's joints), got shape {tuple(q0.shape)}")
@@ -200,17 +200,17 @@ def _object_poses(position: Any, rotation: Any, yaw: Any, B: int, like: Tensor) 
     rotation is not about z) from the caller's poses, broadcast over the ``B`` problems."""
     if rotation is not None and yaw is not None:
         raise ValueError("give object_rotation or object_yaw, not both")
-    position = torch.as_tensor(position).to(like)
+    position = torch.as_tensor(position, dtype=like.dtype, device=like.device)
     if position.shape not in ((3,), (B, 3)) or not position.isfinite().all():
         raise ValueError(f"object_position must be finite, (3,) or ({B}, 3), got shape {tuple(position.shape)}")
     if yaw is not None:
-        yaw = torch.as_tensor(yaw).to(like)
+        yaw = torch.as_tensor(yaw, dtype=like.dtype, device=like.device)
         if yaw.shape not in ((), (B,)) or not yaw.isfinite().all():
             raise ValueError(f"object_yaw must be finite, () or ({B},), got shape {tuple(yaw.shape)}")
         yaw = yaw.expand(B)
         rotation = yaw_rotation(yaw)
     else:
-        rotation = torch.eye(3).to(like) if rotation is None else torch.as_tensor(rotation).to(like)
+        rotation = torch.eye(3).to(like) if rotation is None else torch.as_tensor(rotation, dtype=like.dtype, device=like.device)
         if rotation.shape not in ((3, 3), (B, 3, 3)) or not rotation.isfinite().all():
             raise ValueError(f"object_rotation must be finite, (3, 3) or ({B}, 3, 3), got shape {tuple(rotation.shape)}")
         rotation = rotation.expand(B, 3, 3)
