@@ -8,15 +8,20 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
-from torch import Tensor  # noqa: E402
+import torch
+from torch import Tensor
 
 PHASE_COLOURS = ("tab:red", "tab:green", "tab:blue", "tab:orange", "tab:purple", "tab:brown")
 MARKERS = ("o", "+", "*", "s", "x", "^")
+
+
+def _figure(rows: int, cols: int, figsize: tuple[float, float], **kwargs):
+    """A figure and its axes, drawn without pyplot: matplotlib is imported only when a figure
+    is drawn, and no backend is set (a notebook's stays as it is); ``savefig`` writes PNG."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(rows, cols, **kwargs)
 
 
 def _ellipse(mean: Tensor, cov: Tensor, n: int = 64) -> Tensor:
@@ -38,7 +43,7 @@ def planar_gaussians(skill, positions: Tensor, path: Path) -> Path:
         positions: its demonstrated positions ``(M, T, 2)`` in the object frame.
     """
     cart, polar = skill.gaussians[0], skill.gaussians[1]
-    fig, axes = plt.subplots(2, 3, figsize=(15, 9.5))
+    fig, axes = _figure(2, 3, figsize=(15, 9.5))
     (ax_c, ax_p, ax_pc), (ax_oc, ax_op, ax_sel) = axes
     phase = skill.h.argmax(0)
     demo_phi = _angle(positions)
@@ -77,7 +82,6 @@ def planar_gaussians(skill, positions: Tensor, path: Path) -> Path:
     ax_sel.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -121,7 +125,7 @@ def planar_paths(
         start: first step whose references count; the steps before it are drawn dotted.
     """
     methods = list(paths)
-    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 4.6), squeeze=False)
+    fig, axes = _figure(1, len(methods), figsize=(4.2 * len(methods), 4.6), squeeze=False)
     for ax, method in zip(axes[0], methods):
         for demo in demos:
             ax.plot(demo[:, 0], demo[:, 1], c="0.8", lw=3, zorder=1)
@@ -144,7 +148,6 @@ def planar_paths(
     )
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
@@ -169,7 +172,7 @@ def planar_phase_paths(
     phase = skill.h.argmax(0)
     demos = skill.demonstrations[0]
     methods = list(paths)
-    fig, axes = plt.subplots(1, len(methods), figsize=(4.8 * len(methods), 4.8), squeeze=False)
+    fig, axes = _figure(1, len(methods), figsize=(4.8 * len(methods), 4.8), squeeze=False)
     for ax, method in zip(axes[0], methods):
         _outline(ax, outline)
         for demo in demos:
@@ -201,5 +204,4 @@ def planar_phase_paths(
     )
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
