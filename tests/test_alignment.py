@@ -198,11 +198,20 @@ def test_a_malformed_frame_is_refused(frame, match):
         align_at_close(_recordings(), frame)
 
 
-def test_a_recording_that_never_closes_is_refused():
+def test_a_recording_that_never_closes_where_others_do_is_refused():
     recordings = _recordings()
     recordings[1] = _gripper(recordings[1], np.zeros(35))
-    with pytest.raises(ValueError, match=r"recordings\[1\] never closes the gripper"):
+    with pytest.raises(ValueError, match=r"recordings\[1\] never closes the gripper .* but recordings\[0\] does"):
         align_at_close(recordings)
+
+
+def test_motions_without_a_grasp_are_resampled_whole_and_close_at_their_end():
+    recordings = [_gripper(r, np.zeros(r.n_steps)) for r in _recordings()]
+    aligned = align_at_close(recordings)
+    T = max(r.n_steps for r in recordings)
+    assert aligned.n_steps == T and aligned.close_step == T - 1 and (aligned.gripper == 0).all()
+    for m, r in enumerate(recordings):  # each one's first and last pose kept, whatever its length
+        torch.testing.assert_close(aligned.positions[m, [0, -1]], torch.from_numpy(r.ee_position[[0, -1]]), rtol=0, atol=1e-12)
 
 
 def test_a_recording_closed_from_its_first_step_is_refused():

@@ -94,7 +94,8 @@ def align_at_close(recordings: Sequence[Recording], frame: Frame | None = None,
 
     Args:
         recordings: ``M`` recordings of one object, each closing the gripper after its first
-            step; either all at their last step or all before it.
+            step; either all at their last step or all before it. Recordings that never close
+            (a motion without a grasp) are resampled whole, their last step taken as the close step.
         frame: ``(origin (3,), rotation (3, 3))`` in the object frame, e.g. :func:`hinge_frame`;
             default the object frame.
         demos: only these recordings' rows (indices in ``[0, M)``), on the time base of all of
@@ -102,8 +103,8 @@ def align_at_close(recordings: Sequence[Recording], frame: Frame | None = None,
             default all.
 
     Raises:
-        ValueError: no recordings, recordings of different objects, or one that never closes,
-            closes at its first step, or alone closes at its last step; a ``demos`` index out
+        ValueError: no recordings, recordings of different objects, or one that never closes
+            where others do, closes at its first step, or alone closes at its last step; a ``demos`` index out
             of range; a ``frame`` that is not a finite origin ``(3,)`` and rotation ``(3, 3)``.
     """
     closes = _check_recordings(recordings)
@@ -151,9 +152,13 @@ def _check_recordings(recordings: object) -> list[int]:
         m = next(m for m, name in enumerate(names) if name != names[0])
         raise ValueError(f"recordings must all be of one object, got recordings[0] of {names[0]!r} and recordings[{m}] of {names[m]!r}")
     closes = [r.close_step for r in recordings]
+    if all(c is None for c in closes):  # a motion without a grasp: the plain resampling, "closing" at the end
+        return [r.n_steps - 1 for r in recordings]
     for m, c in enumerate(closes):
         if c is None:
-            raise ValueError(f"recordings[{m}] never closes the gripper (no command >= 0.5): there is no closing to align at")
+            k = next(k for k, c in enumerate(closes) if c is not None)
+            raise ValueError(f"recordings[{m}] never closes the gripper (no command >= 0.5) but recordings[{k}] does: "
+                             "there is no common closing to align at")  # fmt: skip
         if c == 0:
             raise ValueError(f"recordings[{m}] closes the gripper at its first step: there are no steps before the closing to align")
     at_end = [c == r.n_steps - 1 for r, c in zip(recordings, closes)]
