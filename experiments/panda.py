@@ -29,10 +29,8 @@ import torch
 
 from torchgeom.imitation import MultiModeSkill, SkillOptions, SolverOptions, TrialOptions, object_defaults
 from torchgeom.recordings import Recording, load_recordings
-from torchgeom.robots import Panda
 from torchgeom.sim import ObjectSpec, load_object
-from torchgeom.sim.execute import CLOSE_TIME, LIFT, LIFT_TIME, SETTLE_TIME
-from torchgeom.trials import SimCell, Timing, TrialLog, draw_setups, fingerprint, plan_path, run_sweep, versions
+from torchgeom.trials import SimCell, Timing, TrialLog, run_sweep, sim_fingerprint
 
 #: Table I's methods: one system each (the paper's baselines), the paper's selection, fusion.
 STRATEGIES = {"M1": "system:0", "M2": "system:1", "M3": "system:2", "selected": "selected", "fusion": "fusion"}
@@ -128,14 +126,6 @@ def teach_or_load(spec: ObjectSpec, out: Path, seed: int) -> tuple[list[Recordin
 
 
 # -- a whole experiment ---------------------------------------------------------------------
-def scorer_constants(spec: ObjectSpec) -> dict:
-    """What the simulator's verdict depends on besides the plan: the object file and the trial's timing."""
-    return {
-        "object": {k: v for k, v in dataclasses.asdict(spec).items() if k not in ("teacher", "notes")},
-        "success": dict(spec.success.values), "settle": SETTLE_TIME, "close": CLOSE_TIME, "lift": LIFT, "lift_time": LIFT_TIME,
-    }  # fmt: skip
-
-
 def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
         skill_options: Callable[[ObjectSpec], SkillOptions] = object_defaults) -> dict:  # fmt: skip
     """Teach, fit, plan, execute and log every object and method of the command line; returns
@@ -147,7 +137,6 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
     trial_options = TrialOptions(object_noise=noise_levels if args.object_noise else None)
     log = TrialLog(args.out)
     timing, wall = Timing(), time.perf_counter()
-    limits = tuple(x.numpy() for x in Panda().joint_limits)
     cells, skills, selections, reports, columns = [], {}, {}, [], {}
     for spec in specs:
         recordings, seconds = teach_or_load(spec, args.out, args.seed)
@@ -172,9 +161,7 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
                   "trials": trial_options.to_json(), "undo": sorted(set(args.undo)), "seed": args.seed,
                   "source": spec.source, "mode_demos": skill.mode_demos,
                   "skill_frame": "object" if spec.hinge is None else "hinge"}  # fmt: skip
-        demos = [[torch.from_numpy(getattr(r, k)) for k in ("time", "joint_positions", "gripper", "ee_position", "ee_quaternion")]
-                 for r in recordings]  # everything the fit and the trials read of them
-        log.register(f"{spec.name} seed {args.seed}", config, fingerprint(config, demos, scorer_constants(spec), versions()))
+        log.register(f"{spec.name} seed {args.seed}", config, sim_fingerprint(config, recordings, spec))
         for name, fitted in (("", skill), (".likelihood", skills[spec.name].get("likelihood"))):
             if fitted is not None:  # after the log accepted this configuration: the figures load them
                 fitted.save(args.out / "skills" / f"{spec.name}{name}.skill")
@@ -182,9 +169,8 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
         for method, fitted, strategy in object_methods:
             columns.setdefault(method, None)
             todo = sorted(set(range(args.trials)) - log.done(task=spec.name, method=method, seed=args.seed))
-            setups = draw_setups(spec.name, fitted.starts, spec.position, spec.yaw, args.seed, todo, trial_options, limits)
-            cells.append(SimCell(spec, method, fitted, dataclasses.replace(solver, strategy=strategy), setups,
-                                 plan_path(args.out, spec.name, method), fields, args.out))  # fmt: skip
+            cells.append(SimCell.draw(spec, method, fitted, dataclasses.replace(solver, strategy=strategy), args.seed, todo,
+                                      trial_options, args.out, fields))  # fmt: skip
     run_sweep(cells, log, args.workers, timing)
     timing.total = time.perf_counter() - wall
     (args.out / "determinants.txt").write_text("\n\n".join(reports) + "\n")
@@ -193,17 +179,10 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     (args.out / "timing.json").write_text(json.dumps({
         "this_run": dataclasses.asdict(timing),
-        "logged_trials": logged_timing(log.records),
+        "logged_trials": log.seconds(),
     }, indent=2))  # fmt: skip
     return {"summary": summary, "skills": skills, "selection": selections, "timing": timing, "methods": list(columns),
             "records": log.records, "specs": specs}  # fmt: skip
-
-
-def logged_timing(records: Sequence[dict]) -> dict:
-    """Planning and simulation seconds summed over every logged trial (across resumed runs)."""
-    return {"planning": sum(r.get("plan_seconds", 0.0) for r in records),
-            "simulation": sum(r.get("sim_seconds", 0.0) for r in records),
-            "simulation_cpu": sum(r.get("sim_cpu_seconds", 0.0) for r in records), "trials": len(records)}  # fmt: skip
 
 
 # -- the table -------------------------------------------------------------------------------

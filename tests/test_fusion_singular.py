@@ -3,7 +3,6 @@ so demonstrations along the cylindrical axis (top grasps) no longer break the fu
 
 import math
 
-import pytest
 import torch
 
 from torchgeom import Panda, Skill, ilqr, systems_3d

@@ -1,7 +1,6 @@
 """Residuals of rotated and translated objects against object-frame poses built independently
 (scipy's ``Rotation``), in 3D and 2D, batched per problem and through ``take`` and the solver."""
 
-import math
 
 import numpy as np
 import pytest

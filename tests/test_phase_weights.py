@@ -15,7 +15,7 @@ import pytest
 import torch
 from scipy.stats import multivariate_normal, norm
 
-from torchgeom import Cartesian2D, PhaseModel, Polar, Skill, suggest_n_phases, systems_2d
+from torchgeom import Cartesian2D, PhaseModel, Skill, suggest_n_phases, systems_2d
 from torchgeom.skill import LIKELIHOOD_TIE_MARGIN
 
 F64 = torch.float64

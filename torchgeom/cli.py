@@ -31,7 +31,7 @@ import torch
 
 from torchgeom.imitation import LID_SKILL, CloseAnchor, MultiModeSkill, SolverOptions, TrialOptions, object_defaults
 from torchgeom.imitation import load_plans, plan as plan_skill, save_plans
-from torchgeom.imitation.options import SYSTEMS, SkillOptions, check_strategy
+from torchgeom.imitation.options import SkillOptions, check_strategy
 from torchgeom.imitation.multimode import MIN_DEMONSTRATIONS, system_names
 from torchgeom.imitation.planning import PLAN_FIELDS
 from torchgeom.recordings import Recording, load_recording
@@ -115,10 +115,7 @@ def _skill_options(args: argparse.Namespace, spec) -> SkillOptions:
     """The library's skill options for the object (a lid's hold the closing state), with the
     command line's changes."""
     names = tuple(n.strip() for n in args.systems.split(",") if n.strip())
-    if not names or len(set(names)) != len(names) or any(n not in SYSTEMS for n in names):
-        raise CommandError(f"--systems: got {args.systems!r}; give distinct names from {','.join(SYSTEMS)}, simplest first")
-    if args.phases != "bic" and not (args.phases.isdigit() and int(args.phases) >= 1):
-        raise CommandError(f"--phases: got {args.phases!r}; give a number >= 1 or 'bic'")
+    phases = int(args.phases) if args.phases.isdigit() else args.phases  # "bic", or refused by SkillOptions
     base = object_defaults(spec) if spec is not None else SKILL_DEFAULTS
     anchor = base.close_anchor
     if args.close_anchor is not None:
@@ -128,7 +125,7 @@ def _skill_options(args: argparse.Namespace, spec) -> SkillOptions:
     elif anchor is not None:
         anchor = CloseAnchor(anchor.steps, args.close_anchor_cov)
     return _options(
-        dataclasses.replace, base, systems=names, phases=args.phases if args.phases == "bic" else int(args.phases), criterion=args.criterion,
+        dataclasses.replace, base, systems=names, phases=phases, criterion=args.criterion,
         references=args.references, reg=args.reg, terminal_steps=args.terminal_steps, modes=not args.no_modes,
         symmetry=not args.no_symmetry, close_anchor=anchor,
     )  # fmt: skip
@@ -170,12 +167,8 @@ def _settings_line(options: SkillOptions) -> str:
 
 
 # -- report --------------------------------------------------------------------------------
-def _read_skill(path: Path) -> tuple[MultiModeSkill, dict]:
-    return MultiModeSkill.read(path)
-
-
 def report(args: argparse.Namespace) -> None:
-    skill, _ = _read_skill(args.skill)
+    skill = MultiModeSkill.load(args.skill)
     out = args.out or args.skill.with_name(args.skill.stem + "_report")
     out.mkdir(parents=True, exist_ok=True)
     print(f"{args.skill}: {len(skill.starts)} demonstrations of {skill.object_name}, {skill.n_steps} steps of "
@@ -279,7 +272,7 @@ def _start_file(path: Path, dof: int) -> np.ndarray:
 def plan(args: argparse.Namespace) -> None:
     from torchgeom.trials import draw_setups, trial_seed
 
-    skill, _ = _read_skill(args.skill)
+    skill = MultiModeSkill.load(args.skill)
     if skill.systems[0].spatial_dim != 3:
         raise CommandError(f"{args.skill}: a planar skill; plan needs a skill of 3D poses (the Panda's)")
     try:

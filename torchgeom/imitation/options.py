@@ -139,8 +139,8 @@ class SkillOptions(_Json):
     def __post_init__(self) -> None:
         if not self.systems or len(set(self.systems)) != len(self.systems) or any(n not in SYSTEMS for n in self.systems):
             raise ValueError(f"SkillOptions.systems must be distinct names from {list(SYSTEMS)}, got {self.systems!r}")
-        if self.phases != "bic":
-            _int_at_least("SkillOptions.phases", self.phases, 1)
+        if self.phases != "bic" and not (checks.is_int(self.phases) and self.phases >= 1):
+            raise ValueError(f"SkillOptions.phases must be an int >= 1 or 'bic', got {self.phases!r}")
         if self.criterion not in ("logdet", "likelihood"):
             raise ValueError(f"SkillOptions.criterion must be 'logdet' or 'likelihood', got {self.criterion!r}")
         if self.references not in ("blended", "stepwise"):

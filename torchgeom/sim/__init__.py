@@ -4,7 +4,7 @@
 executes a joint plan and returns a ``Verdict``; ``filmstrip`` draws a trial's frames.
 """
 
-from torchgeom.sim.execute import Perturbation, run_trial, run_trials
+from torchgeom.sim.execute import Perturbation, run_trial, run_trials, scorer_constants
 from torchgeom.sim.objects import ObjectSpec, load_object, object_names
 from torchgeom.sim.render import filmstrip
 from torchgeom.sim.scene import Scene
@@ -20,6 +20,7 @@ __all__ = [
     "object_names",
     "run_trial",
     "run_trials",
+    "scorer_constants",
     "Perturbation",
     "Verdict",
     "REASONS",

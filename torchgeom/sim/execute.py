@@ -16,6 +16,8 @@ object trajectory bit for bit, in any process. PyBullet errors become the trial'
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -36,7 +38,7 @@ from torchgeom.sim.scene import Scene
 from torchgeom.sim.world import TIME_STEP
 from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
 
-__all__ = ["run_trial", "run_trials", "physics_steps", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
+__all__ = ["run_trial", "run_trials", "physics_steps", "scorer_constants", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
 
 SETTLE_TIME = 0.3  # s, the object comes to rest on the table before the plan starts
 CLOSE_TIME = 0.8  # s, fingers closing at the scene's finger force, arm holding still
@@ -82,6 +84,15 @@ class Perturbation:
     def sample(self, seed: int) -> tuple[np.ndarray, float]:
         """:meth:`draw` from a generator seeded by ``seed`` (an int >= 0)."""
         return self.draw(np.random.default_rng(checks.check_int("seed", seed, 0)))
+
+
+def scorer_constants(spec: ObjectSpec) -> dict:
+    """What a trial's verdict depends on besides its plan (JSON-able, for a sweep's fingerprint):
+    the object file (without the teacher and the notes) and the trial's timing."""
+    return {
+        "object": {k: v for k, v in dataclasses.asdict(spec).items() if k not in ("teacher", "notes")},
+        "success": dict(spec.success.values), "settle": SETTLE_TIME, "close": CLOSE_TIME, "lift": LIFT, "lift_time": LIFT_TIME,
+    }  # fmt: skip
 
 
 _SCENE: Scene | None = None

@@ -1,6 +1,16 @@
 """Trials of a skill in the simulator: their set-ups, the resumable log, the parallel executor."""
 
-from torchgeom.trials.executor import Cell, SimCell, Timing, TrialJob, execute_plan, execute_plans, plan_path, run_sweep
+from torchgeom.trials.executor import (
+    Cell,
+    SimCell,
+    Timing,
+    TrialJob,
+    execute_plan,
+    execute_plans,
+    plan_path,
+    run_sweep,
+    sim_fingerprint,
+)
 from torchgeom.trials.log import TrialLog, fingerprint, print_summary, versions
 from torchgeom.trials.setups import TrialSetups, draw_setups, trial_entropy, trial_generator, trial_seed
 
@@ -13,6 +23,7 @@ __all__ = [
     "execute_plans",
     "plan_path",
     "run_sweep",
+    "sim_fingerprint",
     "TrialLog",
     "fingerprint",
     "print_summary",

@@ -26,14 +26,15 @@ import torch
 from tqdm import tqdm
 
 from torchgeom.imitation.multimode import MultiModeSkill
-from torchgeom.imitation.options import SolverOptions
+from torchgeom.imitation.options import SolverOptions, TrialOptions
 from torchgeom.imitation.planning import Plan, plan, save_plans
 from torchgeom.robots import Panda
-from torchgeom.sim import ObjectSpec, Verdict, run_trial
-from torchgeom.trials.log import TrialLog
-from torchgeom.trials.setups import TrialSetups
+from torchgeom.recordings import Recording
+from torchgeom.sim import ObjectSpec, Verdict, run_trial, scorer_constants
+from torchgeom.trials.log import TrialLog, fingerprint, versions
+from torchgeom.trials.setups import TrialSetups, draw_setups
 
-__all__ = ["Cell", "SimCell", "Timing", "TrialJob", "execute_plan", "execute_plans", "plan_path", "run_sweep"]
+__all__ = ["Cell", "SimCell", "Timing", "TrialJob", "execute_plan", "execute_plans", "plan_path", "run_sweep", "sim_fingerprint"]
 
 #: A trial to run: ``(function, argument)``; the function (module-level, so that it pickles)
 #: returns the record's outcome, a dict with ``success`` at least.
@@ -99,6 +100,16 @@ class SimCell:
     fields: dict[str, Any]
     folder: Path
 
+    @classmethod
+    def draw(cls, spec: ObjectSpec, method: str, skill: MultiModeSkill, solver: SolverOptions, seed: int,
+             trials: Sequence[int], options: TrialOptions, folder: Path, fields: dict[str, Any]) -> "SimCell":  # fmt: skip
+        """The cell of ``trials`` of seed ``seed``: their set-ups drawn (:func:`draw_setups`, the
+        Panda's joint limits, the object's nominal pose), their plans kept in the sweep folder
+        ``folder`` (:func:`plan_path`)."""
+        limits = tuple(x.numpy() for x in Panda().joint_limits)
+        setups = draw_setups(spec.name, skill.starts, spec.position, spec.yaw, seed, trials, options, limits)
+        return cls(spec, method, skill, solver, setups, plan_path(folder, spec.name, method), fields, Path(folder))
+
     @property
     def label(self) -> str:
         return f"{self.spec.name} {self.method}"
@@ -121,6 +132,15 @@ class SimCell:
             }  # fmt: skip
             out.append((fields, (_simulate_job, (self.spec, planned.select([j]), int(self.setups.seeds[j])))))
         return out
+
+
+def sim_fingerprint(config: dict[str, Any], recordings: Sequence[Recording], spec: ObjectSpec) -> str:
+    """The fingerprint of a group of simulated trials (:meth:`TrialLog.register`): the
+    result-changing ``config``, everything the fit and the trials read of the recordings, the
+    scorer's constants (:func:`torchgeom.sim.scorer_constants`) and the package versions."""
+    arrays = [[torch.from_numpy(getattr(r, k)) for k in ("time", "joint_positions", "gripper", "ee_position", "ee_quaternion")]
+              for r in recordings]  # fmt: skip
+    return fingerprint(config, arrays, scorer_constants(spec), versions())
 
 
 def execute_plan(spec: ObjectSpec, plans: Plan, row: int, seed: int, record_frames: bool = False) -> Verdict:

@@ -176,6 +176,13 @@ class TrialLog:
             os.close(fd)
         self._records[key] = record
 
+    def seconds(self) -> dict:
+        """Planning and simulation seconds summed over every logged trial (across resumed runs)."""
+        records = self.records
+        return {"planning": sum(r.get("plan_seconds", 0.0) for r in records),
+                "simulation": sum(r.get("sim_seconds", 0.0) for r in records),
+                "simulation_cpu": sum(r.get("sim_cpu_seconds", 0.0) for r in records), "trials": len(records)}  # fmt: skip
+
     def summary(self) -> dict:
         """Write and return ``summary.json`` (see the module docstring)."""
         table: dict = defaultdict(dict)
