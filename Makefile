@@ -20,7 +20,10 @@ $(STAMP): pyproject.toml
 reproduce: $(STAMP)
 	$(PY) -m experiments.reproduce
 
+# Lint and format checks first: they take seconds, the tests minutes.
 test: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 	$(PY) -m pytest -q
 
 clean:

@@ -16,7 +16,7 @@ files, resume and replay as ``experiments.table1``.
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 from experiments import panda
 from torchgeom.imitation import LID_SKILL, CloseAnchor, object_defaults
@@ -29,19 +29,38 @@ CLOSE_ANCHOR = LID_SKILL.close_anchor
 
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = panda.arguments(__doc__.split("\n")[0], "results/box_opening", ["lid_box"], "(the default here)")
-    parser.add_argument("--nominal-pose", dest="object_noise", action="store_false",
-                        help="keep the box at its nominal pose (default: varied)")  # fmt: skip
-    parser.add_argument("--close-anchor", type=int, default=CLOSE_ANCHOR.steps,
-                        help=f"steps before closing that hold the demonstrations' state at closing (default {CLOSE_ANCHOR.steps}; 0: none)")
-    parser.add_argument("--close-anchor-cov", choices=("key", "phase"), default=CLOSE_ANCHOR.cov,
-                        help=f"covariance of those steps: the closing states' own or the phase's (default {CLOSE_ANCHOR.cov})")
+    parser.add_argument(
+        "--nominal-pose",
+        dest="object_noise",
+        action="store_false",
+        help="keep the box at its nominal pose (default: varied)",
+    )
+    parser.add_argument(
+        "--close-anchor",
+        type=int,
+        default=CLOSE_ANCHOR.steps,
+        help=f"steps before closing that hold the demonstrations' state at closing (default {CLOSE_ANCHOR.steps}; 0: none)",
+    )
+    parser.add_argument(
+        "--close-anchor-cov",
+        choices=("key", "phase"),
+        default=CLOSE_ANCHOR.cov,
+        help=f"covariance of those steps: the closing states' own or the phase's (default {CLOSE_ANCHOR.cov})",
+    )
     parser.set_defaults(object_noise=True)
     args = parser.parse_args(argv)
     anchor = CloseAnchor(args.close_anchor, args.close_anchor_cov) if args.close_anchor else None
-    result = panda.run(args, "box_opening", BOX_POSE, lambda spec: dataclasses.replace(object_defaults(spec), close_anchor=anchor))
+    result = panda.run(
+        args, "box_opening", BOX_POSE, lambda spec: dataclasses.replace(object_defaults(spec), close_anchor=anchor)
+    )
     pose = "box pose varied" if args.object_noise else "box at its nominal pose"
-    panda.publish(result, args.out, "box_opening.md", f"Box opening by physics ({pose}, seed {args.seed})",
-                  figures=not args.no_figures)
+    panda.publish(
+        result,
+        args.out,
+        "box_opening.md",
+        f"Box opening by physics ({pose}, seed {args.seed})",
+        figures=not args.no_figures,
+    )
     return result
 
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 
 def json_options(args: argparse.Namespace, leave_out: Sequence[str] = ()) -> dict:

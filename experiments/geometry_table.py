@@ -45,7 +45,9 @@ def synthetic_poses(kind: str, n: int, g: torch.Generator) -> tuple[torch.Tensor
         )
         approach = -radial
     elif kind == "face":
-        position = torch.tensor([0.25, 0.0, 0.1], dtype=F64) + torch.tensor([0.005, 0.03, 0.005], dtype=F64) * noise(n, 3)
+        position = torch.tensor([0.25, 0.0, 0.1], dtype=F64) + torch.tensor([0.005, 0.03, 0.005], dtype=F64) * noise(
+            n, 3
+        )
         approach = torch.tensor([-1.0, 0.0, 0.0], dtype=F64).expand(n, 3)
     elif kind == "cap":
         polar = (math.pi / 3) * torch.rand(n, dtype=F64, generator=g).sqrt()
@@ -85,7 +87,9 @@ def _print_table(title: str, table: dict[str, dict[str, float]]) -> None:
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--samples", type=int, default=12, help="poses per data set (default 12)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("results/geometry_table"), help="output folder")
@@ -94,7 +98,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         parser.error(f"--samples must be >= 2 to estimate a covariance, got {args.samples}")
     table, likelihood = logdet_table(args.samples, args.seed)
     _print_table("log|Sigma| of the pose Gaussian (6-D tangent space; the paper's criterion, smallest wins)", table)
-    _print_table("log|Sigma| + 2 E[log|det J|] (the likelihood criterion: one scale for radians and metres)", likelihood)
+    _print_table(
+        "log|Sigma| + 2 E[log|det J|] (the likelihood criterion: one scale for radians and metres)", likelihood
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     record = {"samples": args.samples, "seed": args.seed, "logdet": table, "likelihood": likelihood}
     (args.out / "logdet.json").write_text(json.dumps(record, indent=2))

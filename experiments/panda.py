@@ -22,8 +22,8 @@ import dataclasses
 import json
 import time
 from collections import Counter
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import torch
 
@@ -59,24 +59,47 @@ OBJECT_NOISE = (0.05, 30.0)
 
 
 # -- set-up ------------------------------------------------------------------------------
-def arguments(description: str, default_out: str, default_objects: Sequence[str], noise_help: str) -> argparse.ArgumentParser:
+def arguments(
+    description: str, default_out: str, default_objects: Sequence[str], noise_help: str
+) -> argparse.ArgumentParser:
     """The shared command line of the Panda experiments."""
     parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("--objects", help=f"comma-separated (default {','.join(default_objects)}, or none where --object-spec is given)")
-    parser.add_argument("--object-spec", type=Path, action="append", default=[],
-                        help="an object file (TOML) of your own; repeatable (its object may also be named in --objects)")  # fmt: skip
+    parser.add_argument(
+        "--objects", help=f"comma-separated (default {','.join(default_objects)}, or none where --object-spec is given)"
+    )
+    parser.add_argument(
+        "--object-spec",
+        type=Path,
+        action="append",
+        default=[],
+        help="an object file (TOML) of your own; repeatable (its object may also be named in --objects)",
+    )
     parser.set_defaults(default_objects=list(default_objects))
-    parser.add_argument("--methods", default=",".join(STRATEGIES), help=f"comma-separated from {','.join(STRATEGIES)} (default all)")
+    parser.add_argument(
+        "--methods", default=",".join(STRATEGIES), help=f"comma-separated from {','.join(STRATEGIES)} (default all)"
+    )
     parser.add_argument("--trials", type=int, default=50, help="trials per object and method (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the demonstrations and the trials (default 0)")
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
     parser.add_argument("--workers", type=int, default=1, help="parallel simulator processes (default 1)")
     parser.add_argument("--object-noise", action="store_true", help=noise_help)
-    parser.add_argument("--phases", type=int, default=SkillOptions().phases, help=f"phases of the skill (default {SkillOptions().phases}, the paper's)")
+    parser.add_argument(
+        "--phases",
+        type=int,
+        default=SkillOptions().phases,
+        help=f"phases of the skill (default {SkillOptions().phases}, the paper's)",
+    )
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
-    parser.add_argument("--undo", action="append", choices=list(UNDO), default=[],
-                        help="take back one of the library's fixes (an ablation; repeatable): " + "; ".join(
-                            f"{k}: " + ", ".join(f"{a} {b}" for part in v.values() for a, b in part.items()) for k, v in UNDO.items()))  # fmt: skip
+    parser.add_argument(
+        "--undo",
+        action="append",
+        choices=list(UNDO),
+        default=[],
+        help="take back one of the library's fixes (an ablation; repeatable): "
+        + "; ".join(
+            f"{k}: " + ", ".join(f"{a} {b}" for part in v.values() for a, b in part.items()) for k, v in UNDO.items()
+        ),
+    )
     return parser
 
 
@@ -126,8 +149,12 @@ def teach_or_load(spec: ObjectSpec, out: Path, seed: int) -> tuple[list[Recordin
 
 
 # -- a whole experiment ---------------------------------------------------------------------
-def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
-        skill_options: Callable[[ObjectSpec], SkillOptions] = object_defaults) -> dict:  # fmt: skip
+def run(
+    args: argparse.Namespace,
+    task: str,
+    noise_levels: tuple[float, float],
+    skill_options: Callable[[ObjectSpec], SkillOptions] = object_defaults,
+) -> dict:
     """Teach, fit, plan, execute and log every object and method of the command line; returns
     ``{"summary", "skills", "selection", "timing", "methods", "records", "specs"}`` for the
     caller's table and figures. ``skill_options``: each object's skill options (default the
@@ -157,10 +184,18 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
         timing.fitting += time.perf_counter() - started
         selections[spec.name] = chosen
         reports.append(f"{spec.name}\n{skill.report()}\n(likelihood criterion selects {chosen.get(LIKELIHOOD)})")
-        config = {"task": task, "demonstrations": DEMONSTRATIONS, "skill": options.to_json(), "solver": solver.to_json(),
-                  "trials": trial_options.to_json(), "undo": sorted(set(args.undo)), "seed": args.seed,
-                  "source": spec.source, "mode_demos": skill.mode_demos,
-                  "skill_frame": "object" if spec.hinge is None else "hinge"}  # fmt: skip
+        config = {
+            "task": task,
+            "demonstrations": DEMONSTRATIONS,
+            "skill": options.to_json(),
+            "solver": solver.to_json(),
+            "trials": trial_options.to_json(),
+            "undo": sorted(set(args.undo)),
+            "seed": args.seed,
+            "source": spec.source,
+            "mode_demos": skill.mode_demos,
+            "skill_frame": "object" if spec.hinge is None else "hinge",
+        }
         log.register(f"{spec.name} seed {args.seed}", config, sim_fingerprint(config, recordings, spec))
         for name, fitted in (("", skill), (".likelihood", skills[spec.name].get("likelihood"))):
             if fitted is not None:  # after the log accepted this configuration: the figures load them
@@ -169,20 +204,46 @@ def run(args: argparse.Namespace, task: str, noise_levels: tuple[float, float],
         for method, fitted, strategy in object_methods:
             columns.setdefault(method, None)
             todo = sorted(set(range(args.trials)) - log.done(task=spec.name, method=method, seed=args.seed))
-            cells.append(SimCell.draw(spec, method, fitted, dataclasses.replace(solver, strategy=strategy), args.seed, todo,
-                                      trial_options, args.out, fields))  # fmt: skip
+            cells.append(
+                SimCell.draw(
+                    spec,
+                    method,
+                    fitted,
+                    dataclasses.replace(solver, strategy=strategy),
+                    args.seed,
+                    todo,
+                    trial_options,
+                    args.out,
+                    fields,
+                )
+            )
     run_sweep(cells, log, args.workers, timing)
     timing.total = time.perf_counter() - wall
     (args.out / "determinants.txt").write_text("\n\n".join(reports) + "\n")
-    summary = {t: {m: {"successes": c["successes"], "trials": c["trials"]} for m, c in ms.items()}
-               for t, ms in log.summary().items() if t in skills}  # fmt: skip
+    summary = {
+        t: {m: {"successes": c["successes"], "trials": c["trials"]} for m, c in ms.items()}
+        for t, ms in log.summary().items()
+        if t in skills
+    }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    (args.out / "timing.json").write_text(json.dumps({
-        "this_run": dataclasses.asdict(timing),
-        "logged_trials": log.seconds(),
-    }, indent=2))  # fmt: skip
-    return {"summary": summary, "skills": skills, "selection": selections, "timing": timing, "methods": list(columns),
-            "records": log.records, "specs": specs}  # fmt: skip
+    (args.out / "timing.json").write_text(
+        json.dumps(
+            {
+                "this_run": dataclasses.asdict(timing),
+                "logged_trials": log.seconds(),
+            },
+            indent=2,
+        )
+    )
+    return {
+        "summary": summary,
+        "skills": skills,
+        "selection": selections,
+        "timing": timing,
+        "methods": list(columns),
+        "records": log.records,
+        "specs": specs,
+    }
 
 
 # -- the table -------------------------------------------------------------------------------
@@ -213,11 +274,14 @@ def markdown_table(result: dict, title: str) -> str:
                 count += "<br>" + ", ".join(f"{k} {v}" for k, v in why.most_common())
             row.append(count)
         lines.append("| " + " | ".join(row) + " |")
-    lines += ["", f"{LIKELIHOOD}: `selected` under the likelihood criterion, run only where it selects otherwise "
-              "(`=`: the same systems as `selected`). Brackets: the system selected per phase (M1 Cartesian, "
-              "M2 cylindrical, M3 spherical; `|` between the modes). Bold: under 80%. Below each count: the failure reasons. "
-              "(modes N): the demonstrations grasp from N distinct directions, one skill each; every trial is "
-              "planned under each and keeps the plan of lowest cost."]  # fmt: skip
+    lines += [
+        "",
+        f"{LIKELIHOOD}: `selected` under the likelihood criterion, run only where it selects otherwise "
+        "(`=`: the same systems as `selected`). Brackets: the system selected per phase (M1 Cartesian, "
+        "M2 cylindrical, M3 spherical; `|` between the modes). Bold: under 80%. Below each count: the failure reasons. "
+        "(modes N): the demonstrations grasp from N distinct directions, one skill each; every trial is "
+        "planned under each and keeps the plan of lowest cost.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -227,9 +291,11 @@ def publish(result: dict, out: Path, filename: str, title: str, figures: bool) -
     (out / filename).write_text(table)
     print(table)
     t = result["timing"]
-    print(f"wall {t.total:.0f} s: teaching {t.teaching:.0f}, fitting {t.fitting:.0f}, planning {t.planning:.0f}, "
-          f"simulation {t.simulation:.0f} (summed over workers); CPU: planning {t.planning_cpu:.0f}, "
-          f"simulation {t.simulation_cpu:.0f}")  # fmt: skip
+    print(
+        f"wall {t.total:.0f} s: teaching {t.teaching:.0f}, fitting {t.fitting:.0f}, planning {t.planning:.0f}, "
+        f"simulation {t.simulation:.0f} (summed over workers); CPU: planning {t.planning_cpu:.0f}, "
+        f"simulation {t.simulation_cpu:.0f}"
+    )
     if figures:
         from experiments import panda_figures  # matplotlib only when figures are asked for
 

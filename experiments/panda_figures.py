@@ -19,8 +19,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
@@ -42,8 +42,11 @@ from torchgeom.trials import plan_path  # noqa: E402
 
 PHASE_COLOURS = ("tab:red", "tab:green", "tab:blue", "gold", "tab:purple", "tab:brown")
 SYSTEM_COLOURS = ("tab:blue", "tab:orange", "tab:green")
-COORDINATES = (("x (m)", "y (m)", "z (m)"), ("angle (rad)", "radius (m)", "height (m)"),
-               ("polar angle (rad)", "azimuth (rad)", "radius (m)"))  # fmt: skip
+COORDINATES = (
+    ("x (m)", "y (m)", "z (m)"),
+    ("angle (rad)", "radius (m)", "height (m)"),
+    ("polar angle (rad)", "azimuth (rad)", "radius (m)"),
+)
 SHOWN = 10  # reproductions per method in the path figure
 
 
@@ -74,8 +77,11 @@ def _outline_axes(ax, spec) -> None:
 
 def _equal_3d(ax, points: np.ndarray) -> None:
     centre, half = (points.max(0) + points.min(0)) / 2, (points.max(0) - points.min(0)).max() / 2 + 0.02
-    ax.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
-           zlim=(centre[2] - half, centre[2] + half))  # fmt: skip
+    ax.set(
+        xlim=(centre[0] - half, centre[0] + half),
+        ylim=(centre[1] - half, centre[1] + half),
+        zlim=(centre[2] - half, centre[2] + half),
+    )
     ax.set_box_aspect((1, 1, 1))
     ax.view_init(elev=25, azim=-135)
 
@@ -104,15 +110,26 @@ def demonstrations_figure(skills: dict, specs: dict, path: Path) -> Path:
                     steps = np.nonzero(phase == k)[0]
                     if len(steps):
                         seg = points[m, steps.min() : steps.max() + 2]
-                        ax.plot(*seg.T, color=PHASE_COLOURS[k], lw=1.3, ls="-" if mode == 0 else "--",
-                                label=f"P{k + 1}" if m == 0 and mode == 0 else None)  # fmt: skip
+                        ax.plot(
+                            *seg.T,
+                            color=PHASE_COLOURS[k],
+                            lw=1.3,
+                            ls="-" if mode == 0 else "--",
+                            label=f"P{k + 1}" if m == 0 and mode == 0 else None,
+                        )
                 ax.scatter(*points[m, 0], color="k", s=8)
             every.append(points.reshape(-1, 3))
         _equal_3d(ax, np.concatenate(every))
         count = sum(len(skill.demonstrations[0]) for skill in modes)
-        ax.set_title(f"{name}: {count} demonstrations" + (f", {len(modes)} modes (dashed: mode 2+)" if len(modes) > 1 else ""), fontsize=10)
+        ax.set_title(
+            f"{name}: {count} demonstrations" + (f", {len(modes)} modes (dashed: mode 2+)" if len(modes) > 1 else ""),
+            fontsize=10,
+        )
         ax.legend(fontsize=7, loc="upper left")
-    fig.suptitle("Demonstrations (grasp point between the fingertips) in the object frame,\ncoloured by phase; dot: start", fontsize=9)
+    fig.suptitle(
+        "Demonstrations (grasp point between the fingertips) in the object frame,\ncoloured by phase; dot: start",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -130,7 +147,9 @@ def determinants_figure(skills: dict, selection: dict, path: Path) -> Path:
         width = 0.27
         for n in range(3):
             values = np.exp(logdets[n])
-            bars = ax.bar(np.arange(K) + (n - 1) * width, values, width, color=SYSTEM_COLOURS[n], label=system_labels(3)[n])
+            bars = ax.bar(
+                np.arange(K) + (n - 1) * width, values, width, color=SYSTEM_COLOURS[n], label=system_labels(3)[n]
+            )
             for k, bar in enumerate(bars):
                 if chosen[k] == n:
                     bar.set_edgecolor("k")
@@ -143,7 +162,9 @@ def determinants_figure(skills: dict, selection: dict, path: Path) -> Path:
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("|Sigma| (log scale)")
     axes[0].legend(fontsize=8)
-    fig.suptitle("Determinants of the phase covariances per system\n(outlined: the selected one, logdet criterion)", fontsize=9)
+    fig.suptitle(
+        "Determinants of the phase covariances per system\n(outlined: the selected one, logdet criterion)", fontsize=9
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -155,14 +176,13 @@ def timeline_figure(name: str, skill: Skill, reproduction: tuple[np.ndarray, np.
     ``selected`` reproduction (dashed), and the selected system per step."""
     T = skill.n_steps
     phase = skill.h.argmax(0).numpy()
-    fig, axes = plt.subplots(10, 1, figsize=(8, 13), sharex=True,
-                             gridspec_kw={"height_ratios": [1] * 9 + [0.8]})  # fmt: skip
+    fig, axes = plt.subplots(10, 1, figsize=(8, 13), sharex=True, gridspec_kw={"height_ratios": [1] * 9 + [0.8]})
     encoded = None
     if reproduction is not None:
         p, R = (torch.from_numpy(x) for x in reproduction)
         encoded = [coordinates(n, s.encode(p, R, check=False)) for n, s in enumerate(skill.systems)]
     t = np.arange(T)
-    for n, system in enumerate(skill.systems):
+    for n in range(len(skill.systems)):
         ref = coordinates(n, skill.references[n].means)
         for c in range(3):
             ax = axes[3 * n + c]
@@ -179,15 +199,20 @@ def timeline_figure(name: str, skill: Skill, reproduction: tuple[np.ndarray, np.
     axes[-1].step(t, selected + 1, where="mid", color="k")
     axes[-1].set(yticks=[1, 2, 3], yticklabels=["M1", "M2", "M3"], ylim=(0.5, 3.5), xlabel="time step")
     axes[-1].set_ylabel("selected", fontsize=8)
-    fig.suptitle(f"{name}: references (solid, coloured by phase P1-P{skill.phases.n_phases}),\na reproduction "
-                 "with 'selected' (dashed), the selected system", fontsize=10)  # fmt: skip
+    fig.suptitle(
+        f"{name}: references (solid, coloured by phase P1-P{skill.phases.n_phases}),\na reproduction "
+        "with 'selected' (dashed), the selected system",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
 
-def paths_figure(out: Path, skills: dict, specs: dict, records: Sequence[dict], path: Path, methods=("M1", "selected")) -> Path:
+def paths_figure(
+    out: Path, skills: dict, specs: dict, records: Sequence[dict], path: Path, methods=("M1", "selected")
+) -> Path:
     """Fig. 13: grasp-point paths of the first :data:`SHOWN` trials of each of ``methods`` in the
     object frame (successes solid, failures dotted)."""
     fig, axes = _grid(len(skills), (4.6, 4.4), "3d")
@@ -205,7 +230,9 @@ def paths_figure(out: Path, skills: dict, specs: dict, records: Sequence[dict], 
             order = np.argsort(trials)[:SHOWN]
             wins = 0
             for j in order:
-                p, R = grasp_points(plans.states[j].numpy(), plans.object_position[j].numpy(), float(plans.object_yaw[j]))
+                p, R = grasp_points(
+                    plans.states[j].numpy(), plans.object_position[j].numpy(), float(plans.object_yaw[j])
+                )
                 g = p + GRASP_DEPTH * R[:, :, 2]
                 ok = verdicts.get((name, method, int(trials[j])), False)
                 wins += ok
@@ -250,8 +277,11 @@ def orientations_figure(skills: dict, path: Path) -> Path:
         ax.set(ylim=(0, math.pi), xlabel="time step")
         ax.set_title(name, fontsize=9)
     axes[0].set_ylabel("angle to the M1 reference (rad)")
-    fig.suptitle("Hand rotation of each demonstration from the Cartesian reference: as taught (dotted), "
-                 "as fitted, one finger order (solid);\nvertical line: the gripper closes", fontsize=9)  # fmt: skip
+    fig.suptitle(
+        "Hand rotation of each demonstration from the Cartesian reference: as taught (dotted), "
+        "as fitted, one finger order (solid);\nvertical line: the gripper closes",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -276,7 +306,9 @@ def draw_all(result: dict, out: Path) -> list[Path]:
             rows = [i for i in range(len(plans)) if int(plans.mode[i]) == 0]
             if rows:
                 j = min(rows, key=lambda i: int(trials[i]))
-                p, R = grasp_points(plans.states[j].numpy(), plans.object_position[j].numpy(), float(plans.object_yaw[j]))
+                p, R = grasp_points(
+                    plans.states[j].numpy(), plans.object_position[j].numpy(), float(plans.object_yaw[j])
+                )
                 origin, F = (x.numpy() for x in entry["skill"].frame)
                 reproduction = ((p - origin) @ F, F.T @ R)  # in the skill's frame, as its references
         figures.append(timeline_figure(name, entry["skill"].modes[0], reproduction, out / f"timeline_{name}.png"))

@@ -27,9 +27,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import torch
 from torch import Tensor
@@ -90,7 +91,9 @@ SCALES = {"paper": Scale("paper", 4.0, (2.0, 2.0, 1.0)), "metre": Scale("metre",
 class Scorer(Protocol):
     """A task's success test: a frozen dataclass of the task's constants (lengths in the scale's units)."""
 
-    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor, substeps: int) -> dict:
+    def __call__(
+        self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor, substeps: int
+    ) -> dict:
         """Score the end effector's motion ``position (1 + T substeps, 2)``, ``angle (1 + T substeps,)``
         in the robot frame (:func:`motion`: index 0 the trial's start, index ``(t + 1) substeps``
         the state after step ``t``'s command) against the object at ``object_position (2,)``,
@@ -128,77 +131,112 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--trials", type=int, default=50, help="trials per method and seed (default 50)")
     parser.add_argument(
-        "--seeds", "--seed", type=int, nargs="+", default=[0, 1, 2, 3, 4],
+        "--seeds",
+        "--seed",
+        type=int,
+        nargs="+",
+        default=[0, 1, 2, 3, 4],
         help="seeds of demonstrations and trials (default 0 1 2 3 4)",
-    )  # fmt: skip
+    )
     parser.add_argument("--scale", choices=tuple(SCALES), default="paper", help="default paper (links 2, 2, 1 units)")
     parser.add_argument(
-        "--joint-limits", choices=tuple(JOINT_LIMITS), default="none",
+        "--joint-limits",
+        choices=tuple(JOINT_LIMITS),
+        default="none",
         help="none (default: continuous joints) or pi (every joint in [-pi, pi], a soft cost)",
-    )  # fmt: skip
+    )
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     parser.add_argument(
-        "--track-from", type=int, default=10,
+        "--track-from",
+        type=int,
+        default=10,
         help="first step whose references count (default 10 of the planar tasks' 60 steps; the paper's 20 is for the Panda)",
-    )  # fmt: skip
+    )
     parser.add_argument("--dt", type=float, default=0.1, help="integration step (default 0.1)")
     parser.add_argument("--control-weight", type=float, default=0.1, help="R = w I (default 0.1)")
     parser.add_argument("--max-iter", type=int, default=100, help="Gauss-Newton iterations (default 100)")
     parser.add_argument(
-        "--line-starts", type=int, default=0,
+        "--line-starts",
+        type=int,
+        default=0,
         help="starts besides the zero commands: joint-space lines of random direction, the same for every "
         "trial (see start_commands); each trial keeps its start of least cost (default 0)",
-    )  # fmt: skip
+    )
     parser.add_argument(
-        "--warm-starts", choices=("taught", "demos", "none"), default="taught",
+        "--warm-starts",
+        choices=("taught", "demos", "none"),
+        default="taught",
         help="starts beside the zero commands: taught (default): each demonstration as the teacher shows it at the "
         "trial's object pose, reached from the trial's start before --track-from (taught_commands); demos: each "
         "demonstration's joint motion replayed from the trial's start (Skill.warm_start, shift fade); none",
-    )  # fmt: skip
+    )
     parser.add_argument("--batch", type=int, default=25, help="trials solved at once (default 25)")
     parser.add_argument(
-        "--criterion", choices=("logdet", "likelihood"), default="logdet",
+        "--criterion",
+        choices=("logdet", "likelihood"),
+        default="logdet",
         help="selection criterion of the skill (default logdet, the paper's)",
-    )  # fmt: skip
-    parser.add_argument("--references", choices=("stepwise", "blended"), default="stepwise", help="default stepwise (the paper's)")
+    )
     parser.add_argument(
-        "--floor", type=float, nargs=2, default=list(DEFAULT_FLOOR), metavar=("LENGTH", "ANGLE"),
+        "--references", choices=("stepwise", "blended"), default="stepwise", help="default stepwise (the paper's)"
+    )
+    parser.add_argument(
+        "--floor",
+        type=float,
+        nargs=2,
+        default=list(DEFAULT_FLOOR),
+        metavar=("LENGTH", "ANGLE"),
         help="covariance floor: a length relative to the demonstrations' RMS distance from the object and a "
         f"rotation in radians, the same pose spread in every system (default {DEFAULT_FLOOR[0]:g} {DEFAULT_FLOOR[1]:g})",
-    )  # fmt: skip
+    )
     parser.add_argument("--no-floor", action="store_true", help="no covariance floor (then set --reg)")
     parser.add_argument("--reg", type=float, default=0.0, help="ridge in each system's own coordinates (default 0)")
     parser.add_argument(
-        "--terminal-steps", type=int, default=0,
+        "--terminal-steps",
+        type=int,
+        default=0,
         help="last steps that take the terminal reference at the demonstrations' final states (default 0: the paper's)",
-    )  # fmt: skip
+    )
     parser.add_argument(
-        "--terminal-cov", choices=("phase", "final"), default="phase",
+        "--terminal-cov",
+        choices=("phase", "final"),
+        default="phase",
         help="covariance of the terminal steps: the phase references' (default) or the final states' own",
-    )  # fmt: skip
+    )
     parser.add_argument(
-        "--anchor", type=int, nargs=2, action="append", default=None, metavar=("STEP", "N"),
+        "--anchor",
+        type=int,
+        nargs=2,
+        action="append",
+        default=None,
+        metavar=("STEP", "N"),
         help="a dwell reference: the N steps up to STEP hold the demonstrations' state at STEP (Skill.fit "
         "anchors; repeatable; default the task's: none for the grasp, the handle for the box)",
-    )  # fmt: skip
+    )
     parser.add_argument("--no-anchor", action="store_true", help="no dwell references (not even a task's default)")
     parser.add_argument(
-        "--anchor-cov", choices=("phase", "key"), default="phase",
+        "--anchor-cov",
+        choices=("phase", "key"),
+        default="phase",
         help="covariance of the anchored steps: the phase references' (default; the box: key) or the key states' own",
-    )  # fmt: skip
+    )
     parser.add_argument(
-        "--fade", type=float, default=None,
+        "--fade",
+        type=float,
+        default=None,
         help="fade length of residuals near singular charts, relative to the demonstrations' scale "
         f"(default {FUSION_FADE:g} for fusion, 0 otherwise)",
-    )  # fmt: skip
+    )
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--shown", type=int, default=8, help="trials drawn per method in the figures (default 8)")
     parser.add_argument(
-        "--threads", type=int, default=1,
+        "--threads",
+        type=int,
+        default=1,
         help="torch intra-op threads (default 1: the planar problems are tiny, and extra threads "
         "slow batched small-matrix LAPACK calls by orders of magnitude on a loaded machine)",
-    )  # fmt: skip
+    )
     return parser
 
 
@@ -236,8 +274,9 @@ def teach(arm: PlanarArm, task: Task) -> Tensor:
     return torch.stack(paths)
 
 
-def taught_commands(arm: PlanarArm, task: Task, joints: Tensor, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor,
-                    dt: float, start: int) -> Tensor:  # fmt: skip
+def taught_commands(
+    arm: PlanarArm, task: Task, joints: Tensor, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, dt: float, start: int
+) -> Tensor:
     """Warm starts ``(B, M, T, 3)``: each demonstration as the teacher would show it with the object
     at each trial's pose ``obj_pos (B, 2)``, ``obj_angle (B,)``, from step ``start`` (the first
     whose references count) on, reached from the trial's start ``q0 (B, 3)`` by a straight
@@ -257,8 +296,15 @@ def taught_commands(arm: PlanarArm, task: Task, joints: Tensor, q0: Tensor, obj_
     world, heading = robot_frame(task.positions[:, start:], task.angles[:, start:], obj_pos, obj_angle)
     # No waypoint is refused: the IK's two passes per waypoint turn a joint by at most this.
     any_jump = 2 * TAUGHT_IK["max_step"] * TAUGHT_IK["max_iter"]
-    path = cartesian_path(arm, joints[:, start].expand(B, M, 3), world, heading, accept=(math.inf, math.inf),
-                          max_joint_jump=any_jump, **TAUGHT_IK)  # fmt: skip
+    path = cartesian_path(
+        arm,
+        joints[:, start].expand(B, M, 3),
+        world,
+        heading,
+        accept=(math.inf, math.inf),
+        max_joint_jump=any_jump,
+        **TAUGHT_IK,
+    )
     s = torch.arange(1, start + 1, dtype=q0.dtype, device=q0.device) / (start + 1)
     line = q0[:, None, None] + s[:, None] * (path[:, :, :1] - q0[:, None, None])
     return commands_through(torch.cat((line, path), 2), q0, dt)  # (B, M, T, 3): the states after u_0 .. u_{T-1}
@@ -338,10 +384,20 @@ class PlanarCell:
         return solve(self.skill, self.arm, self.method, self.q0, self.obj_pos, self.obj_angle, self.args, self.u_init)
 
     def jobs(self, result, seconds: float) -> list:
-        return [({"task": self.task.name, "method": self.method, "seed": self.seed, "trial": int(i),
-                  "solver": result.reason[j], "cost": result.cost[j].item()},
-                 (_score_job, (self.task, self.arm, self.q0[j], result.q[j], self.obj_pos[j], self.obj_angle[j])))
-                for j, i in enumerate(self.trials.tolist())]  # fmt: skip
+        return [
+            (
+                {
+                    "task": self.task.name,
+                    "method": self.method,
+                    "seed": self.seed,
+                    "trial": int(i),
+                    "solver": result.reason[j],
+                    "cost": result.cost[j].item(),
+                },
+                (_score_job, (self.task, self.arm, self.q0[j], result.q[j], self.obj_pos[j], self.obj_angle[j])),
+            )
+            for j, i in enumerate(self.trials.tolist())
+        ]
 
 
 def _score_job(job: tuple) -> dict:
@@ -379,8 +435,12 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
         skill = fit_skill(task, args, joints)
         reports.append(f"seed {seed}\n{skill.report()}")
         print(reports[-1])
-        constants = {"scorer": type(task.score).__name__, **dataclasses.asdict(task.score),
-                     "motion_resolution": MOTION_RESOLUTION, "fusion_pool": FUSION_POOL}  # fmt: skip
+        constants = {
+            "scorer": type(task.score).__name__,
+            **dataclasses.asdict(task.score),
+            "motion_resolution": MOTION_RESOLUTION,
+            "fusion_pool": FUSION_POOL,
+        }
         log.register(
             f"{task.name} seed {seed}",
             {**config, "seed": seed},
@@ -393,8 +453,21 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
             todo = sorted(set(range(args.trials)) - log.done(task=task.name, method=method, seed=seed))
             for k in range(0, len(todo), args.batch):
                 idx = torch.tensor(todo[k : k + args.batch], dtype=torch.long)
-                cells.append(PlanarCell(task, skill, arm, method, seed, idx, q0[idx], obj_pos[idx], obj_angle[idx],
-                                        None if starts is None else starts[idx], args))  # fmt: skip
+                cells.append(
+                    PlanarCell(
+                        task,
+                        skill,
+                        arm,
+                        method,
+                        seed,
+                        idx,
+                        q0[idx],
+                        obj_pos[idx],
+                        obj_angle[idx],
+                        None if starts is None else starts[idx],
+                        args,
+                    )
+                )
         run_sweep(cells, log)
         if seed == args.seeds[0] and not args.no_plots:
             figures = draw(task, skill, arm, args, q0, obj_pos, obj_angle, starts)
@@ -410,10 +483,20 @@ def fit_skill(task: Task, args: argparse.Namespace, joints: Tensor) -> Skill:
     """The task's skill as the command line ``args`` sets it, with the teacher's joint states
     ``joints (M, T, 3)`` (:func:`teach`) for the warm starts."""
     return Skill.fit(
-        task.positions, task.angles, systems_2d(), task.n_phases, criterion=args.criterion, references=args.references,
-        floor=None if args.no_floor else tuple(args.floor), reg=args.reg, terminal_steps=args.terminal_steps,
-        terminal_cov=args.terminal_cov, anchors=anchors(args), anchor_cov=args.anchor_cov, joint_states=joints,
-    )  # fmt: skip
+        task.positions,
+        task.angles,
+        systems_2d(),
+        task.n_phases,
+        criterion=args.criterion,
+        references=args.references,
+        floor=None if args.no_floor else tuple(args.floor),
+        reg=args.reg,
+        terminal_steps=args.terminal_steps,
+        terminal_cov=args.terminal_cov,
+        anchors=anchors(args),
+        anchor_cov=args.anchor_cov,
+        joint_states=joints,
+    )
 
 
 def anchors(args: argparse.Namespace) -> list[tuple[int, int]]:
@@ -421,19 +504,37 @@ def anchors(args: argparse.Namespace) -> list[tuple[int, int]]:
     return [] if args.no_anchor else [(step, n) for step, n in args.anchor or ()]
 
 
-def solve(skill: Skill, arm: PlanarArm, method: str, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, args: argparse.Namespace,
-          u_init: Tensor | None = None):  # fmt: skip
+def solve(
+    skill: Skill,
+    arm: PlanarArm,
+    method: str,
+    q0: Tensor,
+    obj_pos: Tensor,
+    obj_angle: Tensor,
+    args: argparse.Namespace,
+    u_init: Tensor | None = None,
+):
     """The iLQR plans of ``method`` from ``q0 (B, 3)`` for objects ``(B, 2)``, ``(B,)``, from the
     starts ``u_init (B, S, T, 3)`` (:func:`initial_commands`; None: the zero commands)."""
     residual, precision = skill.residual(arm, METHODS[method], obj_pos, obj_angle, fade=args.fade)
     return ilqr(
-        residual, q0, skill.n_steps, args.dt, args.control_weight, precision,
-        track_from=args.track_from, joint_limits=arm.joint_limits, max_iter=args.max_iter, compute_gains=False, u_init=u_init,
-    )  # fmt: skip
+        residual,
+        q0,
+        skill.n_steps,
+        args.dt,
+        args.control_weight,
+        precision,
+        track_from=args.track_from,
+        joint_limits=arm.joint_limits,
+        max_iter=args.max_iter,
+        compute_gains=False,
+        u_init=u_init,
+    )
 
 
-def initial_commands(skill: Skill, arm: PlanarArm, task: Task, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor,
-                     args: argparse.Namespace) -> Tensor | None:  # fmt: skip
+def initial_commands(
+    skill: Skill, arm: PlanarArm, task: Task, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor, args: argparse.Namespace
+) -> Tensor | None:
     """The starts ``(B, S, T, 3)`` of trials from ``q0 (B, 3)`` with objects at ``obj_pos (B, 2)``,
     ``obj_angle (B,)``: the zero commands, ``--line-starts`` joint-space lines (:func:`start_commands`),
     then one start per demonstration: with ``--warm-starts taught`` the demonstration shown at the
@@ -462,27 +563,50 @@ def start_commands(q0: Tensor, horizon: int, dt: float, n: int, spread: float = 
     return torch.cat((q0.new_zeros(1, horizon, D), lines)).expand(B, 1 + n, horizon, D)
 
 
-def draw(task: Task, skill: Skill, arm: PlanarArm, args, q0: Tensor, obj_pos: Tensor, obj_angle: Tensor,
-         starts: Tensor | None) -> list[Path]:  # fmt: skip
+def draw(
+    task: Task,
+    skill: Skill,
+    arm: PlanarArm,
+    args,
+    q0: Tensor,
+    obj_pos: Tensor,
+    obj_angle: Tensor,
+    starts: Tensor | None,
+) -> list[Path]:
     """Fig. 1 (Gaussians), Fig. 2 (paths of the first ``--shown`` trials per method in the object
     frame, marked by the scorer) and Fig. 3's bottom left (M1's and M2's paths coloured by
     phase) into ``--out``; ``starts`` are the trials' :func:`initial_commands`."""
     shown = torch.arange(min(args.shown, args.trials))
     paths, successes, final_arms = {}, {}, {}
     for method in args.methods:
-        q = solve(skill, arm, method, q0[shown], obj_pos[shown], obj_angle[shown], args, None if starts is None else starts[shown]).q
+        q = solve(
+            skill,
+            arm,
+            method,
+            q0[shown],
+            obj_pos[shown],
+            obj_angle[shown],
+            args,
+            None if starts is None else starts[shown],
+        ).q
         position, angle = arm.fk(q)  # (n, T, 2), (n, T)
         paths[method] = residuals.object_frame(position, angle, obj_pos[shown], obj_angle[shown])[0]
-        successes[method] = [bool(score_plan(task, arm, q0[j], q[j], obj_pos[j], obj_angle[j])["success"]) for j in shown.tolist()]
+        successes[method] = [
+            bool(score_plan(task, arm, q0[j], q[j], obj_pos[j], obj_angle[j])["success"]) for j in shown.tolist()
+        ]
         # The final arm of the first trial, in its object's frame: base, joints and tip.
         links = arm.link_positions(q[0, -1])
-        final_arms[method] = residuals.object_frame(links, torch.zeros(links.shape[0], dtype=F64), obj_pos[0], obj_angle[0])[0]
+        final_arms[method] = residuals.object_frame(
+            links, torch.zeros(links.shape[0], dtype=F64), obj_pos[0], obj_angle[0]
+        )[0]
     out, name = args.out, task.name
     pair = {m: paths[m] for m in ("M1", "M2") if m in paths} or paths  # the paper's Fig. 3 compares M1 and M2
     demos = skill.demonstrations[0]
     return [
         plotting.planar_gaussians(skill, demos, out / f"{name}_gaussians.png"),
-        plotting.planar_paths(paths, successes, final_arms, demos, task.outline, out / f"{name}_reproductions.png", args.track_from),
+        plotting.planar_paths(
+            paths, successes, final_arms, demos, task.outline, out / f"{name}_reproductions.png", args.track_from
+        ),
         plotting.planar_phase_paths(skill, pair, successes, task.outline, out / f"{name}_phases.png", args.track_from),
     ]
 

@@ -107,10 +107,20 @@ class BoxScorer:
     angle_tol: float
 
     @classmethod
-    def at(cls, unit: float) -> "BoxScorer":
-        return cls(unit * LID, unit * HANDLE / 2, unit * BOX_DEPTH, GRIPPER_OPENING / 2 / LID, N_REACH + GRASP_STEPS, OPEN, ANGLE_TOL)
+    def at(cls, unit: float) -> BoxScorer:
+        return cls(
+            unit * LID,
+            unit * HANDLE / 2,
+            unit * BOX_DEPTH,
+            GRIPPER_OPENING / 2 / LID,
+            N_REACH + GRASP_STEPS,
+            OPEN,
+            ANGLE_TOL,
+        )
 
-    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor, substeps: int) -> dict:
+    def __call__(
+        self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor, substeps: int
+    ) -> dict:
         """The capture of the closed lid's handle by step ``held_from`` without entering the
         closed box first, the radius and lid angle kept from the capture to the end, and the
         final opening angle, on the motion's samples (see :class:`planar.Scorer`).
@@ -162,7 +172,16 @@ def make_task(scale: planar.Scale, seed: int) -> planar.Task:
     lid_open = unit * torch.tensor([[0.0, 0.0], [LID * math.cos(OPEN), LID * math.sin(OPEN)]], dtype=F64)
     outline = [(box, "-"), (lid_open, "-"), (planar.circle(unit * LID, 0.0, OPEN), "--")]
     demo_pose = (unit * torch.tensor(CENTRE, dtype=F64), torch.tensor(0.0, dtype=F64))
-    return planar.Task("planar_box_opening", positions, angles, 3, lambda g: object_pose(g, unit), BoxScorer.at(unit), outline, demo_pose)
+    return planar.Task(
+        "planar_box_opening",
+        positions,
+        angles,
+        3,
+        lambda g: object_pose(g, unit),
+        BoxScorer.at(unit),
+        outline,
+        demo_pose,
+    )
 
 
 def parse(argv: list[str] | None = None):

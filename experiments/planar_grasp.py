@@ -46,7 +46,9 @@ def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tenso
     phi = direction[:, None] + drift
     shift = 0.03 * torch.randn(N_DEMOS, 2, 1, dtype=F64, generator=g)  # when each step happens
     step = lambda at: torch.sigmoid(25 * (s - at))  # noqa: E731
-    rho = RADII[0] - (RADII[0] - RADII[1]) * step(1 / 3 + shift[:, 0]) - (RADII[1] - RADII[2]) * step(2 / 3 + shift[:, 1])
+    rho = (
+        RADII[0] - (RADII[0] - RADII[1]) * step(1 / 3 + shift[:, 0]) - (RADII[1] - RADII[2]) * step(2 / 3 + shift[:, 1])
+    )
     rho = rho + 0.003 * torch.randn(N_DEMOS, N_STEPS, dtype=F64, generator=g)
     positions = unit * rho[..., None] * torch.stack((torch.cos(phi), torch.sin(phi)), -1)
     angles = phi + math.pi + 0.03 * torch.randn(N_DEMOS, N_STEPS, dtype=F64, generator=g)
@@ -74,10 +76,12 @@ class GraspScorer:
     lateral_tol: float
 
     @classmethod
-    def at(cls, unit: float) -> "GraspScorer":
+    def at(cls, unit: float) -> GraspScorer:
         return cls(unit * RADII[-1], unit * FINGER_PAD / 2, unit * (GRIPPER_OPENING / 2 - OBJECT_RADIUS))
 
-    def __call__(self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor, substeps: int) -> dict:
+    def __call__(
+        self, position: Tensor, angle: Tensor, object_position: Tensor, object_angle: Tensor, substeps: int
+    ) -> dict:
         """Where the object's centre lies in the gripper's frame at the last step (see
         :class:`planar.Scorer`; the motion before it does not count)."""
         p, a = planar.object_frame(position[-1], angle[-1], object_position, object_angle)
@@ -85,7 +89,13 @@ class GraspScorer:
         heading = torch.stack((torch.cos(a), torch.sin(a)))
         along = (to_object * heading).sum().item()
         lateral = (heading[0] * to_object[1] - heading[1] * to_object[0]).item()
-        reason = "along" if abs(along - self.standoff) > self.along_tol else "lateral" if abs(lateral) > self.lateral_tol else None
+        reason = (
+            "along"
+            if abs(along - self.standoff) > self.along_tol
+            else "lateral"
+            if abs(lateral) > self.lateral_tol
+            else None
+        )
         return {
             "success": reason is None,
             "reason": reason,
@@ -100,7 +110,9 @@ def make_task(scale: planar.Scale, seed: int) -> planar.Task:
     positions, angles = demonstrations(torch.Generator().manual_seed(seed), unit)
     outline = [(planar.circle(unit * OBJECT_RADIUS), "-")]
     demo_pose = (unit * torch.tensor(CENTRE, dtype=F64), torch.tensor(0.0, dtype=F64))
-    return planar.Task("planar_grasp", positions, angles, 3, lambda g: object_pose(g, unit), GraspScorer.at(unit), outline, demo_pose)
+    return planar.Task(
+        "planar_grasp", positions, angles, 3, lambda g: object_pose(g, unit), GraspScorer.at(unit), outline, demo_pose
+    )
 
 
 def main(argv: list[str] | None = None) -> dict:

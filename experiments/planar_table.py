@@ -53,8 +53,14 @@ def markdown(result: dict, seeds: list[int]) -> str:
     """The table as Markdown: a row per task, scale and system; phases in columns."""
     lines = []
     for name, scales in result.items():
-        lines += [f"**{name}** (covariance determinants and likelihood-criterion scores of seed {seeds[0]}; selections of seeds {seeds})", ""]
-        lines += ["| scale | system | det P1 | det P2 | det P3 | score P1 | score P2 | score P3 |", "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"**{name}** (covariance determinants and likelihood-criterion scores of seed {seeds[0]}; selections of seeds {seeds})",
+            "",
+        ]
+        lines += [
+            "| scale | system | det P1 | det P2 | det P3 | score P1 | score P2 | score P3 |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for scale, cell in scales.items():
             for n, system in enumerate(("M1 cartesian", "M2 polar")):
                 dets = " | ".join(f"{d:.1e}" for d in cell["det"][n])

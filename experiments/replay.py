@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from torchgeom.imitation import load_plans
 from torchgeom.sim import Verdict, filmstrip, load_object
@@ -30,7 +30,9 @@ def replay(out: Path, trial_id: str, *, frames: bool = True) -> tuple[Verdict, d
         known = ", ".join(r["id"] for r in records[:5] if "id" in r)
         raise ValueError(f"--trial: no trial {trial_id!r} in {log} (ids look like {known}, ...)")
     record = matches[0]
-    config = json.loads((Path(out) / "config.json").read_text())["groups"][f"{record['task']} seed {record['seed']}"]["config"]
+    config = json.loads((Path(out) / "config.json").read_text())["groups"][f"{record['task']} seed {record['seed']}"][
+        "config"
+    ]
     spec = load_object(config["source"])
     plans, _, seeds = load_plans(Path(out) / record["plan_file"], [record["trial"]])
     verdict = execute_plan(spec, plans, 0, int(seeds[0]), record_frames=frames)
@@ -52,9 +54,15 @@ def main(argv: Sequence[str] | None = None) -> Verdict:
         verdict, record, path = replay(args.out, args.trial, frames=not args.no_frames)
     except ValueError as error:
         raise SystemExit(str(error)) from None
-    same = "the same as" if (verdict.success, verdict.reason) == (record["success"], record["reason"]) else "DIFFERENT from"
-    print(f"{args.trial}: {'success' if verdict.success else 'failure'} ({verdict.reason}); {same} the logged "
-          f"{'success' if record['success'] else 'failure'} ({record['reason']})")  # fmt: skip
+    same = (
+        "the same as"
+        if (verdict.success, verdict.reason) == (record["success"], record["reason"])
+        else "DIFFERENT from"
+    )
+    print(
+        f"{args.trial}: {'success' if verdict.success else 'failure'} ({verdict.reason}); {same} the logged "
+        f"{'success' if record['success'] else 'failure'} ({record['reason']})"
+    )
     if path is not None:
         print(f"filmstrip: {path}")
     return verdict

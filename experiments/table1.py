@@ -13,7 +13,7 @@ with the same ``--out`` resumes; one with another configuration is refused.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from experiments import panda
 from torchgeom.sim import object_names
@@ -23,10 +23,12 @@ GRASP_OBJECTS = [n for n in object_names() if n != "lid_box"]
 
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = panda.arguments(
-        __doc__.split("\n")[0], "results/table1", GRASP_OBJECTS,
-        "perturb each trial's object: position within %g cm, yaw within %g degrees (default off, as in Table I)"
-        % (100 * panda.OBJECT_NOISE[0], panda.OBJECT_NOISE[1]),
-    )  # fmt: skip
+        __doc__.split("\n")[0],
+        "results/table1",
+        GRASP_OBJECTS,
+        f"perturb each trial's object: position within {100 * panda.OBJECT_NOISE[0]:g} cm, "
+        f"yaw within {panda.OBJECT_NOISE[1]:g} degrees (default off, as in Table I)",
+    )
     args = parser.parse_args(argv)
     result = panda.run(args, "table1", panda.OBJECT_NOISE)
     noise = " with object noise" if args.object_noise else ""

@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
@@ -102,15 +102,24 @@ def demonstrations_figure(spec: ObjectSpec, recordings: Sequence[Recording], pat
                 top.plot([p[t, 0], tip[0]], [p[t, 1], tip[1]], color=c, lw=0.8)
     every = np.concatenate([r.ee_position for r in recordings] + [line for s in spec.shapes for line in _outline(s)])
     centre, half = (every.max(0) + every.min(0)) / 2, (every.max(0) - every.min(0)).max() / 2 + 0.02
-    ax3.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
-            zlim=(centre[2] - half, centre[2] + half), xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")  # fmt: skip
+    ax3.set(
+        xlim=(centre[0] - half, centre[0] + half),
+        ylim=(centre[1] - half, centre[1] + half),
+        zlim=(centre[2] - half, centre[2] + half),
+        xlabel="x (m)",
+        ylabel="y (m)",
+        zlabel="z (m)",
+    )
     ax3.set_box_aspect((1, 1, 1))
     ax3.view_init(elev=25, azim=-135)
     ax3.legend(loc="upper left", fontsize=8)
     top.set(aspect="equal", xlabel="x (m)", ylabel="y (m)", title="seen from above (object frame)")
     top.grid(alpha=0.3)
-    fig.suptitle(title or f"{spec.name}: {len(recordings)} demonstrations of the hand (panda_hand) in the object frame; "
-                 "o start, * gripper closes")  # fmt: skip
+    fig.suptitle(
+        title
+        or f"{spec.name}: {len(recordings)} demonstrations of the hand (panda_hand) in the object frame; "
+        "o start, * gripper closes"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -136,7 +145,9 @@ def teach_object(spec: ObjectSpec, out: Path, n_demos: int, seed: int) -> dict:
         "simulated_successes": sum(a.success for a in executed),
         "teacher_success_rate": result.success_rate,
         "ik_failures": sum(a.reason == "ik" for a in result.attempts),
-        "attempts": [{"demo": a.demo, "retry": a.retry, "success": a.success, "reason": a.reason} for a in result.attempts],
+        "attempts": [
+            {"demo": a.demo, "retry": a.retry, "success": a.success, "reason": a.reason} for a in result.attempts
+        ],
         "seconds": round(result.seconds, 2),
         "steps": [r.n_steps for r in result.recordings],
         "close_steps": [r.close_step for r in result.recordings],

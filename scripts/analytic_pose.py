@@ -45,7 +45,7 @@ class LeanPoseResidual:
     def __init__(self, robot, positions: Tensor, rotations: Tensor):
         self.robot, self.positions, self.rotations = robot, positions, rotations
 
-    def take(self, index: Tensor) -> "LeanPoseResidual":
+    def take(self, index: Tensor) -> LeanPoseResidual:
         return self  # references shared by every problem
 
     def _errors(self, position: Tensor, rotation: Tensor) -> tuple[Tensor, Tensor]:

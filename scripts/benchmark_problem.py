@@ -39,8 +39,9 @@ class Benchmark:
         margin = 0.05
         self.q0 = torch.minimum(torch.maximum(start + args.spread * noise.to(device), lower + margin), upper - margin)
 
-    def solve(self, q0: torch.Tensor, solver: str, iterations: int, residual=None, precision=None
-              ) -> tuple[float, dict[str, float], object]:
+    def solve(
+        self, q0: torch.Tensor, solver: str, iterations: int, residual=None, precision=None
+    ) -> tuple[float, dict[str, float], object]:
         """One ``ilqr`` call (default: the Cartesian problem): wall seconds, its time split (plus
         ``"cpu"``: the process's CPU seconds, less sensitive to other load) and its result."""
         timings: dict[str, float] = {}
@@ -48,10 +49,22 @@ class Benchmark:
             torch.cuda.synchronize(q0.device)
         cpu = time.process_time()
         begin = time.perf_counter()
-        result = ilqr(residual or self.residual, q0, self.horizon, self.args.dt, self.args.control_weight,
-                      self.precision if precision is None else precision,
-                      track_from=self.args.track_from, joint_limits=self.limits, max_iter=iterations,
-                      solver=solver, compute_gains=False, early_stop=False, timings=timings, threads=None)
+        result = ilqr(
+            residual or self.residual,
+            q0,
+            self.horizon,
+            self.args.dt,
+            self.args.control_weight,
+            self.precision if precision is None else precision,
+            track_from=self.args.track_from,
+            joint_limits=self.limits,
+            max_iter=iterations,
+            solver=solver,
+            compute_gains=False,
+            early_stop=False,
+            timings=timings,
+            threads=None,
+        )
         if q0.is_cuda:
             torch.cuda.synchronize(q0.device)
         wall = time.perf_counter() - begin
@@ -59,7 +72,10 @@ class Benchmark:
         timings["cpu"] = time.process_time() - cpu
         return wall, timings, result
 
-    def fastest(self, q0: torch.Tensor, solver: str, iterations: int, **problem) -> tuple[float, dict[str, float], object]:
+    def fastest(
+        self, q0: torch.Tensor, solver: str, iterations: int, **problem
+    ) -> tuple[float, dict[str, float], object]:
         """The fastest of ``--repeats`` calls of :meth:`solve` (the least disturbed by other load)."""
-        return min((self.solve(q0, solver, iterations, **problem) for _ in range(self.args.repeats)),
-                   key=lambda run: run[0])
+        return min(
+            (self.solve(q0, solver, iterations, **problem) for _ in range(self.args.repeats)), key=lambda run: run[0]
+        )

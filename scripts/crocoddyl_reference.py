@@ -39,8 +39,17 @@ class FDDPReach:
         weights: position and rotation weights ``(6,)``; control_weight, dt, track_from: as the benchmark.
     """
 
-    def __init__(self, urdf_path: str, end_link: str, positions: np.ndarray, rotations: np.ndarray,
-                 weights: np.ndarray, control_weight: float, dt: float, track_from: int):
+    def __init__(
+        self,
+        urdf_path: str,
+        end_link: str,
+        positions: np.ndarray,
+        rotations: np.ndarray,
+        weights: np.ndarray,
+        control_weight: float,
+        dt: float,
+        track_from: int,
+    ):
         import crocoddyl
         import pinocchio as pin
 
@@ -60,11 +69,15 @@ class FDDPReach:
         state, actuation, frame, positions, rotations, weights, control_weight, dt, track_from = self._args
         nv = self.model.nv
         costs = crocoddyl.CostModelSum(state, nv)
-        costs.addCost("control", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControl(state, gravity)),
-                      2 * control_weight)
+        costs.addCost(
+            "control",
+            crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControl(state, gravity)),
+            2 * control_weight,
+        )
         velocity = crocoddyl.ActivationModelWeightedQuad(np.concatenate([np.zeros(nv), np.ones(nv)]))
-        costs.addCost("velocity", crocoddyl.CostModelResidual(state, velocity, crocoddyl.ResidualModelState(state, nv)),
-                      1e-3)
+        costs.addCost(
+            "velocity", crocoddyl.CostModelResidual(state, velocity, crocoddyl.ResidualModelState(state, nv)), 1e-3
+        )
         if t is not None and t >= track_from:
             target = pin.SE3(rotations[t], positions[t])
             activation = crocoddyl.ActivationModelWeightedQuad(2 * weights)
@@ -100,15 +113,32 @@ def main(argv: list[str] | None = None) -> dict:
     from torchgeom import panda_urdf_path
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    for name, kind in (("problems", int), ("iterations", int), ("horizon", int), ("seed", int), ("dt", float),
-                       ("track-from", int), ("control-weight", float), ("position-weight", float),
-                       ("rotation-weight", float), ("spread", float)):
+    for name, kind in (
+        ("problems", int),
+        ("iterations", int),
+        ("horizon", int),
+        ("seed", int),
+        ("dt", float),
+        ("track-from", int),
+        ("control-weight", float),
+        ("position-weight", float),
+        ("rotation-weight", float),
+        ("spread", float),
+    ):
         parser.add_argument(f"--{name}", type=kind, required=True)
     args = parser.parse_args(argv)
     bench = Benchmark(args.horizon, args.problems, args, torch.device("cpu"))
     positions, rotations = (x.numpy() for x in bench.reference_pose)
-    reach = FDDPReach(panda_urdf_path(), bench.robot.end_link, positions, rotations, bench.weights.numpy(),
-                      args.control_weight, args.dt, args.track_from)
+    reach = FDDPReach(
+        panda_urdf_path(),
+        bench.robot.end_link,
+        positions,
+        rotations,
+        bench.weights.numpy(),
+        args.control_weight,
+        args.dt,
+        args.track_from,
+    )
     walls, costs, iterations = [], [], []
     cpu = 0.0
     with threadpool_limits(1):
@@ -120,9 +150,14 @@ def main(argv: list[str] | None = None) -> dict:
             cpu += time.process_time() - begin_cpu
             costs.append(cost)
             iterations.append(n)
-    row = {"problems_timed": args.problems, "per_problem_s": float(np.mean(walls)), "cpu_per_problem_s": cpu / args.problems,
-           "final_cost_mean": float(np.mean(costs)), "iterations_mean": float(np.mean(iterations)),
-           "note": "FDDP, torques of the rigid-body dynamics (a different problem), problem building not timed"}
+    row = {
+        "problems_timed": args.problems,
+        "per_problem_s": float(np.mean(walls)),
+        "cpu_per_problem_s": cpu / args.problems,
+        "final_cost_mean": float(np.mean(costs)),
+        "iterations_mean": float(np.mean(iterations)),
+        "note": "FDDP, torques of the rigid-body dynamics (a different problem), problem building not timed",
+    }
     print(json.dumps(row))
     return row
 

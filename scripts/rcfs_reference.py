@@ -67,9 +67,19 @@ def inverse_right_jacobian(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + 0.5 * K + c * K @ K
 
 
-def solve(chain: NumpyChain, q0: np.ndarray, p_ref: np.ndarray, R_ref: np.ndarray, weights: np.ndarray,
-          control_weight: float, dt: float, start: int, limits: tuple[np.ndarray, np.ndarray],
-          limit_weight: float, iterations: int) -> tuple[np.ndarray, float]:
+def solve(
+    chain: NumpyChain,
+    q0: np.ndarray,
+    p_ref: np.ndarray,
+    R_ref: np.ndarray,
+    weights: np.ndarray,
+    control_weight: float,
+    dt: float,
+    start: int,
+    limits: tuple[np.ndarray, np.ndarray],
+    limit_weight: float,
+    iterations: int,
+) -> tuple[np.ndarray, float]:
     """One problem, ``iterations`` Gauss-Newton steps of eq. 8 with a backtracking line search.
 
     Args:
@@ -89,13 +99,13 @@ def solve(chain: NumpyChain, q0: np.ndarray, p_ref: np.ndarray, R_ref: np.ndarra
     def residuals(x: np.ndarray, with_jacobian: bool):
         f, J = np.zeros(6 * T), np.zeros((6 * T, T * D))
         for t in range(T):
-            p, R, Jt = chain.fk_jacobian(x[t * D:(t + 1) * D])
-            f[6 * t:6 * t + 3] = p - p_ref[t]
+            p, R, Jt = chain.fk_jacobian(x[t * D : (t + 1) * D])
+            f[6 * t : 6 * t + 3] = p - p_ref[t]
             phi = so3_log(R_ref[t].T @ R)
-            f[6 * t + 3:6 * t + 6] = phi
+            f[6 * t + 3 : 6 * t + 6] = phi
             if with_jacobian:
-                J[6 * t:6 * t + 3, t * D:(t + 1) * D] = Jt[:3]
-                J[6 * t + 3:6 * t + 6, t * D:(t + 1) * D] = inverse_right_jacobian(phi) @ R.T @ Jt[3:]
+                J[6 * t : 6 * t + 3, t * D : (t + 1) * D] = Jt[:3]
+                J[6 * t + 3 : 6 * t + 6, t * D : (t + 1) * D] = inverse_right_jacobian(phi) @ R.T @ Jt[3:]
         over, under = x > np.tile(upper, T), x < np.tile(lower, T)
         fl = np.where(over, x - np.tile(upper, T), 0.0) + np.where(under, np.tile(lower, T) - x, 0.0)
         return f, J, fl, over.astype(float) - under.astype(float)  # limit Jacobian: its diagonal

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import random
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -153,3 +154,15 @@ def dtype(request: pytest.FixtureRequest) -> torch.dtype:
 @pytest.fixture(params=[(), (5,), (2, 3)], ids=["batch()", "batch(5)", "batch(2,3)"])
 def batch_shape(request: pytest.FixtureRequest) -> tuple[int, ...]:
     return request.param
+
+
+@pytest.fixture(scope="session")
+def chips_can_demos(tmp_path_factory) -> Path:
+    """The teacher's six chips can demonstrations (as `python -m experiments.teach` writes them),
+    taught once per test session."""
+    from experiments.teach import teach_object
+    from torchgeom.sim import load_object
+
+    out = tmp_path_factory.mktemp("demos")
+    teach_object(load_object("chips_can"), out, 6, 0)
+    return out / "chips_can"

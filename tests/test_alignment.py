@@ -42,7 +42,9 @@ def _random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 
 # -- frames ------------------------------------------------------------------------------
-@pytest.mark.parametrize("axis", [(0.0, 2.0, 2.0), (0.0, 0.0, -1.0), (0.3, -0.4, 0.8), (-3.0, 0.0, 0.0), (1.0, 1e-9, 0.0)])
+@pytest.mark.parametrize(
+    "axis", [(0.0, 2.0, 2.0), (0.0, 0.0, -1.0), (0.3, -0.4, 0.8), (-3.0, 0.0, 0.0), (1.0, 1e-9, 0.0)]
+)
 def test_hinge_frame_is_the_axis_with_the_objects_x_made_orthogonal(axis):
     """Checked against the frame's defining properties: a rotation whose z is the unit axis and
     whose x is, of the unit vectors orthogonal to z, the one nearest the object's x (its y
@@ -123,8 +125,10 @@ def test_a_hinge_frame_puts_a_motion_along_the_hinge_on_its_z():
     moves along the hinge frame's z alone."""
     position, axis = np.array([0.05, 0.1, 0.2]), np.array([0.0, 0.6, 0.8])
     slide = [np.linspace(-0.1, 0.2, rec.n_steps)[:, None] * axis for rec in _recordings()]
-    recordings = [dataclasses.replace(rec, ee_position=position + np.array([0.03, 0.0, 0.0]) + s)
-                  for rec, s in zip(_recordings(), slide)]  # fmt: skip
+    recordings = [
+        dataclasses.replace(rec, ee_position=position + np.array([0.03, 0.0, 0.0]) + s)
+        for rec, s in zip(_recordings(), slide)
+    ]
     aligned = align_at_close(recordings, hinge_frame(position, axis))
     offset = torch.tensor([0.03, 0.0], dtype=F64).expand(3, aligned.n_steps, 2)
     torch.testing.assert_close(aligned.positions[..., :2], offset, rtol=0, atol=1e-12)
@@ -211,7 +215,9 @@ def test_motions_without_a_grasp_are_resampled_whole_and_close_at_their_end():
     T = max(r.n_steps for r in recordings)
     assert aligned.n_steps == T and aligned.close_step == T - 1 and (aligned.gripper == 0).all()
     for m, r in enumerate(recordings):  # each one's first and last pose kept, whatever its length
-        torch.testing.assert_close(aligned.positions[m, [0, -1]], torch.from_numpy(r.ee_position[[0, -1]]), rtol=0, atol=1e-12)
+        torch.testing.assert_close(
+            aligned.positions[m, [0, -1]], torch.from_numpy(r.ee_position[[0, -1]]), rtol=0, atol=1e-12
+        )
 
 
 def test_a_recording_closed_from_its_first_step_is_refused():
@@ -225,7 +231,9 @@ def test_a_lone_closing_at_the_last_step_is_refused():
     """A grasp that closes at its end has no steps after closing to align with the others'."""
     recordings = _recordings()
     recordings[2] = _gripper(recordings[2], (np.arange(28) >= 27).astype(np.float64))
-    with pytest.raises(ValueError, match=r"recordings\[2\] closes the gripper at its last step but recordings\[0\] goes on"):
+    with pytest.raises(
+        ValueError, match=r"recordings\[2\] closes the gripper at its last step but recordings\[0\] goes on"
+    ):
         align_at_close(recordings)
 
 

@@ -78,7 +78,11 @@ def test_the_plan_is_at_the_grasp_at_the_anchored_step(generator):
     obj_pos = torch.tensor([0.2, -0.1], dtype=F64) + 0.05 * torch.randn(6, 2, dtype=F64, generator=g)
     obj_angle = 0.2 * torch.randn(6, dtype=F64, generator=g)
     errors = {}
-    for name, options in {"none": {}, "phase": {"anchors": [(KEY, 3)]}, "key": {"anchors": [(KEY, 3)], "anchor_cov": "key"}}.items():
+    for name, options in {
+        "none": {},
+        "phase": {"anchors": [(KEY, 3)]},
+        "key": {"anchors": [(KEY, 3)], "anchor_cov": "key"},
+    }.items():
         skill = Skill.fit(pos, ang, systems_2d(), 3, **options)
         residual, precision = skill.residual(arm, "system:0", obj_pos, obj_angle)
         result = ilqr(residual, q0, T, 0.1, 0.1, precision, track_from=5, max_iter=50, compute_gains=False)
@@ -91,12 +95,18 @@ def test_the_plan_is_at_the_grasp_at_the_anchored_step(generator):
 
 def test_key_covariance_anchors_are_decisions_of_their_own(generator):
     pos, ang = _reach_grasp_retreat(generator)
-    skill = Skill.fit(pos, ang, systems_2d(), 3, anchors=[(KEY, 3)], anchor_cov="key", terminal_steps=2, terminal_cov="final")
+    skill = Skill.fit(
+        pos, ang, systems_2d(), 3, anchors=[(KEY, 3)], anchor_cov="key", terminal_steps=2, terminal_cov="final"
+    )
     for n, system in enumerate(skill.systems):
         key = skill.anchor_gaussians[n]
         assert key.mean.shape[0] == 1
-        torch.testing.assert_close(key.mean[0], system.manifold.mean(system.encode(pos[:, KEY], ang[:, KEY])), rtol=0, atol=1e-12)
-        torch.testing.assert_close(skill.references[n].covs[KEY - 2 : KEY + 1], key.cov.expand(3, -1, -1), rtol=0, atol=0)
+        torch.testing.assert_close(
+            key.mean[0], system.manifold.mean(system.encode(pos[:, KEY], ang[:, KEY])), rtol=0, atol=1e-12
+        )
+        torch.testing.assert_close(
+            skill.references[n].covs[KEY - 2 : KEY + 1], key.cov.expand(3, -1, -1), rtol=0, atol=0
+        )
         torch.testing.assert_close(skill.scores[n, KEY - 2 : KEY + 1], key.logdet().expand(3), rtol=0, atol=1e-12)
         assert skill.regularisation[n].shape[0] == 3 + 1 + 1  # phases, the anchor, the terminal reference
     stability = skill.stability()
@@ -113,7 +123,9 @@ def test_anchors_survive_saving_and_float32(generator, tmp_path):
     torch.testing.assert_close(loaded.references[1].means, skill.references[1].means, rtol=0, atol=0)
     single = Skill.fit(pos.float(), ang.float(), systems_2d(), 3, anchors=[(KEY, 2)])
     assert single.references[0].means.dtype == torch.float32
-    torch.testing.assert_close(single.references[0].means[KEY].double(), skill.references[0].means[KEY], rtol=0, atol=1e-5)
+    torch.testing.assert_close(
+        single.references[0].means[KEY].double(), skill.references[0].means[KEY], rtol=0, atol=1e-5
+    )
 
 
 @pytest.mark.parametrize(

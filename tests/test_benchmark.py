@@ -24,9 +24,7 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
     sizes = saved["config"]["batch_sizes"]
     assert {(r["solver"], r["problem"], r["mode"], r["batch_size"]) for r in runs} == {
         (s, "cartesian", m, b) for s in ("dense", "riccati", "cyclic") for m in ("batched", "loop") for b in sizes
-    } | {(main, name, "batched", 2) for name in ("selected", "fusion")} | {
-        (main, "lean", "batched", b) for b in sizes
-    }
+    } | {(main, name, "batched", 2) for name in ("selected", "fusion")} | {(main, "lean", "batched", b) for b in sizes}
     for run in runs:
         assert run["wall_s"] > 0 and run["per_problem_s"] > 0
         assert set(run["timings"]) == set(SPLIT)
@@ -46,4 +44,9 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
     assert [t["name"].split()[0] for t in saved["targets"][-2:]] == ["riccati", "cyclic"]
     assert all(t["value"] < 1e-8 for t in saved["targets"][-2:])  # their steps equal the dense one
     printed = capsys.readouterr().out
-    assert "per prob." in printed and "riccati vs dense" in printed and "cyclic vs dense" in printed and "numpy reference" in printed
+    assert (
+        "per prob." in printed
+        and "riccati vs dense" in printed
+        and "cyclic vs dense" in printed
+        and "numpy reference" in printed
+    )

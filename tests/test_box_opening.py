@@ -26,7 +26,9 @@ def test_box_opening_smoke_varies_the_box_and_writes_its_table(tmp_path):
     # the skill on disk is the one planned: in the hinge's frame, holding the closing state
     skill = MultiModeSkill.load(tmp_path / "skills" / "lid_box.skill")
     assert skill.close_step == plans.close_step and skill.options.close_anchor == box_opening.CLOSE_ANCHOR
-    assert np.allclose(skill.frame[0].numpy(), spec.hinge.position) and skill.modes[0].anchors == [(skill.close_step, 10)]
+    assert np.allclose(skill.frame[0].numpy(), spec.hinge.position) and skill.modes[0].anchors == [
+        (skill.close_step, 10)
+    ]
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary == {"lid_box": {"M1": {"successes": sum(r["success"] for r in records), "trials": 2}}}
     assert result["summary"] == summary

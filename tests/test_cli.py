@@ -21,15 +21,35 @@ def _recording(T: int = 12, shift: float = 0.0) -> Recording:
     t = np.arange(T) * 0.05
     position = np.stack((0.3 - 0.02 * np.arange(T), np.full(T, shift), np.full(T, 0.1)), -1)
     quaternion = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))
-    return Recording("chips_can", t, np.zeros((T, 7)), (t > t[-3]).astype(float), position, quaternion,
-                     np.array([0.55, 0.0, 0.125]), np.array([1.0, 0.0, 0.0, 0.0]))  # fmt: skip
+    return Recording(
+        "chips_can",
+        t,
+        np.zeros((T, 7)),
+        (t > t[-3]).astype(float),
+        position,
+        quaternion,
+        np.array([0.55, 0.0, 0.125]),
+        np.array([1.0, 0.0, 0.0, 0.0]),
+    )
 
 
 def _write_npz(path: Path, **changes) -> Path:
     """A recording file with some fields replaced (or removed, when given None)."""
     rec = _recording()
-    fields = {k: getattr(rec, k) for k in ("schema_version", "object_name", "time", "joint_positions", "gripper",
-                                           "ee_position", "ee_quaternion", "object_position", "object_quaternion")}  # fmt: skip
+    fields = {
+        k: getattr(rec, k)
+        for k in (
+            "schema_version",
+            "object_name",
+            "time",
+            "joint_positions",
+            "gripper",
+            "ee_position",
+            "ee_quaternion",
+            "object_position",
+            "object_quaternion",
+        )
+    }
     for k, v in changes.items():
         if v is None:
             fields.pop(k)
@@ -66,9 +86,24 @@ def _bad_files(tmp: Path) -> list[tuple[list[Path], str]]:
         ([good[0]], r"good_0\.npz: 1 demonstration\(s\); a skill needs at least 2"),
     ]
     other = _recording()
-    other = Recording("baseball", *(getattr(other, k) for k in ("time", "joint_positions", "gripper", "ee_position",
-                                                                 "ee_quaternion", "object_position", "object_quaternion")))  # fmt: skip
-    cases.append(([good[0], save_recording(other, tmp / "ball.npz")], r"ball\.npz: object_name is 'baseball', but .*good_0\.npz"))
+    other = Recording(
+        "baseball",
+        *(
+            getattr(other, k)
+            for k in (
+                "time",
+                "joint_positions",
+                "gripper",
+                "ee_position",
+                "ee_quaternion",
+                "object_position",
+                "object_quaternion",
+            )
+        ),
+    )
+    cases.append(
+        ([good[0], save_recording(other, tmp / "ball.npz")], r"ball\.npz: object_name is 'baseball', but .*good_0\.npz")
+    )
     junk = tmp / "junk.npz"
     junk.write_bytes(b"not a zip")
     cases.append(([junk], r"junk\.npz: not a readable \.npz recording"))
@@ -89,8 +124,13 @@ def test_a_bad_file_exits_non_zero_without_a_traceback_in_a_real_process(tmp_pat
     nan = _recording().ee_position.copy()
     nan[0, 0] = np.nan
     bad = _write_npz(tmp_path / "bad_demo.npz", ee_position=nan)
-    done = subprocess.run([sys.executable, "-m", "torchgeom", "fit", str(bad), str(bad), "--out", str(tmp_path / "s")],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "torchgeom", "fit", str(bad), str(bad), "--out", str(tmp_path / "s")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2
     assert "bad_demo.npz: ee_position must be finite" in done.stderr and "Traceback" not in done.stderr
 
@@ -113,17 +153,6 @@ def test_bad_skill_plan_and_start_files_are_refused_by_name(tmp_path, capsys):
     assert code == 2 and "none.npz: no such plan file" in err
 
 
-@pytest.fixture(scope="module")
-def chips_can_demos(tmp_path_factory) -> Path:
-    """The teacher's six chips can demonstrations (as `python -m experiments.teach` writes them)."""
-    from experiments.teach import teach_object
-    from torchgeom.sim import load_object
-
-    out = tmp_path_factory.mktemp("demos")
-    teach_object(load_object("chips_can"), out, 6, 0)
-    return out / "chips_can"
-
-
 @pytest.mark.pybullet
 def test_fit_report_plan_execute_on_the_chips_can(chips_can_demos, tmp_path, capsys):
     skill = tmp_path / "can.skill"
@@ -141,8 +170,26 @@ def test_fit_report_plan_execute_on_the_chips_can(chips_can_demos, tmp_path, cap
     plans = tmp_path / "plans.npz"
     code, _, err = _run(["plan", skill, "--object-pose", 0.55, 0, 0.125, "--start", bad_start, "--out", plans], capsys)
     assert code == 2 and "q.npy: the start must be a numeric (7,) or (B, 7) array" in err
-    argv = ["plan", skill, "--object-pose", 0.55, 0, 0.125, 1, 0, 0, 0, "--starts", 2, "--strategy", "fusion",
-            "--max-iter", 40, "--out", plans]  # fmt: skip
+    argv = [
+        "plan",
+        skill,
+        "--object-pose",
+        0.55,
+        0,
+        0.125,
+        1,
+        0,
+        0,
+        0,
+        "--starts",
+        2,
+        "--strategy",
+        "fusion",
+        "--max-iter",
+        40,
+        "--out",
+        plans,
+    ]
     code, out, err = _run(argv, capsys)
     assert code == 0, err
     with np.load(plans) as data:

@@ -15,14 +15,27 @@ from torchgeom.imitation import load_plans
 def _plan(B: int = 1, T: int = 3, **changes) -> dict[str, np.ndarray]:
     """The fields of a well-formed plan file of made-up numbers."""
     fields = {
-        "plan_version": np.array(2), "trial": np.arange(B), "seed": np.arange(B), "start": np.zeros((B, 7)),
-        "states": np.zeros((B, T, 7)), "commands": np.zeros((B, T, 7)), "gains": np.zeros((B, T, 7, 7)),
-        "close_step": np.array(max(T - 1, 0)), "dt": np.array(0.05), "status": np.array(["converged"] * B),
-        "cost": np.zeros(B), "iterations": np.ones(B, np.int64), "mode": np.zeros(B, np.int64),
-        "mode_costs": np.zeros((B, 1)), "warm_start": -np.ones(B, np.int64), "object_position": np.tile([0.55, 0.0, 0.125], (B, 1)),
-        "object_rotation": np.tile(np.eye(3), (B, 1, 1)), "object_yaw": np.zeros(B), "object_name": np.array("chips_can"),
+        "plan_version": np.array(2),
+        "trial": np.arange(B),
+        "seed": np.arange(B),
+        "start": np.zeros((B, 7)),
+        "states": np.zeros((B, T, 7)),
+        "commands": np.zeros((B, T, 7)),
+        "gains": np.zeros((B, T, 7, 7)),
+        "close_step": np.array(max(T - 1, 0)),
+        "dt": np.array(0.05),
+        "status": np.array(["converged"] * B),
+        "cost": np.zeros(B),
+        "iterations": np.ones(B, np.int64),
+        "mode": np.zeros(B, np.int64),
+        "mode_costs": np.zeros((B, 1)),
+        "warm_start": -np.ones(B, np.int64),
+        "object_position": np.tile([0.55, 0.0, 0.125], (B, 1)),
+        "object_rotation": np.tile(np.eye(3), (B, 1, 1)),
+        "object_yaw": np.zeros(B),
+        "object_name": np.array("chips_can"),
         "strategy": np.array("selected"),
-    }  # fmt: skip
+    }
     assert set(fields) == set(PLAN_FIELDS)  # premise: the file is complete but for the change
     fields.update(changes)
     return {k: v for k, v in fields.items() if v is not None}
@@ -54,8 +67,13 @@ def test_a_plan_for_another_object_is_refused(tmp_path, capsys):
 def test_an_object_file_of_another_name_is_refused(tmp_path, capsys):
     from torchgeom.sim.objects import objects_dir
 
-    code, err = _execute(tmp_path, capsys, _plan(object_name=np.array("baseball")),
-                         "--object-spec", str(objects_dir() / "chips_can.toml"))  # fmt: skip
+    code, err = _execute(
+        tmp_path,
+        capsys,
+        _plan(object_name=np.array("baseball")),
+        "--object-spec",
+        str(objects_dir() / "chips_can.toml"),
+    )
     assert code == 2 and "object_name 'baseball'" in err and "(name 'chips_can')" in err
 
 

@@ -59,7 +59,9 @@ def test_spherical_hand_computed_values_and_pointing_invariance():
     assert torch.allclose(quat.abs(), torch.tensor([1.0, 0, 0, 0], dtype=F64))  # base frame is I at +z
     # Any gripper pointing at the centre has its approach axis along -z of the base frame.
     g = _gen(1)
-    n = torch.nn.functional.normalize(torch.randn(200, 3, dtype=F64, generator=g) + torch.tensor([0, 0, 1.5], dtype=F64), dim=-1)
+    n = torch.nn.functional.normalize(
+        torch.randn(200, 3, dtype=F64, generator=g) + torch.tensor([0, 0, 1.5], dtype=F64), dim=-1
+    )
     R = _pointing(n, 2 * math.pi * torch.rand(200, dtype=F64, generator=g))
     local = quaternion_to_matrix(sph.manifold.split_point(sph.encode(0.2 * n, R))[2])
     assert torch.allclose(local[..., :, 2], torch.tensor([0.0, 0.0, -1.0], dtype=F64).expand(200, 3), atol=1e-12)
@@ -135,11 +137,23 @@ def test_float32_follows_input():
         (Spherical(), [0.0, 0.0, -0.3], torch.eye(3, dtype=F64), ValueError, "antipode"),
         (Polar(), [0.0, 0.0], torch.tensor(0.0, dtype=F64), ValueError, "radius"),
         (Cartesian3D(), [0.1, 0.2], torch.eye(3, dtype=F64), ValueError, r"position must have shape \(\.\.\., 3\)"),
-        (Cartesian3D(), [0.1, 0.2, 0.3], 2 * torch.eye(3, dtype=F64), ValueError, "rotation must hold rotation matrices"),
+        (
+            Cartesian3D(),
+            [0.1, 0.2, 0.3],
+            2 * torch.eye(3, dtype=F64),
+            ValueError,
+            "rotation must hold rotation matrices",
+        ),
         (Cartesian3D(), [0.1, float("nan"), 0.3], torch.eye(3, dtype=F64), ValueError, "position must be finite"),
         (Cartesian3D(), [0.1, 0.2, 0.3], torch.eye(3, dtype=torch.float32), TypeError, "rotation must have the dtype"),
         (Cartesian2D(), [0.1, 0.2], torch.tensor(float("inf"), dtype=F64), ValueError, "angle must be finite"),
-        (Cylindrical(), torch.ones(4, 3, dtype=F64), torch.eye(3, dtype=F64).expand(5, 3, 3), ValueError, "must broadcast"),
+        (
+            Cylindrical(),
+            torch.ones(4, 3, dtype=F64),
+            torch.eye(3, dtype=F64).expand(5, 3, 3),
+            ValueError,
+            "must broadcast",
+        ),
     ],
 )
 def test_bad_input_raises_naming_the_argument(system, position, orientation, error, match):

@@ -31,9 +31,26 @@ def _lines(path):
 def test_planar_grasp_smoke_run_writes_results_and_resumes(tmp_path, capsys):
     from experiments import planar_grasp
 
-    argv = ["--trials", "2", "--seeds", "0", "1", "--max-iter", "5", "--batch", "2", "--shown", "2", "--out", str(tmp_path)]
+    argv = [
+        "--trials",
+        "2",
+        "--seeds",
+        "0",
+        "1",
+        "--max-iter",
+        "5",
+        "--batch",
+        "2",
+        "--shown",
+        "2",
+        "--out",
+        str(tmp_path),
+    ]
     summary = planar_grasp.main(argv)
-    assert "scale paper: arm links 2, 2, 1; task lengths x4 of the metre set-up; joint limits: none" in capsys.readouterr().out
+    assert (
+        "scale paper: arm links 2, 2, 1; task lengths x4 of the metre set-up; joint limits: none"
+        in capsys.readouterr().out
+    )
     assert set(summary["planar_grasp"]) == {"M1", "M2", "selected", "fusion"}
     assert all(c["trials"] == 4 and set(c["per_seed"]) == {"0", "1"} for c in summary["planar_grasp"].values())
     records = _lines(tmp_path / "trials.jsonl")
@@ -45,7 +62,9 @@ def test_planar_grasp_smoke_run_writes_results_and_resumes(tmp_path, capsys):
     # Resuming runs nothing new; more trials add only the missing ones, with the same set-ups.
     planar_grasp.main(argv + ["--no-plots"])
     assert len(_lines(tmp_path / "trials.jsonl")) == 16
-    planar_grasp.main(["--trials", "3", "--seeds", "0", "--max-iter", "5", "--methods", "M2", "--no-plots", "--out", str(tmp_path)])
+    planar_grasp.main(
+        ["--trials", "3", "--seeds", "0", "--max-iter", "5", "--methods", "M2", "--no-plots", "--out", str(tmp_path)]
+    )
     extended = _lines(tmp_path / "trials.jsonl")
     assert len(extended) == 17 and (extended[-1]["seed"], extended[-1]["trial"]) == (0, 2)
     with pytest.raises(ValueError, match="another configuration"):
@@ -66,12 +85,31 @@ def test_trial_setups_do_not_depend_on_the_number_of_trials():
 def test_planar_box_opening_smoke_run_at_metre_scale(tmp_path, capsys):
     from experiments import planar_box_opening
 
-    argv = ["--trials", "2", "--seed", "3", "--scale", "metre", "--joint-limits", "pi", "--max-iter", "5",
-            "--out", str(tmp_path), "--no-plots", "--methods", "M2", "fusion"]  # fmt: skip
+    argv = [
+        "--trials",
+        "2",
+        "--seed",
+        "3",
+        "--scale",
+        "metre",
+        "--joint-limits",
+        "pi",
+        "--max-iter",
+        "5",
+        "--out",
+        str(tmp_path),
+        "--no-plots",
+        "--methods",
+        "M2",
+        "fusion",
+    ]
     with pytest.warns(UserWarning, match="only 1 demonstration"):
         summary = planar_box_opening.main(argv)
     assert summary["planar_box_opening"]["M2"]["trials"] == 2
-    assert "scale metre: arm links 0.5, 0.4, 0.3; task lengths x1 of the metre set-up; joint limits: pi" in capsys.readouterr().out
+    assert (
+        "scale metre: arm links 0.5, 0.4, 0.3; task lengths x1 of the metre set-up; joint limits: pi"
+        in capsys.readouterr().out
+    )
     assert "M2 polar" in (tmp_path / "determinants.txt").read_text()
 
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from torchgeom.sim.families import GRASP_DEPTH, FAMILIES, parse_family, rotate_about_axis
+from torchgeom.sim.families import FAMILIES, GRASP_DEPTH, parse_family, rotate_about_axis
 
 COMMON = {
     "pregrasp_distance": 0.12,
@@ -19,15 +19,33 @@ COMMON = {
 }
 TABLES = {
     "ring": {"grasp_height": 0.01, "azimuth_bands": [[100, 160], [200, 260]], "tilt": [0, 10], "hand_x": "down"},
-    "handle": {"center": [-0.1, 0.0], "height": [0.0, 0.03], "azimuth_bands": [[170, 190]], "tilt": [0, 5], "hand_x": "down"},
+    "handle": {
+        "center": [-0.1, 0.0],
+        "height": [0.0, 0.03],
+        "azimuth_bands": [[170, 190]],
+        "tilt": [0, 5],
+        "hand_x": "down",
+    },
     "cap": {"grasp_height": 0.0, "polar": [0, 30], "azimuth_bands": [[0, 360]], "roll": [-45, 45]},
-    "face": {"face": "+z", "close_axis": "y", "grasp_point": [0, 0, 0.02], "offset": [[-0.01, 0.01], [-0.02, 0.02]], "roll": [-5, 5]},
+    "face": {
+        "face": "+z",
+        "close_axis": "y",
+        "grasp_point": [0, 0, 0.02],
+        "offset": [[-0.01, 0.01], [-0.02, 0.02]],
+        "roll": [-5, 5],
+    },
     "rim": {"radius": 0.07, "height": 0.03, "azimuth_bands": [[150, 210]], "tilt": [0, 15]},
     "hinge": {
-        "grasp_point": [0.1, 0.0, 0.05], "approach": [0, 0, -1], "close": [1, 0, 0], "edge": [0, 1, 0],
-        "edge_offset": [-0.01, 0.01], "open_angle": [60, 70], "open_time": [2, 3], "wrist_turn": 1.0,
+        "grasp_point": [0.1, 0.0, 0.05],
+        "approach": [0, 0, -1],
+        "close": [1, 0, 0],
+        "edge": [0, 1, 0],
+        "edge_offset": [-0.01, 0.01],
+        "open_angle": [60, 70],
+        "open_time": [2, 3],
+        "wrist_turn": 1.0,
     },
-}  # fmt: skip
+}
 
 
 def table(family: str) -> dict:
@@ -162,7 +180,9 @@ def test_hinge_opening_moves_the_grasp_point_on_the_arc_and_turns_the_hand_by_it
         point = p + GRASP_DEPTH * R[:, 2]
         # The grasp point turned by the full angle (closed form for a rotation about -y) ...
         c, s = math.cos(a), math.sin(a)
-        np.testing.assert_allclose(point, [c * start[0] - s * start[2], start[1], s * start[0] + c * start[2]], atol=1e-12)
+        np.testing.assert_allclose(
+            point, [c * start[0] - s * start[2], start[1], s * start[0] + c * start[2]], atol=1e-12
+        )
         # ... the hand by half of it.
         turned = math.acos(np.clip((np.trace(R @ g.rotation.T) - 1) / 2, -1, 1))
         assert turned == pytest.approx(a / 2, abs=1e-7)

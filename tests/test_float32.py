@@ -5,8 +5,8 @@ import math
 
 import pytest
 import torch
-
 from conftest import MANIFOLDS, _label
+
 from torchgeom import (
     Cylindrical,
     Euclidean,
@@ -79,7 +79,10 @@ def test_float32_gaussian_fits_are_accepted(kind, generator):
             manifold, x = Euclidean(3), p
         else:  # random orientations, so that the covariance is well conditioned (not just reg)
             manifold = system.manifold
-            x = system.encode(p + torch.tensor([3.0, 0.0, 0.0]), quaternion_to_matrix(torch.tensor([1.0, 0, 0, 0]) + 0.3 * torch.randn(40, 4, generator=generator)))
+            x = system.encode(
+                p + torch.tensor([3.0, 0.0, 0.0]),
+                quaternion_to_matrix(torch.tensor([1.0, 0, 0, 0]) + 0.3 * torch.randn(40, 4, generator=generator)),
+            )
         g = ManifoldGaussian.fit(manifold, x)
         assert torch.equal(g.cov, g.cov.transpose(-1, -2))  # symmetrised, not merely within tolerance
         assert g.cov.dtype == g.precision.dtype == g.logdet().dtype == g.log_prob(x).dtype == torch.float32
@@ -112,7 +115,9 @@ def test_half_precision_gaussians_and_phases_name_the_dtype():
 def _planar_demos(g):
     M, T = 5, 30
     t = torch.linspace(0, 1, T, dtype=F64)
-    pos = torch.stack((0.6 - 0.3 * t, 0.3 * t), -1).expand(M, T, 2) + 0.01 * torch.randn(M, T, 2, dtype=F64, generator=g)
+    pos = torch.stack((0.6 - 0.3 * t, 0.3 * t), -1).expand(M, T, 2) + 0.01 * torch.randn(
+        M, T, 2, dtype=F64, generator=g
+    )
     ang = (0.5 * t).expand(M, T) + 0.02 * torch.randn(M, T, dtype=F64, generator=g)
     return pos, ang
 
@@ -186,7 +191,9 @@ def test_ilqr_on_the_planar_arm_in_float32(strategy, generator):
     costs = {}
     for dtype in (F64, torch.float32):
         skill = Skill.fit(pos.to(dtype), ang.to(dtype), systems_2d(), 3, reg=1e-3)
-        residual, precision = skill.residual(ARM, strategy, torch.tensor([0.1, 0.0], dtype=dtype), torch.tensor(0.2, dtype=dtype))
+        residual, precision = skill.residual(
+            ARM, strategy, torch.tensor([0.1, 0.0], dtype=dtype), torch.tensor(0.2, dtype=dtype)
+        )
         q0 = torch.tensor([[0.3, 0.4, 0.2], [-0.2, 0.8, 0.4]], dtype=dtype)
         result = ilqr(residual, q0, skill.n_steps, 0.05, 0.1, precision, max_iter=50)
         assert result.u.dtype == result.cost.dtype == result.gains.dtype == dtype

@@ -57,7 +57,8 @@ def _reference_weights(skill: Skill, eps: float = 1e-6) -> torch.Tensor:
     positions, rotations = skill.demonstrations
     log_likelihood = []
     for system, ref in zip(skill.systems, skill.references):
-        def residual(p, R):
+
+        def residual(p, R, system=system, ref=ref):
             return system.manifold.log(system.encode(p, R), ref.means)
 
         columns = []
@@ -109,7 +110,9 @@ def test_evidence_precisions_are_the_weighted_blocks(lid_skill):
     _, pooled = lid_skill.residual(robot, "fusion")  # the default
     for n in range(3):
         block = slice(6 * n, 6 * (n + 1))
-        torch.testing.assert_close(pooled[:, block, block], weights[n][:, None, None] * product[:, block, block], rtol=1e-12, atol=0)
+        torch.testing.assert_close(
+            pooled[:, block, block], weights[n][:, None, None] * product[:, block, block], rtol=1e-12, atol=0
+        )
         off = pooled[:, block].clone()
         off[:, :, block] = 0
         assert (off == 0).all()

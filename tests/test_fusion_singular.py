@@ -96,6 +96,17 @@ def test_fusion_of_top_grasps_on_the_panda_converges(generator):
     q0 = home + 0.1 * torch.randn(2, 7, dtype=F64, generator=generator)
     residual, precision = skill.residual(panda, "fusion", torch.tensor([0.5, 0.0, 0.0], dtype=F64))
     # The default Levenberg-Marquardt damping needs about 33 iterations here (Gauss-Newton 18).
-    result = ilqr(residual, q0, 20, 0.1, 0.1, precision, track_from=5, joint_limits=panda.joint_limits, max_iter=60, compute_gains=False)
+    result = ilqr(
+        residual,
+        q0,
+        20,
+        0.1,
+        0.1,
+        precision,
+        track_from=5,
+        joint_limits=panda.joint_limits,
+        max_iter=60,
+        compute_gains=False,
+    )
     assert result.reason == ["converged", "converged"], result.reason
     assert (result.cost < 10).all(), result.cost

@@ -39,7 +39,9 @@ def test_fit_shapes_and_positive_definite(manifold, batch):
 
 
 def test_euclidean_log_prob_matches_torch_multivariate_normal():
-    x = torch.randn(50, 3, dtype=F64, generator=_gen(2)) @ torch.tensor([[1.0, 0.3, 0], [0, 0.5, 0.2], [0, 0, 0.1]], dtype=F64)
+    x = torch.randn(50, 3, dtype=F64, generator=_gen(2)) @ torch.tensor(
+        [[1.0, 0.3, 0], [0, 0.5, 0.2], [0, 0, 0.1]], dtype=F64
+    )
     g = ManifoldGaussian.fit(Euclidean(3), x, reg=0.0)
     ref = torch.distributions.MultivariateNormal(x.mean(0), covariance_matrix=torch.cov(x.T, correction=0))
     y = torch.randn(7, 3, dtype=F64, generator=_gen(3))

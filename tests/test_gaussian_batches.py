@@ -24,7 +24,9 @@ def test_batched_log_prob_broadcasts_points_against_gaussians():
         expected = multivariate_normal(gaussian.mean[k].numpy(), gaussian.cov[k].numpy()).logpdf(points[:, 0].numpy())
         np.testing.assert_allclose(log_p[:, k].numpy(), expected, rtol=1e-12)
     np.testing.assert_allclose(gaussian.logdet().numpy(), np.linalg.slogdet(gaussian.cov.numpy())[1], rtol=1e-12)
-    np.testing.assert_allclose((gaussian.precision @ gaussian.cov).numpy(), np.broadcast_to(np.eye(d), (K, d, d)), atol=1e-10)
+    np.testing.assert_allclose(
+        (gaussian.precision @ gaussian.cov).numpy(), np.broadcast_to(np.eye(d), (K, d, d)), atol=1e-10
+    )
 
 
 def test_batched_fit_of_a_grid_of_weightings():
@@ -59,5 +61,7 @@ def test_fit_passes_its_iteration_options_to_the_mean(option):
 
 
 def test_mean_and_cov_batches_that_do_not_broadcast_are_named():
-    with pytest.raises(ValueError, match=r"leading dimensions of mean, cov must broadcast, got mean \(5,\), cov \(4,\)"):
+    with pytest.raises(
+        ValueError, match=r"leading dimensions of mean, cov must broadcast, got mean \(5,\), cov \(4,\)"
+    ):
         ManifoldGaussian(Euclidean(3), torch.zeros(5, 3, dtype=F64), torch.eye(3, dtype=F64).expand(4, 3, 3))

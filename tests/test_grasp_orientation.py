@@ -121,7 +121,10 @@ def test_every_system_keeps_the_reference_demonstrations_finger_order(generator)
         assert (y @ reference_y > 0).all(), n
     # The turns differ per system only where the frames do: the far side's cylindrical frame
     # turned with the azimuth.
-    assert skill.turned.tolist()[:2] == [[False, False, True, True, False, False], [False, False, True, True, True, True]]
+    assert skill.turned.tolist()[:2] == [
+        [False, False, True, True, False, False],
+        [False, False, True, True, True, True],
+    ]
 
 
 def test_the_turned_decisions_survive_save_and_load(generator, tmp_path):

@@ -151,7 +151,7 @@ def test_batched_solve_equals_one_by_one(solver):
     batched = ilqr(Reach(TARGETS), q0_batch(B), T, DT, 1e-2, Q, solver=solver)
     assert batched.converged.all()
     for b in range(B):
-        single = ilqr(Reach(TARGETS[b:b + 1]), q0_batch(B)[b:b + 1], T, DT, 1e-2, Q[b:b + 1], solver=solver)
+        single = ilqr(Reach(TARGETS[b : b + 1]), q0_batch(B)[b : b + 1], T, DT, 1e-2, Q[b : b + 1], solver=solver)
         torch.testing.assert_close(batched.u[b], single.u[0], atol=1e-10, rtol=0)
         torch.testing.assert_close(batched.cost[b], single.cost[0], atol=1e-12, rtol=1e-10)
         assert batched.iterations[b] == single.iterations[0]
@@ -175,14 +175,22 @@ def scipy_reference(q0, target, Q, R, active, limits=None, limit_weight=0.0):
         parts = [(Lq.transpose(-1, -2) @ f.unsqueeze(-1)).reshape(-1), (u[0] @ Lr).reshape(-1)]
         if limits is not None:
             viol = torch.relu(q[0] - limits[1]) + torch.relu(limits[0] - q[0])
-            parts.append(limit_weight ** 0.5 * viol.reshape(-1))
+            parts.append(limit_weight**0.5 * viol.reshape(-1))
         return torch.cat(parts)
 
     def jac(x):
         return torch.autograd.functional.jacobian(stacked, torch.as_tensor(x)).numpy()
 
-    sol = least_squares(lambda x: stacked(torch.as_tensor(x)).numpy(), np.zeros(horizon * D), jac=jac,
-                        method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
+    sol = least_squares(
+        lambda x: stacked(torch.as_tensor(x)).numpy(),
+        np.zeros(horizon * D),
+        jac=jac,
+        method="trf",
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
+        max_nfev=2000,
+    )
     return 2.0 * sol.cost, torch.as_tensor(sol.x).reshape(horizon, D)
 
 
@@ -228,8 +236,12 @@ class Sqrt:
 def test_a_failing_problem_does_not_affect_the_others(mode, solver):
     good = [0, 2, 3]
     targets, Q = TARGETS.clone(), reach_precision().expand(4, T, 2, 2).clone()
-    expected = {"nan residual": "non-finite cost", "nan jacobian": "non-finite jacobian",
-                "indefinite precision": "indefinite precision", "wrong jacobian": "line search failed"}[mode]
+    expected = {
+        "nan residual": "non-finite cost",
+        "nan jacobian": "non-finite jacobian",
+        "indefinite precision": "indefinite precision",
+        "wrong jacobian": "line search failed",
+    }[mode]
 
     def make(index):
         if mode == "nan residual":
@@ -344,8 +356,9 @@ def test_max_iter_and_result_shapes():
 
 # -- bad input ---------------------------------------------------------------------------
 def _call(**change):
-    args = dict(residual=Reach(TARGETS), q0=q0_batch(4), horizon=T, dt=DT, control_weight=1e-2,
-                precision=reach_precision())
+    args = dict(
+        residual=Reach(TARGETS), q0=q0_batch(4), horizon=T, dt=DT, control_weight=1e-2, precision=reach_precision()
+    )
     kwargs = {k: change.pop(k) for k in list(change) if k not in args}
     args.update(change)
     return ilqr(**args, **kwargs)
@@ -414,8 +427,10 @@ def test_backtracking_with_several_candidates_accepts_the_sequential_step():
     cost = torch.ones(3, dtype=torch.float64)
     pred = torch.tensor([1.0, 1.0, 1.0], dtype=torch.float64)
     pending = torch.ones(3, dtype=torch.bool)
-    results = [backtracking(evaluate, u, u, du, cost, pred, pending, factor=0.5, max_steps=6, armijo=1e-4,
-                            candidates=k) for k in (1, 2, 4, 6)]
+    results = [
+        backtracking(evaluate, u, u, du, cost, pred, pending, factor=0.5, max_steps=6, armijo=1e-4, candidates=k)
+        for k in (1, 2, 4, 6)
+    ]
     for new_u, _, new_cost, alpha, left in results:
         torch.testing.assert_close(alpha, torch.tensor([0.25, 1.0, 1.0], dtype=torch.float64))
         torch.testing.assert_close(new_cost, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
@@ -432,10 +447,12 @@ def test_multi_candidate_line_search_follows_the_sequential_one(solver):
     # Some full steps are rejected: the sequential search then evaluates the halved steps of the
     # problems still searching only, a batch of fewer than 4 (and the batched one 4 x those).
     sizes = []
+
     class Counting(TakeReach):
         def __call__(self, q):
             sizes.append(q.shape[0])
             return super().__call__(q)
+
     ilqr(Counting(FAR), *args[1:], solver=solver, ls_candidates=1, max_iter=40)
     assert min(sizes) < 4
     for other in (batched, plain):
@@ -487,7 +504,10 @@ def test_damping_on_a_nonconvex_problem_never_accepts_a_worse_cost():
 def test_multi_start_keeps_each_problems_best_start(gen):
     B, S = 4, 3
     starts = 2.0 * torch.randn(B, S, T, 3, generator=gen, dtype=torch.float64)
-    Q = reach_precision().expand(B, T, 2, 2) * torch.tensor([1.0, 2.0, 0.5, 1.0], dtype=torch.float64)[:, None, None, None]
+    Q = (
+        reach_precision().expand(B, T, 2, 2)
+        * torch.tensor([1.0, 2.0, 0.5, 1.0], dtype=torch.float64)[:, None, None, None]
+    )
     best = ilqr(TakeReach(FAR), q0_batch(B), T, DT, 1e-2, Q, u_init=starts)
     singles = [ilqr(TakeReach(FAR), q0_batch(B), T, DT, 1e-2, Q, u_init=starts[:, s]) for s in range(S)]
     costs = torch.stack([r.cost for r in singles], 1)  # (B, S)
@@ -510,8 +530,18 @@ def test_generated_starts_are_zero_and_lines_inside_the_limits():
     upper = torch.tensor([1.0, 1.0, 1.0], dtype=torch.float64)
     q0 = q0_batch(4)
     one = ilqr(TakeReach(FAR), q0, T, DT, 1e-2, reach_precision(), joint_limits=(lower, upper), max_iter=0)
-    many = ilqr(TakeReach(FAR), q0, T, DT, 1e-2, reach_precision(), joint_limits=(lower, upper), max_iter=0,
-                n_warm_starts=5, warm_start_spread=3.0)
+    many = ilqr(
+        TakeReach(FAR),
+        q0,
+        T,
+        DT,
+        1e-2,
+        reach_precision(),
+        joint_limits=(lower, upper),
+        max_iter=0,
+        n_warm_starts=5,
+        warm_start_spread=3.0,
+    )
     # No iteration: each problem returns its best initial guess, never worse than the zero start.
     assert (many.cost <= one.cost).all() and many.warm_start.max() <= 5
     from torchgeom.control.ilqr import _warm_starts

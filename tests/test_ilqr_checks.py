@@ -46,8 +46,17 @@ def _scaled_problem(damping):
     q0 = torch.tensor([[0.3, 0.9]], dtype=F64)
     precision = torch.zeros(10, 2, 2, dtype=F64)
     precision[-1] = 1e2 * torch.eye(2, dtype=F64)
-    return ilqr(_ScaledJacobian(torch.tensor([0.5, 1.6], dtype=F64)), q0, 10, 0.1, 1e-3, precision,
-                damping=damping, ls_max_steps=1, max_iter=60)
+    return ilqr(
+        _ScaledJacobian(torch.tensor([0.5, 1.6], dtype=F64)),
+        q0,
+        10,
+        0.1,
+        1e-3,
+        precision,
+        damping=damping,
+        ls_max_steps=1,
+        max_iter=60,
+    )
 
 
 def test_damping_rises_after_a_failed_line_search_instead_of_stopping():
@@ -79,8 +88,18 @@ def test_a_retry_reuses_its_model_and_counts_against_max_iter(max_iter):
     residual = _CountingJacobian(torch.tensor([0.5, 1.6], dtype=F64))
     precision = torch.zeros(10, 2, 2, dtype=F64)
     precision[-1] = 1e2 * torch.eye(2, dtype=F64)
-    result = ilqr(residual, torch.tensor([[0.3, 0.9]], dtype=F64), 10, 0.1, 1e-3, precision, damping=1e-3,
-                  ls_max_steps=1, max_iter=max_iter, compute_gains=False)
+    result = ilqr(
+        residual,
+        torch.tensor([[0.3, 0.9]], dtype=F64),
+        10,
+        0.1,
+        1e-3,
+        precision,
+        damping=1e-3,
+        ls_max_steps=1,
+        max_iter=max_iter,
+        compute_gains=False,
+    )
     history = result.cost_history[:, 0]
     rounds = len(history) - 1
     retries = rounds - int(result.iterations)

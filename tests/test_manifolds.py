@@ -326,7 +326,7 @@ def test_near_singular_angles(manifold, dtype, where, generator, close):
     assert bool(torch.isfinite(r).all())
     # Distances are well conditioned at both ends: each factor's length comes back to 50 eps
     # (a bare arccos would lose the small angle entirely, 1e-9 against its 1.5e-8 resolution).
-    for f, t in zip(factors_of(manifold), blocks(manifold, tangent=True)):
+    for t in blocks(manifold, tangent=True):
         close(torch.linalg.vector_norm(r[..., t], dim=-1), torch.linalg.vector_norm(v[..., t], dim=-1), factor=0.5)
     # The direction of Log near the cut locus is conditioned by R / gap.
     direction = 1.0 if where == "small" else PI / gap
@@ -353,7 +353,7 @@ def test_antipodal_points_are_pi_apart(curved_manifold, dtype, generator, close)
     x = torch.cat(parts, -1)
     r = m.log(x, base)
     assert bool(torch.isfinite(r).all())
-    for f, t, e in zip(factors_of(m), blocks(m, tangent=True), expected):
+    for t, e in zip(blocks(m, tangent=True), expected):
         close(torch.linalg.vector_norm(r[..., t], dim=-1), torch.full((7,), e, dtype=dtype), factor=1)
     close(m.dist(x, base), torch.full((7,), PI * math.sqrt(sum(e > 0 for e in expected)), dtype=dtype), factor=1)
 
@@ -414,9 +414,14 @@ def test_circle_coordinate_is_the_signed_angle(dtype, generator, close):
     close(circle.exp(t.to(dtype)[..., None], pa), pb, factor=1)
     close(circle.basis(pa)[..., 0, :], angle_point(a + PI / 2).to(dtype), factor=0.1)
     # Across the cut at +-pi and exactly at the antipode.
-    close(circle.log(angle_point(torch.tensor([3.0, -3.0], dtype=F64)).to(dtype),
-                     angle_point(torch.tensor([-3.0, 3.0], dtype=F64)).to(dtype))[..., 0],
-          torch.tensor([6.0 - 2 * PI, 2 * PI - 6.0], dtype=dtype), factor=1)
+    close(
+        circle.log(
+            angle_point(torch.tensor([3.0, -3.0], dtype=F64)).to(dtype),
+            angle_point(torch.tensor([-3.0, 3.0], dtype=F64)).to(dtype),
+        )[..., 0],
+        torch.tensor([6.0 - 2 * PI, 2 * PI - 6.0], dtype=dtype),
+        factor=1,
+    )
     close(circle.log(-pa, pa).abs()[..., 0], torch.full((50,), PI, dtype=dtype), factor=1)
 
 
@@ -424,7 +429,7 @@ def test_circle_coordinate_is_the_signed_angle(dtype, generator, close):
 @pytest.mark.parametrize("case", ["random", "x == base"])
 def test_gradcheck_log(manifold, case, generator):
     base = random_points(manifold, (3,), F64, generator).requires_grad_()
-    x = (base.detach().clone() if case == "x == base" else random_points(manifold, (3,), F64, generator))
+    x = base.detach().clone() if case == "x == base" else random_points(manifold, (3,), F64, generator)
     x.requires_grad_()
     assert torch.autograd.gradcheck(lambda x, b: manifold.log(x, b), (x, base))
     if case == "x == base":
@@ -467,7 +472,9 @@ def test_mean_of_a_symmetric_set_is_its_centre(manifold, dtype, batch_shape, gen
     for weights in (None, torch.cat((w, w), -1)):  # pairs +v, -v share a weight
         mean = manifold.mean(x, weights)
         # Stops when the step is below eps ** 0.75 (6e-6 in float32, 2e-12 in float64).
-        torch.testing.assert_close(align(manifold, mean, centre), centre, rtol=0, atol=10 * torch.finfo(dtype).eps ** 0.75)
+        torch.testing.assert_close(
+            align(manifold, mean, centre), centre, rtol=0, atol=10 * torch.finfo(dtype).eps ** 0.75
+        )
 
 
 def test_mean_is_a_stationary_point_of_the_weighted_variance(manifold, dtype, batch_shape, generator):
@@ -700,7 +707,10 @@ def test_non_finite_input_is_rejected(manifold, bad):
     base = manifold.origin()
     x = base.expand(4, -1).clone()
     x[2, 0] = bad
-    with pytest.raises(ValueError, match=rf"x must be finite, got 1 NaN/inf value\(s\) in a tensor of shape \(4, {manifold.ambient_dim}\)"):
+    with pytest.raises(
+        ValueError,
+        match=rf"x must be finite, got 1 NaN/inf value\(s\) in a tensor of shape \(4, {manifold.ambient_dim}\)",
+    ):
         manifold.log(x, base)
     with pytest.raises(ValueError, match=r"base must be finite"):
         manifold.log(base, x)
@@ -737,8 +747,9 @@ def test_points_within_tolerance_are_normalised(curved_manifold, scale, generato
     x = random_points(m, (3,), F64, generator)
     base = random_points(m, (3,), F64, generator)
     v = random_tangent(m, (3,), F64, generator)
-    factor = torch.cat([torch.full((f.ambient_dim,), scale if isinstance(f, Sphere) else 1.0, dtype=F64)
-                        for f in factors_of(m)])  # Euclidean blocks are left as they are
+    factor = torch.cat(
+        [torch.full((f.ambient_dim,), scale if isinstance(f, Sphere) else 1.0, dtype=F64) for f in factors_of(m)]
+    )  # Euclidean blocks are left as they are
     close(m.log(x * factor, base * factor), m.log(x, base), factor=10)
     close(m.exp(v, base * factor), m.exp(v, base), factor=10)
     close(m.check_point(x * factor), x, factor=1)
@@ -807,7 +818,9 @@ def test_bad_weights_and_sample_counts(manifold):
         manifold.mean(x, torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 0]], dtype=F64))
     with pytest.raises(ValueError, match=r"weights must be non-negative, got minimum -0.5"):
         manifold.mean(x, torch.tensor([1.0, -0.5, 1.0, 1.0], dtype=F64))
-    with pytest.raises(ValueError, match=r"weights must have shape \(\.\.\., N\) with N = 4 samples along the last axis, got \(3,\)"):
+    with pytest.raises(
+        ValueError, match=r"weights must have shape \(\.\.\., N\) with N = 4 samples along the last axis, got \(3,\)"
+    ):
         manifold.mean(x, torch.ones(3, dtype=F64))
     with pytest.raises(ValueError, match=r"x must hold at least one sample along axis -2, got N = 0"):
         manifold.mean(x[:, :0])

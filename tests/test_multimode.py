@@ -7,9 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from conftest import assert_same_tree
 
 from experiments import panda
-from conftest import assert_same_tree
 from torchgeom import ILQRResult, Panda
 from torchgeom.alignment import align_at_close
 from torchgeom.imitation import MultiModeSkill, SkillOptions, SolverOptions, plan, planning
@@ -20,28 +20,49 @@ from torchgeom.sim import load_object
 def fake_result(costs, reasons, fill):
     B = len(costs)
     return ILQRResult(
-        u=torch.zeros(B, 4, 7), q=torch.full((B, 4, 7), float(fill)), cost=torch.tensor(costs, dtype=torch.float64),
-        cost_history=torch.zeros(1, B), iterations=torch.full((B,), fill), converged=torch.ones(B, dtype=torch.bool),
-        reason=list(reasons), gains=None, warm_start=torch.full((B,), fill),
-    )  # fmt: skip
+        u=torch.zeros(B, 4, 7),
+        q=torch.full((B, 4, 7), float(fill)),
+        cost=torch.tensor(costs, dtype=torch.float64),
+        cost_history=torch.zeros(1, B),
+        iterations=torch.full((B,), fill),
+        converged=torch.ones(B, dtype=torch.bool),
+        reason=list(reasons),
+        gains=None,
+        warm_start=torch.full((B,), fill),
+    )
 
 
 def fake_skill(modes: list, demos: list[list[int]]) -> MultiModeSkill:
     """A multi-mode skill of stand-in modes (the solver is replaced too)."""
     means = torch.zeros(4, 3, dtype=torch.float64)
-    modes = [SimpleNamespace(tag=m, references=[SimpleNamespace(means=means)], systems=[0, 1, 2], n_steps=4) for m in modes]
+    modes = [
+        SimpleNamespace(tag=m, references=[SimpleNamespace(means=means)], systems=[0, 1, 2], n_steps=4) for m in modes
+    ]
     frame = (torch.zeros(3, dtype=torch.float64), torch.eye(3, dtype=torch.float64))
-    return MultiModeSkill(modes, demos, 2, frame, 0.05, torch.zeros(sum(map(len, demos)), 7, dtype=torch.float64), "x", SkillOptions())
+    return MultiModeSkill(
+        modes, demos, 2, frame, 0.05, torch.zeros(sum(map(len, demos)), 7, dtype=torch.float64), "x", SkillOptions()
+    )
 
 
 def test_each_problem_keeps_the_plan_of_its_cheapest_mode_among_those_with_a_plan(monkeypatch):
     results = {
-        "a": fake_result([5.0, 1.0, 3.0, 2.0, 7.0], ["converged", "max_iter", "converged", "singular step", "singular step"], 0),
-        "b": fake_result([4.0, 2.0, 3.0, 9.0, 8.0], ["max_iter", "converged", "converged", "converged", "singular step"], 1),
-    }  # fmt: skip
+        "a": fake_result(
+            [5.0, 1.0, 3.0, 2.0, 7.0], ["converged", "max_iter", "converged", "singular step", "singular step"], 0
+        ),
+        "b": fake_result(
+            [4.0, 2.0, 3.0, 9.0, 8.0], ["max_iter", "converged", "converged", "converged", "singular step"], 1
+        ),
+    }
     monkeypatch.setattr(planning, "_solve", lambda mode, *args: results[mode.tag])
     skill = fake_skill(["a", "b"], [[0, 2, 4], [1, 3]])
-    plans = plan(skill, Panda(), np.zeros((5, 7)), np.zeros(3), object_yaw=np.zeros(5), options=SolverOptions(strategy="fusion", track_from=1, gains=False))
+    plans = plan(
+        skill,
+        Panda(),
+        np.zeros((5, 7)),
+        np.zeros(3),
+        object_yaw=np.zeros(5),
+        options=SolverOptions(strategy="fusion", track_from=1, gains=False),
+    )
     # problem 2 ties (mode 0); problem 3's cheaper solve gave no plan; problem 4 has none at all (mode 0)
     assert plans.mode.tolist() == [1, 0, 0, 1, 0]
     assert plans.states[:, 0, 0].tolist() == [1, 0, 0, 1, 0]
@@ -56,18 +77,31 @@ def test_each_problem_keeps_the_plan_of_its_cheapest_mode_among_those_with_a_pla
 
 def test_one_mode_passes_its_solve_through(monkeypatch):
     monkeypatch.setattr(planning, "_solve", lambda mode, *args: fake_result([3.0, 1.0], ["converged"] * 2, 2))
-    plans = plan(fake_skill(["only"], [[0, 1, 2]]), Panda(), np.zeros((2, 7)), np.zeros((2, 3)), options=SolverOptions(track_from=1, gains=False))
+    plans = plan(
+        fake_skill(["only"], [[0, 1, 2]]),
+        Panda(),
+        np.zeros((2, 7)),
+        np.zeros((2, 3)),
+        options=SolverOptions(track_from=1, gains=False),
+    )
     assert plans.mode.tolist() == [0, 0] and plans.cost.tolist() == [3.0, 1.0] and plans.warm_start.tolist() == [2, 2]
     assert torch.isfinite(plans.object_yaw).all() and plans.object_yaw.tolist() == [0.0, 0.0]  # identity: upright
 
 
 def test_the_table_names_the_modes_and_separates_their_selections():
     result = {
-        "methods": ["selected"], "records": [],
-        "summary": {"chips_can": {"selected": {"successes": 9, "trials": 10}}, "bowl": {"selected": {"successes": 10, "trials": 10}}},
+        "methods": ["selected"],
+        "records": [],
+        "summary": {
+            "chips_can": {"selected": {"successes": 9, "trials": 10}},
+            "bowl": {"selected": {"successes": 10, "trials": 10}},
+        },
         "selection": {"chips_can": {"selected": ["M2", "M2", "|", "M1", "M2"]}, "bowl": {"selected": ["M1", "M1"]}},
-        "skills": {"chips_can": {"skill": SimpleNamespace(modes=["a", "b"])}, "bowl": {"skill": SimpleNamespace(modes=["c"])}},
-    }  # fmt: skip
+        "skills": {
+            "chips_can": {"skill": SimpleNamespace(modes=["a", "b"])},
+            "bowl": {"skill": SimpleNamespace(modes=["c"])},
+        },
+    }
     table = panda.markdown_table(result, "t")
     assert "| chips_can (modes 2) | 9/10 [M2 M2 | M1 M2] |" in table
     assert "| bowl | 10/10 [M1 M1] |" in table
@@ -116,11 +150,15 @@ def test_a_multi_mode_skill_round_trips_bit_for_bit_and_moves_to_float32(can, tm
     assert metadata == {"note": "x"} and loaded.options == options and loaded.mode_demos == skill.mode_demos
     assert_same_tree(skill.state(), loaded.state())
     starts, position = skill.starts[:2] + 0.01, torch.tensor([0.55, 0.0, 0.0], dtype=torch.float64)
-    a, b = (plan(s, Panda(), starts, position, object_yaw=0.3, options=SolverOptions(max_iter=2)) for s in (skill, loaded))
+    a, b = (
+        plan(s, Panda(), starts, position, object_yaw=0.3, options=SolverOptions(max_iter=2)) for s in (skill, loaded)
+    )
     assert a.states.equal(b.states) and a.gains.equal(b.gains) and a.mode.equal(b.mode)
     converged = plan(loaded, Panda(), starts, position, object_yaw=0.3)  # float64, the defaults
     loaded.to(dtype=torch.float32)
-    assert all(m.references[0].means.dtype == torch.float32 for m in loaded.modes) and loaded.starts.dtype == torch.float32
+    assert (
+        all(m.references[0].means.dtype == torch.float32 for m in loaded.modes) and loaded.starts.dtype == torch.float32
+    )
     assert loaded.frame[0].dtype == torch.float64  # the frame is the object's: it stays float64
     c = plan(loaded, Panda(), starts, position, object_yaw=0.3)
     assert c.states.dtype == torch.float32 and c.gains.dtype == torch.float32 and c.mode.equal(converged.mode)
@@ -128,7 +166,9 @@ def test_a_multi_mode_skill_round_trips_bit_for_bit_and_moves_to_float32(can, tm
     # the same optimum: measured 3e-4 rad apart, costs equal to 1e-5
     assert (c.states.double() - converged.states).abs().max() < 1e-3
     torch.testing.assert_close(c.cost.double(), converged.cost, rtol=1e-4, atol=0)
-    with pytest.raises(ValueError, match="holds a MultiModeSkill; load it with torchgeom.imitation.MultiModeSkill.load"):
+    with pytest.raises(
+        ValueError, match="holds a MultiModeSkill; load it with torchgeom.imitation.MultiModeSkill.load"
+    ):
         from torchgeom import Skill
 
         Skill.load(tmp_path / "can.skill")

@@ -8,8 +8,8 @@ import warnings
 import numpy as np
 import pytest
 import torch
-
 from conftest import assert_same_tree
+
 from torchgeom.imitation import CloseAnchor, MultiModeSkill, SkillOptions
 from torchgeom.recordings import Recording
 from torchgeom.skill_io import encode
@@ -23,14 +23,18 @@ def _recording(shift: float, T: int = 30) -> Recording:
     angle = 0.3 * s + shift
     quaternion = np.stack((np.cos(angle / 2), np.zeros(T), np.zeros(T), np.sin(angle / 2)), -1)
     joints = np.outer(s, np.arange(7) * 0.1) + shift
-    return Recording("box", t, joints, (s >= 0.8).astype(float), position, quaternion, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    return Recording(
+        "box", t, joints, (s >= 0.8).astype(float), position, quaternion, np.zeros(3), np.array([1.0, 0, 0, 0])
+    )
 
 
 @pytest.fixture(scope="module")
 def skill() -> MultiModeSkill:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # selection decided by the floor: beside the point
-        return MultiModeSkill.fit([_recording(0.01 * m) for m in range(4)], SkillOptions(phases=2, close_anchor=CloseAnchor(3)))
+        return MultiModeSkill.fit(
+            [_recording(0.01 * m) for m in range(4)], SkillOptions(phases=2, close_anchor=CloseAnchor(3))
+        )
 
 
 def test_the_skill_closes_where_its_recordings_do_and_round_trips(skill, tmp_path):

@@ -11,8 +11,8 @@ import torch
 
 from torchgeom import PlanarArm, systems_2d
 from torchgeom.control.dense import dense_step
-from torchgeom.control.riccati import riccati_step
 from torchgeom.control.residuals import PoseResidual, SelectedResidual, StackedResidual
+from torchgeom.control.riccati import riccati_step
 from torchgeom.control.warm_start import demonstration_commands
 
 F64, F32 = torch.float64, torch.float32
@@ -98,7 +98,10 @@ def test_dense_step_flags_only_the_problem_whose_step_overflows():
 # -- warm starts ----------------------------------------------------------------------------
 def _demos(M=2, T=6):
     s = torch.linspace(0, 1, T, dtype=F64)[None, :, None]
-    return torch.tensor([0.2, 0.5, -0.1], dtype=F64) + s * torch.tensor([0.4, -0.3, 0.2], dtype=F64) * torch.arange(1, M + 1)[:, None, None]
+    return (
+        torch.tensor([0.2, 0.5, -0.1], dtype=F64)
+        + s * torch.tensor([0.4, -0.3, 0.2], dtype=F64) * torch.arange(1, M + 1)[:, None, None]
+    )
 
 
 def test_the_default_shift_is_fade():
@@ -154,10 +157,18 @@ def test_a_panda_residual_follows_float32_references_with_a_float64_object_pose(
     from torchgeom.rotations import rot_z
 
     panda, system = Panda(), systems_3d()[1]
-    q = (torch.tensor([0.0, -0.4, 0.0, -2.2, 0.0, 1.8, 0.8], dtype=F64) + 0.1 * torch.randn(1, 3, 7, dtype=F64, generator=torch.Generator().manual_seed(0))).float()
+    q = (
+        torch.tensor([0.0, -0.4, 0.0, -2.2, 0.0, 1.8, 0.8], dtype=F64)
+        + 0.1 * torch.randn(1, 3, 7, dtype=F64, generator=torch.Generator().manual_seed(0))
+    ).float()
     position, rotation = panda.fk(q[0].double() + 0.05)
-    residual = PoseResidual(panda, system, system.encode(position, rotation).float(),
-                            torch.tensor([0.05, 0.0, 0.0], dtype=F64), rot_z(torch.tensor(math.cos(0.3), dtype=F64), torch.tensor(math.sin(0.3), dtype=F64)))  # fmt: skip
+    residual = PoseResidual(
+        panda,
+        system,
+        system.encode(position, rotation).float(),
+        torch.tensor([0.05, 0.0, 0.0], dtype=F64),
+        rot_z(torch.tensor(math.cos(0.3), dtype=F64), torch.tensor(math.sin(0.3), dtype=F64)),
+    )
     f, J = residual.jacobian(q)
     assert residual(q).dtype == f.dtype == J.dtype == F32
 
@@ -178,8 +189,19 @@ def test_joint_limit_penalty_optimum_matches_least_squares(solver):
     q0 = torch.tensor([[-1.5, 1.5]], dtype=F64)  # 0.5 below lower, 0.5 above upper
     residual = lambda q: torch.zeros(*q.shape[:-1], 1, dtype=q.dtype)  # noqa: E731
     precision = torch.ones(T, 1, 1, dtype=F64)
-    result = ilqr(residual, q0, T, dt, R, precision, joint_limits=(lower, upper), limit_weight=w,
-                  solver=solver, damping=None, max_iter=50)  # fmt: skip
+    result = ilqr(
+        residual,
+        q0,
+        T,
+        dt,
+        R,
+        precision,
+        joint_limits=(lower, upper),
+        limit_weight=w,
+        solver=solver,
+        damping=None,
+        max_iter=50,
+    )
     # Per joint: violation v_t = 0.5 -/+ dt sum_{s < t} u_s (t = 1..T).
     S = dt * np.tril(np.ones((T, T)))
     A = np.vstack((np.sqrt(R) * np.eye(T), np.sqrt(w) * S))
@@ -208,9 +230,18 @@ def _search(costs: dict[float, float], *, cost0=1.0, pred=1.0, armijo=0.4, max_s
 
     u = torch.zeros(B, 2, 1, dtype=F64)
     _, _, cost, alpha, pending = backtracking(
-        evaluate, u, u.clone(), torch.ones_like(u), torch.full((B,), cost0, dtype=F64), torch.full((B,), pred, dtype=F64),
-        torch.ones(B, dtype=torch.bool), factor=0.5, max_steps=max_steps, armijo=armijo, candidates=candidates,
-    )  # fmt: skip
+        evaluate,
+        u,
+        u.clone(),
+        torch.ones_like(u),
+        torch.full((B,), cost0, dtype=F64),
+        torch.full((B,), pred, dtype=F64),
+        torch.ones(B, dtype=torch.bool),
+        factor=0.5,
+        max_steps=max_steps,
+        armijo=armijo,
+        candidates=candidates,
+    )
     return alpha.tolist(), cost.tolist(), pending.tolist()
 
 

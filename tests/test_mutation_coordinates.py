@@ -23,8 +23,12 @@ def test_log_volume_and_singular_distance_follow_the_positions_dtype(system, dty
 
 def test_the_systems_repr_names_their_class():
     assert [repr(s) for s in (Cartesian3D(), Cylindrical(), Spherical(), Cartesian2D(), Polar())] == [
-        "Cartesian3D()", "Cylindrical()", "Spherical()", "Cartesian2D()", "Polar()",
-    ]  # fmt: skip
+        "Cartesian3D()",
+        "Cylindrical()",
+        "Spherical()",
+        "Cartesian2D()",
+        "Polar()",
+    ]
 
 
 @pytest.mark.parametrize("system", systems_3d(), ids=lambda s: s.name)
@@ -42,8 +46,9 @@ def test_one_position_broadcasts_against_a_batch_of_rotations(system):
         torch.testing.assert_close(x[i], system.encode(position, rotations[i]), rtol=0, atol=1e-15)
 
 
-@pytest.mark.parametrize("system", [Cylindrical(min_radius=0.5), Spherical(min_radius=0.5), Polar(min_radius=0.5)],
-                         ids=lambda s: s.name)  # fmt: skip
+@pytest.mark.parametrize(
+    "system", [Cylindrical(min_radius=0.5), Spherical(min_radius=0.5), Polar(min_radius=0.5)], ids=lambda s: s.name
+)
 def test_min_radius_itself_is_accepted_and_below_is_refused(system):
     """Radius exactly ``min_radius`` (0.5, exact in binary) encodes; just below raises."""
     rotation = torch.eye(3, dtype=torch.float64) if system.spatial_dim == 3 else torch.tensor(0.0, dtype=torch.float64)

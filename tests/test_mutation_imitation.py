@@ -35,7 +35,7 @@ from torchgeom.imitation import (
     plan,
     planning,
     save_plans,
-)  # fmt: skip
+)
 from torchgeom.imitation.options import check_strategy, json_value
 from torchgeom.recordings import sample_starts
 from torchgeom.rotations import yaw_rotation
@@ -49,8 +49,18 @@ def test_check_strategy_accepts_the_named_strategies_and_system_indices_below_th
     assert check_strategy("selected") == "selected" and check_strategy("fusion", 3) == "fusion"
     assert check_strategy("system:0") == "system:0" and check_strategy("system:17") == "system:17"  # no bound given
     assert check_strategy("system:2", 3) == "system:2" and check_strategy("system:0", 1) == "system:0"
-    for bad, n in [("system:3", 3), ("system:1", 1), ("system:", None), ("system:x", None), ("system:-1", None),
-                   ("Selected", None), ("system 1", None), (0, None), (None, 3), ("", None)]:  # fmt: skip
+    for bad, n in [
+        ("system:3", 3),
+        ("system:1", 1),
+        ("system:", None),
+        ("system:x", None),
+        ("system:-1", None),
+        ("Selected", None),
+        ("system 1", None),
+        (0, None),
+        (None, 3),
+        ("", None),
+    ]:
         with pytest.raises(ValueError, match="strategy must be 'selected', 'fusion' or 'system:<i>'"):
             check_strategy(bad, n)
 
@@ -65,10 +75,14 @@ def test_check_strategy_states_the_bound_only_where_there_is_one():
 @pytest.mark.parametrize(
     "kwargs, field",
     [
-        (dict(steps=0), "CloseAnchor.steps"), (dict(steps=-1), "CloseAnchor.steps"), (dict(steps=2.0), "CloseAnchor.steps"),
-        (dict(steps=True), "CloseAnchor.steps"), (dict(cov="phases"), "CloseAnchor.cov"), (dict(cov=None), "CloseAnchor.cov"),
+        (dict(steps=0), "CloseAnchor.steps"),
+        (dict(steps=-1), "CloseAnchor.steps"),
+        (dict(steps=2.0), "CloseAnchor.steps"),
+        (dict(steps=True), "CloseAnchor.steps"),
+        (dict(cov="phases"), "CloseAnchor.cov"),
+        (dict(cov=None), "CloseAnchor.cov"),
     ],
-)  # fmt: skip
+)
 def test_close_anchor_refuses_each_bad_field_by_name(kwargs, field):
     with pytest.raises(ValueError, match=f"^{field} must be"):
         CloseAnchor(**kwargs)
@@ -82,22 +96,43 @@ def test_close_anchor_accepts_its_bounds():
 @pytest.mark.parametrize(
     "kwargs, field",
     [
-        (dict(systems=()), "systems"), (dict(systems=("cartesian", "cartesian")), "systems"),
-        (dict(systems=("cartesian", "polar")), "systems"), (dict(systems=("polar",)), "systems"),
-        (dict(phases=0), "phases"), (dict(phases="BIC"), "phases"), (dict(phases=2.0), "phases"), (dict(phases=True), "phases"),
-        (dict(criterion="det"), "criterion"), (dict(references="mixed"), "references"),
-        (dict(floor=(0.01,)), "floor"), (dict(floor=(0.01, 0.1, 0.1)), "floor"), (dict(floor=(0.0, 0.1)), "floor"),
-        (dict(floor=(0.01, 0.0)), "floor"), (dict(floor=(-0.01, 0.1)), "floor"), (dict(floor=(math.inf, 0.1)), "floor"),
-        (dict(floor=(0.01, math.inf)), "floor"), (dict(floor=(math.nan, 0.1)), "floor"), (dict(floor=("0.01", 0.1)), "floor"),
-        (dict(reg=-1e-12), "reg"), (dict(reg=math.inf), "reg"), (dict(reg=math.nan), "reg"), (dict(reg="0"), "reg"),
+        (dict(systems=()), "systems"),
+        (dict(systems=("cartesian", "cartesian")), "systems"),
+        (dict(systems=("cartesian", "polar")), "systems"),
+        (dict(systems=("polar",)), "systems"),
+        (dict(phases=0), "phases"),
+        (dict(phases="BIC"), "phases"),
+        (dict(phases=2.0), "phases"),
+        (dict(phases=True), "phases"),
+        (dict(criterion="det"), "criterion"),
+        (dict(references="mixed"), "references"),
+        (dict(floor=(0.01,)), "floor"),
+        (dict(floor=(0.01, 0.1, 0.1)), "floor"),
+        (dict(floor=(0.0, 0.1)), "floor"),
+        (dict(floor=(0.01, 0.0)), "floor"),
+        (dict(floor=(-0.01, 0.1)), "floor"),
+        (dict(floor=(math.inf, 0.1)), "floor"),
+        (dict(floor=(0.01, math.inf)), "floor"),
+        (dict(floor=(math.nan, 0.1)), "floor"),
+        (dict(floor=("0.01", 0.1)), "floor"),
+        (dict(reg=-1e-12), "reg"),
+        (dict(reg=math.inf), "reg"),
+        (dict(reg=math.nan), "reg"),
+        (dict(reg="0"), "reg"),
         (dict(reg=None), "reg"),
-        (dict(terminal_steps=-1), "terminal_steps"), (dict(terminal_steps=1.0), "terminal_steps"),
-        (dict(mode_min_size=1), "mode_min_size"), (dict(mode_min_size=0), "mode_min_size"),
+        (dict(terminal_steps=-1), "terminal_steps"),
+        (dict(terminal_steps=1.0), "terminal_steps"),
+        (dict(mode_min_size=1), "mode_min_size"),
+        (dict(mode_min_size=0), "mode_min_size"),
         (dict(mode_min_size=2.5), "mode_min_size"),
-        (dict(modes=1), "modes"), (dict(modes=None), "modes"), (dict(symmetry=0), "symmetry"), (dict(symmetry="yes"), "symmetry"),
-        (dict(close_anchor={"steps": 10}), "close_anchor"), (dict(close_anchor=10), "close_anchor"),
+        (dict(modes=1), "modes"),
+        (dict(modes=None), "modes"),
+        (dict(symmetry=0), "symmetry"),
+        (dict(symmetry="yes"), "symmetry"),
+        (dict(close_anchor={"steps": 10}), "close_anchor"),
+        (dict(close_anchor=10), "close_anchor"),
     ],
-)  # fmt: skip
+)
 def test_skill_options_refuse_each_bad_field_by_name(kwargs, field):
     with pytest.raises(ValueError, match=f"^SkillOptions.{field} must be"):
         SkillOptions(**kwargs)
@@ -105,12 +140,30 @@ def test_skill_options_refuse_each_bad_field_by_name(kwargs, field):
 
 def test_skill_options_accept_each_fields_bounds():
     ok = [
-        dict(systems=("spherical",)), dict(systems=("cylindrical", "cartesian")), dict(systems=["cartesian", "spherical"]),
-        dict(phases="bic"), dict(phases=1), dict(phases=np.int64(6)), dict(criterion="likelihood"), dict(references="stepwise"),
-        dict(floor=None), dict(floor=(1, 2)), dict(floor=(0.5, 0.5)), dict(floor=(1e-9, 1e-9)), dict(reg=0), dict(reg=0.0),
-        dict(reg=0.5), dict(reg=3), dict(terminal_steps=0), dict(terminal_steps=1), dict(mode_min_size=2),
-        dict(modes=False), dict(symmetry=False), dict(close_anchor=CloseAnchor(2, "phase")), dict(close_anchor=None),
-    ]  # fmt: skip
+        dict(systems=("spherical",)),
+        dict(systems=("cylindrical", "cartesian")),
+        dict(systems=["cartesian", "spherical"]),
+        dict(phases="bic"),
+        dict(phases=1),
+        dict(phases=np.int64(6)),
+        dict(criterion="likelihood"),
+        dict(references="stepwise"),
+        dict(floor=None),
+        dict(floor=(1, 2)),
+        dict(floor=(0.5, 0.5)),
+        dict(floor=(1e-9, 1e-9)),
+        dict(reg=0),
+        dict(reg=0.0),
+        dict(reg=0.5),
+        dict(reg=3),
+        dict(terminal_steps=0),
+        dict(terminal_steps=1),
+        dict(mode_min_size=2),
+        dict(modes=False),
+        dict(symmetry=False),
+        dict(close_anchor=CloseAnchor(2, "phase")),
+        dict(close_anchor=None),
+    ]
     for kwargs in ok:
         options = SkillOptions(**kwargs)
         for name, value in kwargs.items():
@@ -120,18 +173,25 @@ def test_skill_options_accept_each_fields_bounds():
 @pytest.mark.parametrize(
     "kwargs, field",
     [
-        (dict(strategy="best"), "strategy"), (dict(strategy="system:"), "strategy"),
-        (dict(control_weight=0.0), "SolverOptions.control_weight"), (dict(control_weight=-0.1), "SolverOptions.control_weight"),
+        (dict(strategy="best"), "strategy"),
+        (dict(strategy="system:"), "strategy"),
+        (dict(control_weight=0.0), "SolverOptions.control_weight"),
+        (dict(control_weight=-0.1), "SolverOptions.control_weight"),
         (dict(control_weight=math.inf), "SolverOptions.control_weight"),
-        (dict(track_from=-1), "SolverOptions.track_from"), (dict(track_from=2.0), "SolverOptions.track_from"),
-        (dict(max_iter=0), "SolverOptions.max_iter"), (dict(max_iter=True), "SolverOptions.max_iter"),
-        (dict(fusion_fade=-0.01), "SolverOptions.fusion_fade"), (dict(fusion_fade=math.inf), "SolverOptions.fusion_fade"),
-        (dict(fusion_fade=math.nan), "SolverOptions.fusion_fade"), (dict(fusion_fade="0.1"), "SolverOptions.fusion_fade"),
+        (dict(track_from=-1), "SolverOptions.track_from"),
+        (dict(track_from=2.0), "SolverOptions.track_from"),
+        (dict(max_iter=0), "SolverOptions.max_iter"),
+        (dict(max_iter=True), "SolverOptions.max_iter"),
+        (dict(fusion_fade=-0.01), "SolverOptions.fusion_fade"),
+        (dict(fusion_fade=math.inf), "SolverOptions.fusion_fade"),
+        (dict(fusion_fade=math.nan), "SolverOptions.fusion_fade"),
+        (dict(fusion_fade="0.1"), "SolverOptions.fusion_fade"),
         (dict(fusion_pool="sum"), "SolverOptions.fusion_pool"),
-        (dict(warm_starts=1), "SolverOptions.warm_starts"), (dict(gains=0), "SolverOptions.gains"),
+        (dict(warm_starts=1), "SolverOptions.warm_starts"),
+        (dict(gains=0), "SolverOptions.gains"),
         (dict(gains=None), "SolverOptions.gains"),
     ],
-)  # fmt: skip
+)
 def test_solver_options_refuse_each_bad_field_by_name(kwargs, field):
     with pytest.raises(ValueError, match=f"^{field} must"):
         SolverOptions(**kwargs)
@@ -139,11 +199,22 @@ def test_solver_options_refuse_each_bad_field_by_name(kwargs, field):
 
 def test_solver_options_accept_each_fields_bounds():
     ok = [
-        dict(strategy="fusion"), dict(strategy="system:4"), dict(control_weight=1e-9), dict(control_weight=2),
-        dict(track_from=0), dict(track_from=1), dict(max_iter=1), dict(fusion_fade=0.0), dict(fusion_fade=0),
-        dict(fusion_fade=0.5), dict(fusion_fade=7.0), dict(fusion_pool="evidence"), dict(fusion_pool="product"),
-        dict(warm_starts=False), dict(gains=False),
-    ]  # fmt: skip
+        dict(strategy="fusion"),
+        dict(strategy="system:4"),
+        dict(control_weight=1e-9),
+        dict(control_weight=2),
+        dict(track_from=0),
+        dict(track_from=1),
+        dict(max_iter=1),
+        dict(fusion_fade=0.0),
+        dict(fusion_fade=0),
+        dict(fusion_fade=0.5),
+        dict(fusion_fade=7.0),
+        dict(fusion_pool="evidence"),
+        dict(fusion_pool="product"),
+        dict(warm_starts=False),
+        dict(gains=False),
+    ]
     for kwargs in ok:
         options = SolverOptions(**kwargs)
         for name, value in kwargs.items():
@@ -152,7 +223,11 @@ def test_solver_options_accept_each_fields_bounds():
 
 def test_trial_options_noise_is_a_radius_and_degrees_of_yaw():
     noise = TrialOptions(object_noise=(0.03, 90.0)).perturbation()
-    assert isinstance(noise, Perturbation) and noise.position == 0.03 and noise.yaw == pytest.approx(math.pi / 2, abs=1e-15)
+    assert (
+        isinstance(noise, Perturbation)
+        and noise.position == 0.03
+        and noise.yaw == pytest.approx(math.pi / 2, abs=1e-15)
+    )
     assert TrialOptions(object_noise=(0, 0)).perturbation() == Perturbation(0, 0.0)
     assert TrialOptions().perturbation() is None and TrialOptions(start_reg=1.0).object_noise is None
 
@@ -165,10 +240,11 @@ def test_trial_options_noise_is_a_radius_and_degrees_of_yaw():
         (dict(object_noise=(-0.01, 15.0)), r"^TrialOptions.object_noise: Perturbation.position must be"),
         (dict(object_noise=(0.01, -15.0)), r"^TrialOptions.object_noise: Perturbation.yaw must be"),
         (dict(object_noise=("a", 15.0)), r"^TrialOptions.object_noise: "),
-        (dict(start_reg=0.0), r"^TrialOptions.start_reg must be"), (dict(start_reg=-1.0), r"^TrialOptions.start_reg must be"),
+        (dict(start_reg=0.0), r"^TrialOptions.start_reg must be"),
+        (dict(start_reg=-1.0), r"^TrialOptions.start_reg must be"),
         (dict(start_min_distance=0.0), r"^TrialOptions.start_min_distance must be"),
     ],
-)  # fmt: skip
+)
 def test_trial_options_refuse_each_bad_field_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         TrialOptions(**kwargs)
@@ -178,21 +254,36 @@ def test_options_write_plain_json_and_read_back_nested_anchors_and_tuples():
     options = SkillOptions(systems=("cartesian", "spherical"), floor=(0.01, 0.2), close_anchor=CloseAnchor(7, "phase"))
     data = options.to_json()
     assert data == {
-        "systems": ["cartesian", "spherical"], "phases": 4, "criterion": "logdet", "references": "blended",
-        "floor": [0.01, 0.2], "reg": 0.0, "terminal_steps": 0, "modes": True, "mode_min_size": 3, "symmetry": True,
+        "systems": ["cartesian", "spherical"],
+        "phases": 4,
+        "criterion": "logdet",
+        "references": "blended",
+        "floor": [0.01, 0.2],
+        "reg": 0.0,
+        "terminal_steps": 0,
+        "modes": True,
+        "mode_min_size": 3,
+        "symmetry": True,
         "close_anchor": {"steps": 7, "cov": "phase"},
-    }  # fmt: skip
+    }
     again = SkillOptions.from_json(json.loads(json.dumps(data)))
     assert again == options and again.systems == ("cartesian", "spherical") and again.floor == (0.01, 0.2)
     assert type(again.close_anchor) is CloseAnchor and again.close_anchor == CloseAnchor(7, "phase")
     assert SkillOptions.from_json({"close_anchor": None}).close_anchor is None
     assert SkillOptions.from_json({"floor": None, "phases": "bic"}) == SkillOptions(floor=None, phases="bic")
     assert SkillOptions.from_json({}) == SkillOptions() and CloseAnchor.from_json({"steps": 3}) == CloseAnchor(3)
-    assert LID_SKILL.to_json()["close_anchor"] == {"steps": 10, "cov": "key"} and SkillOptions.from_json(LID_SKILL.to_json()) == LID_SKILL
+    assert (
+        LID_SKILL.to_json()["close_anchor"] == {"steps": 10, "cov": "key"}
+        and SkillOptions.from_json(LID_SKILL.to_json()) == LID_SKILL
+    )
     solver = SolverOptions(strategy="system:1", fusion_fade=0.25, gains=False)
     assert SolverOptions.from_json(solver.to_json()) == solver and solver.to_json()["fusion_fade"] == 0.25
     trial = TrialOptions(start_reg=2e-3)
-    assert TrialOptions.from_json(trial.to_json()) == trial and trial.to_json() == {"object_noise": None, "start_reg": 2e-3, "start_min_distance": 1e-3}
+    assert TrialOptions.from_json(trial.to_json()) == trial and trial.to_json() == {
+        "object_noise": None,
+        "start_reg": 2e-3,
+        "start_min_distance": 1e-3,
+    }
     assert json_value([(1, (2, 3)), CloseAnchor(2)]) == [[1, [2, 3]], {"steps": 2, "cov": "key"}]
 
 
@@ -206,7 +297,9 @@ def test_from_json_refuses_a_non_dict_and_unknown_fields_by_name():
 
 
 def test_object_defaults_hold_the_closing_state_for_articulated_objects_only():
-    assert object_defaults(SimpleNamespace(articulated=True)) is LID_SKILL and LID_SKILL.close_anchor == CloseAnchor(10, "key")
+    assert object_defaults(SimpleNamespace(articulated=True)) is LID_SKILL and LID_SKILL.close_anchor == CloseAnchor(
+        10, "key"
+    )
     assert object_defaults(SimpleNamespace(articulated=False)) == SkillOptions()
     assert object_defaults(SimpleNamespace(articulated=False)).close_anchor is None
 
@@ -215,18 +308,30 @@ def test_object_defaults_hold_the_closing_state_for_articulated_objects_only():
 def fake_result(B: int, costs, reasons, fill: float, T: int = 4, D: int = 7) -> ILQRResult:
     """A solve's result whose every number tells its mode (``fill``)."""
     return ILQRResult(
-        u=torch.full((B, T, D), fill + 0.5, dtype=F64), q=torch.full((B, T, D), fill, dtype=F64),
-        cost=torch.tensor(costs, dtype=F64), cost_history=torch.zeros(1, B), iterations=torch.full((B,), int(10 * fill)),
-        converged=torch.ones(B, dtype=torch.bool), reason=list(reasons), gains=torch.full((B, T, D, D), fill + 0.25, dtype=F64),
+        u=torch.full((B, T, D), fill + 0.5, dtype=F64),
+        q=torch.full((B, T, D), fill, dtype=F64),
+        cost=torch.tensor(costs, dtype=F64),
+        cost_history=torch.zeros(1, B),
+        iterations=torch.full((B,), int(10 * fill)),
+        converged=torch.ones(B, dtype=torch.bool),
+        reason=list(reasons),
+        gains=torch.full((B, T, D, D), fill + 0.25, dtype=F64),
         warm_start=torch.arange(B) % 2,
-    )  # fmt: skip
+    )
 
 
 def fake_skill(tags: list, demos: list[list[int]], dtypes=None, frame=None, n_steps: int = 4) -> MultiModeSkill:
     """A multi-mode skill of stand-in modes (tests/test_multimode.py's); 5 starts of 7 joints."""
     dtypes = dtypes or [F64] * len(tags)
-    modes = [SimpleNamespace(tag=t, references=[SimpleNamespace(means=torch.zeros(n_steps, 3, dtype=d))], systems=[0, 1, 2],
-                             n_steps=n_steps) for t, d in zip(tags, dtypes)]  # fmt: skip
+    modes = [
+        SimpleNamespace(
+            tag=t,
+            references=[SimpleNamespace(means=torch.zeros(n_steps, 3, dtype=d))],
+            systems=[0, 1, 2],
+            n_steps=n_steps,
+        )
+        for t, d in zip(tags, dtypes)
+    ]
     frame = frame or (torch.zeros(3, dtype=F64), torch.eye(3, dtype=F64))
     return MultiModeSkill(modes, demos, 2, frame, 0.05, torch.zeros(5, 7, dtype=F64), "box", SkillOptions())
 
@@ -239,7 +344,11 @@ def solved(monkeypatch, results: dict) -> list:
     calls = []
 
     def solve(mode, robot, q0, position, rotation, dt, options):
-        calls.append(SimpleNamespace(mode=mode.tag, robot=robot, q0=q0, position=position, rotation=rotation, dt=dt, options=options))
+        calls.append(
+            SimpleNamespace(
+                mode=mode.tag, robot=robot, q0=q0, position=position, rotation=rotation, dt=dt, options=options
+            )
+        )
         return results[mode.tag]
 
     monkeypatch.setattr(planning, "_solve", solve)
@@ -252,29 +361,57 @@ def test_plan_keeps_per_problem_the_cheapest_planned_mode_the_first_on_a_tie(mon
         "a": fake_result(6, [5.0, 1.0, 3.0, 2.0, 7.0, 4.0], [ok, "max_iter", ok, no, no, ok], 0),
         "b": fake_result(6, [4.0, 2.0, 3.0, 9.0, 8.0, 6.0], ["max_iter", ok, ok, ok, no, ok], 1),
         "c": fake_result(6, [6.0, 1.0, 1.0, 9.0, 9.0, 1.0], [ok, ok, ok, ok, "non-finite cost", ok], 2),
-    }  # fmt: skip
+    }
     solved(monkeypatch, results)
     skill = fake_skill(["a", "b", "c"], [[0, 2], [1, 3], [4, 5]])
     plans = plan(skill, ROBOT, np.zeros((6, 7)), np.zeros(3), options=SolverOptions(track_from=1))
     # 0: b cheapest; 1: a and c tie at 1 (a, the first); 2: c; 3: a has no plan, b and c tie (b);
     # 4: no mode has a plan (mode 0); 5: c
     assert plans.mode.tolist() == [1, 0, 2, 1, 0, 2] and plans.mode.dtype == torch.long
-    assert plans.states[:, 0, 0].tolist() == [1, 0, 2, 1, 0, 2] and plans.commands[:, -1, -1].tolist() == [1.5, 0.5, 2.5, 1.5, 0.5, 2.5]
+    assert plans.states[:, 0, 0].tolist() == [1, 0, 2, 1, 0, 2] and plans.commands[:, -1, -1].tolist() == [
+        1.5,
+        0.5,
+        2.5,
+        1.5,
+        0.5,
+        2.5,
+    ]
     assert plans.gains[:, 1, 2, 3].tolist() == [1.25, 0.25, 2.25, 1.25, 0.25, 2.25]
     assert plans.cost.tolist() == [4.0, 1.0, 1.0, 9.0, 7.0, 1.0] and plans.iterations.tolist() == [10, 0, 20, 10, 0, 20]
     assert plans.status == ["max_iter", "max_iter", ok, ok, no, ok] and plans.planned == [True] * 4 + [False, True]
     inf = math.inf
-    assert plans.mode_costs.tolist() == [[5.0, 4.0, 6.0], [1.0, 2.0, 1.0], [3.0, 3.0, 1.0], [inf, 9.0, 9.0], [inf, inf, inf], [4.0, 6.0, 1.0]]
+    assert plans.mode_costs.tolist() == [
+        [5.0, 4.0, 6.0],
+        [1.0, 2.0, 1.0],
+        [3.0, 3.0, 1.0],
+        [inf, 9.0, 9.0],
+        [inf, inf, inf],
+        [4.0, 6.0, 1.0],
+    ]
     # the kept solve's warm start (row % 2 within its mode) as an index among all the recordings
     assert plans.warm_start.tolist() == [1, 2, 4, 3, 0, 5]
-    assert (plans.close_step, plans.dt, plans.object_name, plans.strategy, len(plans)) == (2, 0.05, "box", "selected", 6)
+    assert (plans.close_step, plans.dt, plans.object_name, plans.strategy, len(plans)) == (
+        2,
+        0.05,
+        "box",
+        "selected",
+        6,
+    )
     assert torch.equal(plans.start, torch.zeros(6, 7, dtype=F64))
 
 
 def test_plan_without_warm_starts_or_gains(monkeypatch):
-    solved(monkeypatch, {"a": fake_result(2, [1.0, 2.0], ["converged"] * 2, 0), "b": fake_result(2, [2.0, 1.0], ["converged"] * 2, 1)})
-    plans = plan(fake_skill(["a", "b"], [[0, 1], [2, 3, 4]]), ROBOT, np.zeros((2, 7)), np.zeros(3),
-                 options=SolverOptions(track_from=0, warm_starts=False, gains=False, strategy="fusion"))  # fmt: skip
+    solved(
+        monkeypatch,
+        {"a": fake_result(2, [1.0, 2.0], ["converged"] * 2, 0), "b": fake_result(2, [2.0, 1.0], ["converged"] * 2, 1)},
+    )
+    plans = plan(
+        fake_skill(["a", "b"], [[0, 1], [2, 3, 4]]),
+        ROBOT,
+        np.zeros((2, 7)),
+        np.zeros(3),
+        options=SolverOptions(track_from=0, warm_starts=False, gains=False, strategy="fusion"),
+    )
     assert plans.warm_start.tolist() == [-1, -1] and plans.warm_start.dtype == torch.long and plans.gains is None
     assert plans.mode.tolist() == [0, 1] and plans.strategy == "fusion"
 
@@ -301,7 +438,9 @@ def test_plan_passes_each_mode_the_skill_frame_in_the_robot_frame(monkeypatch):
 
 def test_plan_solves_on_the_skills_dtype(monkeypatch):
     solved(monkeypatch, {t: fake_result(1, [1.0], ["converged"], k) for k, t in enumerate("ab")})
-    skill = fake_skill(["a", "b"], [[0, 1], [2, 3, 4]], dtypes=[torch.float32, F64])  # the first mode's references decide
+    skill = fake_skill(
+        ["a", "b"], [[0, 1], [2, 3, 4]], dtypes=[torch.float32, F64]
+    )  # the first mode's references decide
     plans = plan(skill, ROBOT, np.zeros((1, 7)), np.zeros(3, dtype=np.float64), options=SolverOptions(track_from=1))
     assert plans.start.dtype == torch.float32 and plans.object_position.dtype == torch.float32
     assert plans.object_rotation.dtype == torch.float32 and plans.object_yaw.dtype == torch.float32
@@ -318,7 +457,8 @@ def test_float32_object_poses_are_planned_for_on_a_float64_skill(monkeypatch):
 
 
 @pytest.mark.parametrize(
-    "starts", [np.zeros(7), np.zeros((0, 7)), np.zeros((2, 6)), np.zeros((2, 5)), np.zeros((1, 2, 7)), np.full((2, 7), np.nan)]
+    "starts",
+    [np.zeros(7), np.zeros((0, 7)), np.zeros((2, 6)), np.zeros((2, 5)), np.zeros((1, 2, 7)), np.full((2, 7), np.nan)],
 )
 def test_plan_refuses_starts_of_another_shape_than_the_skills_joints(monkeypatch, starts):
     solved(monkeypatch, {"a": None})
@@ -329,7 +469,9 @@ def test_plan_refuses_starts_of_another_shape_than_the_skills_joints(monkeypatch
 def test_plan_checks_the_strategy_against_the_skills_systems_and_track_from_against_its_steps(monkeypatch):
     solved(monkeypatch, {"a": fake_result(1, [1.0], ["converged"], 0)})
     skill = fake_skill(["a"], [[0, 1, 2, 3, 4]])
-    assert plan(skill, ROBOT, np.zeros((1, 7)), np.zeros(3), options=SolverOptions(strategy="system:2", track_from=3)).mode.tolist() == [0]
+    assert plan(
+        skill, ROBOT, np.zeros((1, 7)), np.zeros(3), options=SolverOptions(strategy="system:2", track_from=3)
+    ).mode.tolist() == [0]
     with pytest.raises(ValueError, match=r"with i < 3, got 'system:3'"):
         plan(skill, ROBOT, np.zeros((1, 7)), np.zeros(3), options=SolverOptions(strategy="system:3", track_from=1))
     with pytest.raises(ValueError, match=r"^options.track_from must be below the skill's 4 steps, got 4"):
@@ -343,16 +485,28 @@ def test_plan_checks_the_strategy_against_the_skills_systems_and_track_from_agai
 # -- object poses ----------------------------------------------------------------------------
 def poses(monkeypatch, B: int, *args, **kwargs) -> Plan:
     solved(monkeypatch, {"a": fake_result(B, [1.0] * B, ["converged"] * B, 0)})
-    return plan(fake_skill(["a"], [[0, 1, 2, 3, 4]]), ROBOT, np.zeros((B, 7)), *args, options=SolverOptions(track_from=1), **kwargs)
+    return plan(
+        fake_skill(["a"], [[0, 1, 2, 3, 4]]),
+        ROBOT,
+        np.zeros((B, 7)),
+        *args,
+        options=SolverOptions(track_from=1),
+        **kwargs,
+    )
 
 
 def test_one_object_pose_is_broadcast_over_the_problems(monkeypatch):
     p = poses(monkeypatch, 3, np.array([0.5, 0.1, 0.2]), object_yaw=np.float64(0.4))
     assert p.object_position.shape == (3, 3) and p.object_position.tolist() == [[0.5, 0.1, 0.2]] * 3
-    assert p.object_rotation.shape == (3, 3, 3) and torch.equal(p.object_rotation, yaw_rotation(torch.tensor(0.4, dtype=F64)).expand(3, 3, 3))
+    assert p.object_rotation.shape == (3, 3, 3) and torch.equal(
+        p.object_rotation, yaw_rotation(torch.tensor(0.4, dtype=F64)).expand(3, 3, 3)
+    )
     torch.testing.assert_close(p.object_yaw, torch.full((3,), 0.4, dtype=F64), rtol=0, atol=1e-15)
     p = poses(monkeypatch, 2, np.zeros(3))  # no rotation, no yaw: the identity, upright
-    assert torch.equal(p.object_rotation, torch.eye(3, dtype=F64).expand(2, 3, 3)) and p.object_yaw.tolist() == [0.0, 0.0]
+    assert torch.equal(p.object_rotation, torch.eye(3, dtype=F64).expand(2, 3, 3)) and p.object_yaw.tolist() == [
+        0.0,
+        0.0,
+    ]
     p = poses(monkeypatch, 1, np.zeros((1, 3)), np.eye(3)[None])
     assert p.object_position.shape == (1, 3) and p.object_rotation.shape == (1, 3, 3) and p.object_yaw.tolist() == [0.0]
 
@@ -372,16 +526,21 @@ def test_a_rotation_gives_its_yaw_and_a_tilted_one_none(monkeypatch):
     [
         ((np.zeros(3), np.eye(3)), dict(object_yaw=0.0), "give object_rotation or object_yaw, not both"),
         ((np.zeros((1, 3)),), {}, r"object_position must be finite, \(3,\) or \(2, 3\), got shape \(1, 3\)"),
-        ((np.zeros(2),), {}, r"object_position must be finite"), ((np.zeros((2, 3, 1)),), {}, r"object_position must be finite"),
+        ((np.zeros(2),), {}, r"object_position must be finite"),
+        ((np.zeros((2, 3, 1)),), {}, r"object_position must be finite"),
         ((np.array([0.0, np.nan, 0.0]),), {}, r"object_position must be finite"),
         ((np.zeros(3),), dict(object_yaw=np.zeros(1)), r"object_yaw must be finite, \(\) or \(2,\), got shape \(1,\)"),
         ((np.zeros(3),), dict(object_yaw=np.zeros(3)), r"object_yaw must be finite"),
         ((np.zeros(3),), dict(object_yaw=np.array([0.0, np.inf])), r"object_yaw must be finite"),
-        ((np.zeros(3), np.eye(3)[None]), {}, r"object_rotation must be finite, \(3, 3\) or \(2, 3, 3\), got shape \(1, 3, 3\)"),
+        (
+            (np.zeros(3), np.eye(3)[None]),
+            {},
+            r"object_rotation must be finite, \(3, 3\) or \(2, 3, 3\), got shape \(1, 3, 3\)",
+        ),
         ((np.zeros(3), np.eye(2)), {}, r"object_rotation must be finite"),
         ((np.zeros(3), np.full((3, 3), np.nan)), {}, r"object_rotation must be finite"),
     ],
-)  # fmt: skip
+)
 def test_object_poses_of_another_batch_or_not_finite_are_refused(monkeypatch, args, kwargs, message):
     with pytest.raises(ValueError, match="^" + message):
         poses(monkeypatch, 2, *args, **kwargs)
@@ -410,19 +569,37 @@ def test_solve_passes_the_options_on_to_the_residual_and_the_solver(monkeypatch,
     solver = []
     monkeypatch.setattr(planning, "ilqr", lambda *args, **kwargs: solver.append((args, kwargs)) or "result")
     mode, q0, position, rotation = RecordingMode(), torch.ones(2, 7), torch.zeros(2, 3), torch.eye(3).expand(2, 3, 3)
-    options = SolverOptions(strategy=strategy, control_weight=0.7, track_from=2, max_iter=9, fusion_fade=0.3, fusion_pool="product")
+    options = SolverOptions(
+        strategy=strategy, control_weight=0.7, track_from=2, max_iter=9, fusion_fade=0.3, fusion_pool="product"
+    )
     assert planning._solve(mode, ROBOT, q0, position, rotation, 0.05, options) == "result"
-    assert mode.calls == [("residual", ROBOT, strategy, position, rotation, dict(fade=fade, pool="product")), ("warm_start", q0, 0.05)]
-    assert solver == [(("the residual", q0, 6, 0.05, 0.7, "the precision"),
-                       dict(track_from=2, joint_limits=("lower", "upper"), u_init="the warm starts", max_iter=9, compute_gains=True))]  # fmt: skip
+    assert mode.calls == [
+        ("residual", ROBOT, strategy, position, rotation, dict(fade=fade, pool="product")),
+        ("warm_start", q0, 0.05),
+    ]
+    assert solver == [
+        (
+            ("the residual", q0, 6, 0.05, 0.7, "the precision"),
+            dict(
+                track_from=2, joint_limits=("lower", "upper"), u_init="the warm starts", max_iter=9, compute_gains=True
+            ),
+        )
+    ]
 
 
 def test_solve_without_warm_starts_starts_from_zero_commands_and_skips_the_gains(monkeypatch):
     solver = []
     monkeypatch.setattr(planning, "ilqr", lambda *args, **kwargs: solver.append(kwargs))
     mode = RecordingMode()
-    planning._solve(mode, ROBOT, torch.ones(1, 7), torch.zeros(1, 3), torch.eye(3)[None], 0.1,
-                    SolverOptions(warm_starts=False, gains=False))  # fmt: skip
+    planning._solve(
+        mode,
+        ROBOT,
+        torch.ones(1, 7),
+        torch.zeros(1, 3),
+        torch.eye(3)[None],
+        0.1,
+        SolverOptions(warm_starts=False, gains=False),
+    )
     assert [c[0] for c in mode.calls] == ["residual"] and mode.calls[0][-1] == dict(fade=None, pool="evidence")
     assert solver[0]["u_init"] is None and solver[0]["compute_gains"] is False and solver[0]["max_iter"] == 100
 
@@ -432,13 +609,24 @@ def made_up(B: int = 3, T: int = 5, D: int = 7, gains: bool = True) -> Plan:
     """``B`` made-up plans whose numbers tell their row (tests/test_plan_files.py's)."""
     row = torch.arange(B, dtype=F64)
     return Plan(
-        start=row[:, None].expand(B, D).clone(), states=row[:, None, None].expand(B, T, D) + 0.5,
-        commands=torch.zeros(B, T, D, dtype=F64), gains=row[:, None, None, None].expand(B, T, D, D).clone() if gains else None,
-        close_step=T - 2, dt=0.05, status=["converged"] * B, cost=row + 1, iterations=torch.full((B,), 4),
-        mode=torch.arange(B) % 2, mode_costs=row[:, None].expand(B, 2) + 2, warm_start=torch.arange(B),
-        object_position=torch.zeros(B, 3, dtype=F64) + row[:, None], object_rotation=torch.eye(3, dtype=F64).expand(B, 3, 3),
-        object_yaw=row.clone(), object_name="box", strategy="fusion",
-    )  # fmt: skip
+        start=row[:, None].expand(B, D).clone(),
+        states=row[:, None, None].expand(B, T, D) + 0.5,
+        commands=torch.zeros(B, T, D, dtype=F64),
+        gains=row[:, None, None, None].expand(B, T, D, D).clone() if gains else None,
+        close_step=T - 2,
+        dt=0.05,
+        status=["converged"] * B,
+        cost=row + 1,
+        iterations=torch.full((B,), 4),
+        mode=torch.arange(B) % 2,
+        mode_costs=row[:, None].expand(B, 2) + 2,
+        warm_start=torch.arange(B),
+        object_position=torch.zeros(B, 3, dtype=F64) + row[:, None],
+        object_rotation=torch.eye(3, dtype=F64).expand(B, 3, 3),
+        object_yaw=row.clone(),
+        object_name="box",
+        strategy="fusion",
+    )
 
 
 def tampered(tmp_path, plans: Plan | None = None, **changes) -> str:
@@ -458,14 +646,23 @@ def tampered(tmp_path, plans: Plan | None = None, **changes) -> str:
 def test_save_plans_numbers_trials_by_default_and_stores_them_as_int64(tmp_path):
     loaded, trials, seeds = load_plans(save_plans(tmp_path / "new" / "dir" / "p.npz", made_up()))  # parents made
     assert trials.tolist() == [0, 1, 2] and seeds.tolist() == [0, 1, 2] and loaded.gains is not None
-    _, trials, seeds = load_plans(save_plans(tmp_path / "p.npz", made_up(), np.array([5, 6, 7], dtype=np.int32),
-                                             np.array([50, 60, 70], dtype=np.uint16)))  # fmt: skip
+    _, trials, seeds = load_plans(
+        save_plans(
+            tmp_path / "p.npz", made_up(), np.array([5, 6, 7], dtype=np.int32), np.array([50, 60, 70], dtype=np.uint16)
+        )
+    )
     assert trials.dtype == np.int64 and seeds.dtype == np.int64 and seeds.tolist() == [50, 60, 70]
 
 
 @pytest.mark.parametrize(
     "trials, seeds",
-    [([0, 1, 2], [0, 1]), ([0, 1], [0, 1, 2]), ([0.0, 1.0, 2.0], [0, 1, 2]), ([0, 1, 2], [0.0, 1.0, 2.0]), ([0, 1, 2], ["a", "b", "c"])],
+    [
+        ([0, 1, 2], [0, 1]),
+        ([0, 1], [0, 1, 2]),
+        ([0.0, 1.0, 2.0], [0, 1, 2]),
+        ([0, 1, 2], [0.0, 1.0, 2.0]),
+        ([0, 1, 2], ["a", "b", "c"]),
+    ],
 )
 def test_save_plans_refuses_trials_or_seeds_of_another_length_or_kind(tmp_path, trials, seeds):
     with pytest.raises(ValueError, match=r"^trials and seeds must hold one integer per plan \(3\)"):
@@ -484,8 +681,25 @@ def test_one_plan_of_one_step_closing_at_step_0_reads_back_and_a_file_without_ga
     assert load_plans(save_plans(tmp_path / "r.npz", p))[0].close_step == 4
 
 
-LAYOUTS = ["start", "states", "commands", "gains", "seed", "status", "cost", "iterations", "mode", "warm_start",
-           "object_position", "object_rotation", "object_yaw", "close_step", "dt", "object_name", "strategy"]  # fmt: skip
+LAYOUTS = [
+    "start",
+    "states",
+    "commands",
+    "gains",
+    "seed",
+    "status",
+    "cost",
+    "iterations",
+    "mode",
+    "warm_start",
+    "object_position",
+    "object_rotation",
+    "object_yaw",
+    "close_step",
+    "dt",
+    "object_name",
+    "strategy",
+]
 
 
 @pytest.mark.parametrize("name", LAYOUTS)
@@ -521,15 +735,19 @@ def test_a_field_holding_nan_is_refused_by_name(tmp_path, name):
         (dict(mode_costs=np.zeros((4, 2))), r"mode_costs has shape \(4, 2\), expected \(3, modes\)"),
         (dict(close_step=np.array(5)), r"close_step is 5, expected a step in \[0, 5\)"),
         (dict(close_step=np.array(-1)), r"close_step is -1"),
-        (dict(dt=np.array(0.0)), r"dt is 0.0, expected a positive number"), (dict(dt=np.array(np.inf)), r"dt is inf"),
+        (dict(dt=np.array(0.0)), r"dt is 0.0, expected a positive number"),
+        (dict(dt=np.array(np.inf)), r"dt is inf"),
         (dict(dt=np.array(-0.05)), r"dt is -0.05"),
-        (dict(status=np.array([1, 2, 3])), r"status must hold strings"), (dict(strategy=np.array(1.0)), r"strategy must hold strings"),
+        (dict(status=np.array([1, 2, 3])), r"status must hold strings"),
+        (dict(strategy=np.array(1.0)), r"strategy must hold strings"),
         (dict(object_name=np.array(3)), r"object_name must hold strings"),
         (dict(plan_version=None), r"plan_version is None; this torchgeom reads version 2"),
-        (dict(plan_version=np.array(1)), r"plan_version is 1;"), (dict(plan_version=np.array([2])), r"plan_version is \[2\];"),
-        (dict(mode=None), r"missing field 'mode' \(\(B,\) int"), (dict(strategy=None), r"missing field 'strategy'"),
+        (dict(plan_version=np.array(1)), r"plan_version is 1;"),
+        (dict(plan_version=np.array([2])), r"plan_version is \[2\];"),
+        (dict(mode=None), r"missing field 'mode' \(\(B,\) int"),
+        (dict(strategy=None), r"missing field 'strategy'"),
     ],
-)  # fmt: skip
+)
 def test_a_malformed_plan_file_is_refused_naming_the_file_and_field(tmp_path, changes, message):
     with pytest.raises(ValueError, match=r"bad\.npz: " + message):
         load_plans(tampered(tmp_path, **changes))
@@ -563,14 +781,17 @@ def test_a_trials_generator_is_seeded_by_sha256_of_its_parts_joined_by_spaces(se
     assert setups.trial_entropy("a b") == setups.trial_entropy("a", "b") != setups.trial_entropy("ab")
     expected = np.random.default_rng(int.from_bytes(digest[:8], "little")).random(3)
     assert setups.trial_generator("box", 3, 4).random(3).tolist() == expected.tolist()
-    assert setups.trial_seed(2, 5) == 2_000_011 and setups.trial_seed(0, 7) == 7 and setups.trial_seed(1, 0) == 1_000_003
+    assert (
+        setups.trial_seed(2, 5) == 2_000_011 and setups.trial_seed(0, 7) == 7 and setups.trial_seed(1, 0) == 1_000_003
+    )
 
 
 def replayed(setups, tag, seed, trial, options=TrialOptions(), joint_limits=None):
     """Trial ``trial``'s start, drawn from its own generator as draw_setups documents it."""
     rng = setups.trial_generator(tag, seed, trial)
-    start = sample_starts(DEMO_STARTS, 1, rng, reg=options.start_reg, min_distance=options.start_min_distance,
-                          joint_limits=joint_limits)[0]  # fmt: skip
+    start = sample_starts(
+        DEMO_STARTS, 1, rng, reg=options.start_reg, min_distance=options.start_min_distance, joint_limits=joint_limits
+    )[0]
     return start, rng
 
 
@@ -625,9 +846,20 @@ def test_no_trials_give_empty_set_ups_and_bad_indices_are_refused_by_position(se
 def test_python_numbers_reach_a_float64_skill_unrounded(monkeypatch):
     """Lists and floats go straight to the skill's dtype: never through float32 on the way."""
     seen = []
-    monkeypatch.setattr(planning, "_solve", lambda mode, robot, q0, position, rotation, dt, options: seen.append(
-        (q0, position)) or fake_result(1, [1.0], ["converged"], 0))  # fmt: skip
-    plans = plan(fake_skill(["a"], [[0, 1, 2, 3, 4]]), ROBOT, [[0.1] * 7], [0.55, 0.0, 0.1], object_yaw=0.3,
-                 options=SolverOptions(track_from=1, gains=False))  # fmt: skip
+    monkeypatch.setattr(
+        planning,
+        "_solve",
+        lambda mode, robot, q0, position, rotation, dt, options: (
+            seen.append((q0, position)) or fake_result(1, [1.0], ["converged"], 0)
+        ),
+    )
+    plans = plan(
+        fake_skill(["a"], [[0, 1, 2, 3, 4]]),
+        ROBOT,
+        [[0.1] * 7],
+        [0.55, 0.0, 0.1],
+        object_yaw=0.3,
+        options=SolverOptions(track_from=1, gains=False),
+    )
     assert plans.object_yaw.tolist() == [0.3] and plans.object_position.tolist() == [[0.55, 0.0, 0.1]]
     assert plans.start.tolist() == [[0.1] * 7] and seen[0][0].dtype == F64

@@ -13,7 +13,14 @@ from torchgeom.control.residuals import PoseResidual
 from torchgeom.rotations import quaternion_to_matrix, skew
 
 F64 = torch.float64
-SYSTEMS = [Cartesian3D(), Cylindrical(), Spherical(), Spherical(origin=torch.tensor([1.0, 0.0, 0.0])), Cartesian2D(), Polar()]
+SYSTEMS = [
+    Cartesian3D(),
+    Cylindrical(),
+    Spherical(),
+    Spherical(origin=torch.tensor([1.0, 0.0, 0.0])),
+    Cartesian2D(),
+    Polar(),
+]
 IDS = ["cartesian", "cylindrical", "spherical", "spherical-x", "cartesian2d", "polar"]
 
 
@@ -22,7 +29,9 @@ def _poses(system, shape, g):
     n = int(torch.Size(shape).numel())
     if system.spatial_dim == 3:
         position = 0.4 * torch.randn(n, 3, dtype=F64, generator=g)
-        orientation = quaternion_to_matrix(torch.nn.functional.normalize(torch.randn(2 * n, 4, dtype=F64, generator=g), dim=-1))
+        orientation = quaternion_to_matrix(
+            torch.nn.functional.normalize(torch.randn(2 * n, 4, dtype=F64, generator=g), dim=-1)
+        )
         means = system.encode(position + 0.05 * torch.randn(n, 3, dtype=F64, generator=g), orientation[n:])
         return means.reshape(*shape, -1), position.reshape(*shape, 3), orientation[:n].reshape(*shape, 3, 3)
     position, angle = torch.randn(n, 2, dtype=F64, generator=g), torch.randn(2 * n, dtype=F64, generator=g)
@@ -91,7 +100,10 @@ def test_near_the_reference_and_the_antipode_the_derivative_follows_the_logs_own
     # At the reference: residual_and_jacobian takes the means as given (PoseResidual would
     # renormalise them); differences of its own values are the reference there (a smooth point).
     system = Cartesian3D()
-    position, rotation = torch.tensor([0.3, 0.2, 0.1], dtype=F64), quaternion_to_matrix(torch.full((4,), 0.5, dtype=F64))
+    position, rotation = (
+        torch.tensor([0.3, 0.2, 0.1], dtype=F64),
+        quaternion_to_matrix(torch.full((4,), 0.5, dtype=F64)),
+    )
     x = system.encode(position, rotation)
     means = torch.cat((x[:3] + 0.01, x[3:] * (1 - eps)))
     assert (x[3:] * means[3:]).sum() < 1  # premise: at the reference, yet c < 1

@@ -37,8 +37,18 @@ def _every_column(criterion="likelihood", **kw):
     kw.setdefault("joint_states", torch.stack((pos[..., 0], ang, pos[..., 1]), -1))  # any (M, T, D)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # P3 and a20 flip inside the sane range
-        skill = Skill.fit(pos, ang, systems_2d(), 3, criterion=criterion, anchors=[(KEY, 3)], anchor_cov="key",
-                          terminal_steps=END, terminal_cov="final", **kw)  # fmt: skip
+        skill = Skill.fit(
+            pos,
+            ang,
+            systems_2d(),
+            3,
+            criterion=criterion,
+            anchors=[(KEY, 3)],
+            anchor_cov="key",
+            terminal_steps=END,
+            terminal_cov="final",
+            **kw,
+        )
     return skill, pos
 
 
@@ -53,7 +63,9 @@ def _columns(skill, pos, criterion, floor=DEFAULT_FLOOR):
         parts = [skill.gaussians[n], skill.anchor_gaussians[n], skill.terminal[n]]
         covs = torch.cat([g.cov for g in parts])
         floors = torch.cat([physical_floor(system, g.mean, length, floor[1]) for g in parts])
-        volume = torch.cat((2 * w @ rho.log().mean(0), 2 * rho[:, KEY].log().mean()[None], 2 * rho[:, -1].log().mean()[None]))
+        volume = torch.cat(
+            (2 * w @ rho.log().mean(0), 2 * rho[:, KEY].log().mean()[None], 2 * rho[:, -1].log().mean()[None])
+        )
         out.append((covs, floors, volume if (criterion == "likelihood" and n == 1) else torch.zeros_like(volume)))
     return out
 
@@ -61,7 +73,9 @@ def _columns(skill, pos, criterion, floor=DEFAULT_FLOOR):
 def _winner(scores, margin):
     """The first system within ``margin`` of the best, per column of ``scores (N, C)``."""
     best = scores.min(0).values
-    return torch.tensor([next(n for n in range(len(col)) if col[n] <= best[c] + margin) for c, col in enumerate(scores.T)])
+    return torch.tensor(
+        [next(n for n in range(len(col)) if col[n] <= best[c] + margin) for c, col in enumerate(scores.T)]
+    )
 
 
 def _flip(columns, c, margin):
@@ -90,14 +104,15 @@ def _flip(columns, c, margin):
 # do not change): flips at 3.6 and 4.1 (k = 1), below 1 (k = 10), past the searched [1e-3, 1e3]
 # above (k = 2e-3: 1.8e3) and below (k = 2e4: 1.8e-4), where they must read inf.
 @pytest.mark.parametrize(
-    "criterion, k", [("likelihood", 1.0), ("logdet", 1.0), ("likelihood", 10.0), ("likelihood", 2e-3), ("likelihood", 2e4)]
+    "criterion, k",
+    [("likelihood", 1.0), ("logdet", 1.0), ("likelihood", 10.0), ("likelihood", 2e-3), ("likelihood", 2e4)],
 )
 def test_regularisation_and_stability_against_an_independent_scan(criterion, k):
     floor = (2 * k * DEFAULT_FLOOR[0], k * DEFAULT_FLOOR[1])  # unequal: neither can stand for the other
     skill, pos = _every_column(criterion, floor=floor)
     columns = _columns(skill, pos, criterion, floor)
     margin = LIKELIHOOD_TIE_MARGIN if criterion == "likelihood" else 0.0
-    for (covs, floors, volume), P, v in zip(columns, skill.regularisation, skill._volumes):
+    for (_, floors, volume), P, v in zip(columns, skill.regularisation, skill._volumes):
         torch.testing.assert_close(P, floors, rtol=1e-10, atol=0)
         torch.testing.assert_close(v, volume, rtol=0, atol=1e-12)
     scores = torch.stack([torch.linalg.slogdet(covs).logabsdet + v for covs, _, v in columns])
@@ -155,7 +170,9 @@ def test_residual_defaults_select_and_fade_only_the_fusion():
     FUSION_FADE times the demonstrations' scale); an explicit fade applies to any strategy."""
     skill, pos = _every_column()
     scale = float(pos.square().sum(-1).mean().sqrt())
-    q = (torch.tensor([0.3, 0.9, 1.2], dtype=F64) + 0.5 * torch.linspace(0, 1, T, dtype=F64)[:, None])[None]  # (1, T, 3)
+    q = (torch.tensor([0.3, 0.9, 1.2], dtype=F64) + 0.5 * torch.linspace(0, 1, T, dtype=F64)[:, None])[
+        None
+    ]  # (1, T, 3)
     default, precision = skill.residual(ARM)
     selected, selected_precision = skill.residual(ARM, "selected")
     assert isinstance(default, SelectedResidual) and torch.equal(precision, selected_precision)
@@ -164,7 +181,9 @@ def test_residual_defaults_select_and_fade_only_the_fusion():
     assert skill.residual(ARM, "system:1")[0].fade_length == 0.0
     fused = skill.residual(ARM, "fusion")[0]
     assert [r.fade_length for r in fused.residuals] == pytest.approx([FUSION_FADE * scale] * 2, rel=1e-12)
-    assert [r.fade_length for r in skill.residual(ARM, "selected", fade=0.1)[0].residuals] == pytest.approx([0.1 * scale] * 2)
+    assert [r.fade_length for r in skill.residual(ARM, "selected", fade=0.1)[0].residuals] == pytest.approx(
+        [0.1 * scale] * 2
+    )
     with pytest.raises(ValueError, match="fade must be None or a finite number >= 0, got inf"):
         skill.residual(ARM, fade=float("inf"))
 
@@ -192,8 +211,20 @@ def test_fusion_of_a_single_system_is_that_system():
 
 def test_the_constructors_terminal_cov_defaults_to_phase():
     skill, _ = _every_column()
-    names = ("systems", "phases", "h", "gaussians", "terminal", "references", "regularisation", "scores", "criterion",
-             "tie_margin", "demonstrations", "joint_states")  # fmt: skip
+    names = (
+        "systems",
+        "phases",
+        "h",
+        "gaussians",
+        "terminal",
+        "references",
+        "regularisation",
+        "scores",
+        "criterion",
+        "tie_margin",
+        "demonstrations",
+        "joint_states",
+    )
     state = {k: getattr(skill, k) for k in names}
     assert Skill(volumes=skill._volumes, **state).terminal_cov == "phase"
 
@@ -249,8 +280,18 @@ def test_the_regularisation_warning_names_each_unstable_column_and_its_winners()
     pos, ang = _arcs()
     floor = (2 * DEFAULT_FLOOR[0], DEFAULT_FLOOR[1])
     with pytest.warns(UserWarning, match="regularisation alone") as caught:
-        skill = Skill.fit(pos, ang, systems_2d(), 3, criterion="likelihood", anchors=[(KEY, 3)], anchor_cov="key",
-                          terminal_steps=END, terminal_cov="final", floor=floor)  # fmt: skip
+        skill = Skill.fit(
+            pos,
+            ang,
+            systems_2d(),
+            3,
+            criterion="likelihood",
+            anchors=[(KEY, 3)],
+            anchor_cov="key",
+            terminal_steps=END,
+            terminal_cov="final",
+            floor=floor,
+        )
     columns = _columns(skill, pos, "likelihood", floor)
     cells = []
     for c, label in enumerate(["P1", "P2", "P3", f"a{KEY}", "end"]):
@@ -263,9 +304,11 @@ def test_the_regularisation_warning_names_each_unstable_column_and_its_winners()
             cells.append(f"{label}: " + " -> ".join(f"M{w + 1}" for w in winners))
     assert len(cells) == 2  # premise: P3 and a20 flip inside the range
     messages = [str(w.message) for w in caught if "regularisation alone" in str(w.message)]
-    assert messages == [f"the selected system changes with the regularisation alone ({', '.join(cells)}, as its "
-                        "standard deviations go from x0.1 to x10): the demonstrations do not decide it there; "
-                        "see Skill.stability()"]  # fmt: skip
+    assert messages == [
+        f"the selected system changes with the regularisation alone ({', '.join(cells)}, as its "
+        "standard deviations go from x0.1 to x10): the demonstrations do not decide it there; "
+        "see Skill.stability()"
+    ]
 
 
 @pytest.mark.parametrize("vague_steps, warns", [(0, False), (1, False), (2, False), (3, True), (8, True)])
@@ -278,9 +321,13 @@ def test_the_separation_warning_fires_past_a_quarter_of_vague_steps(vague_steps,
         warnings.simplefilter("always")
         _warn_if_not_temporal(h, "mean")
     assert [str(w.message) for w in caught] == (
-        [f"the phases are not separated in time: at {vague_steps / 8:.0%} of the steps no phase has weight >= 0.5, "
-         "so the GMM grouped the samples by position rather than by time"] if warns else []
-    )  # fmt: skip
+        [
+            f"the phases are not separated in time: at {vague_steps / 8:.0%} of the steps no phase has weight >= 0.5, "
+            "so the GMM grouped the samples by position rather than by time"
+        ]
+        if warns
+        else []
+    )
 
 
 def test_a_step_split_evenly_between_two_phases_has_a_dominant_phase():
@@ -297,7 +344,9 @@ def test_anchor_windows_at_the_edges_and_side_by_side_are_accepted():
     anchors = [(0, 1), (5, 5), (7, 2), (10, 3), (T - 2, 1)]  # steps 0, 1..5, 6..7, 8..10, T - 2
     skill = Skill.fit(pos, ang, systems_2d(), 3, anchors=anchors, terminal_steps=1)
     assert skill.anchors == anchors
-    with pytest.raises(ValueError, match=r"anchors: the window of \(39, 1\) overlaps another anchor's or the terminal steps"):
+    with pytest.raises(
+        ValueError, match=r"anchors: the window of \(39, 1\) overlaps another anchor's or the terminal steps"
+    ):
         Skill.fit(pos, ang, systems_2d(), 3, anchors=[(T - 1, 1)], terminal_steps=1)
 
 

@@ -52,8 +52,14 @@ def test_adapt_damping_follows_nielsens_rule_problem_by_problem():
     nu = [2.0, 4.0, 8.0, 2.0, 2.0, 8.0, 16.0, 16.0, 2.0, 4.0]
     predicted = torch.tensor([0.5, 2.0, 1e-3, 3.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], dtype=F64)
     actual = torch.tensor(rho, dtype=F64) * predicted
-    new_lam, new_nu = _adapt_damping(torch.tensor(lam, dtype=F64), torch.tensor(nu, dtype=F64),
-                                     torch.tensor(accepted), torch.tensor(alpha, dtype=F64), actual, predicted)
+    new_lam, new_nu = _adapt_damping(
+        torch.tensor(lam, dtype=F64),
+        torch.tensor(nu, dtype=F64),
+        torch.tensor(accepted),
+        torch.tensor(alpha, dtype=F64),
+        actual,
+        predicted,
+    )
     expected = [_nielsen(*args) for args in zip(lam, nu, accepted, alpha, rho)]
     torch.testing.assert_close(new_lam, torch.tensor([e[0] for e in expected], dtype=F64), rtol=1e-12, atol=0)
     torch.testing.assert_close(new_nu, torch.tensor([e[1] for e in expected], dtype=F64), rtol=0, atol=0)
@@ -176,8 +182,16 @@ def test_a_solve_stalled_at_working_precision_is_converged(scale, horizon):
 def test_a_problem_at_a_zero_cost_optimum_keeps_its_commands_without_early_stop():
     """Cost and prediction exactly 0: at working precision (``0 <= 0``), so no step is tried;
     without the early stop the solve runs out its iterations, not a failed line search."""
-    result = ilqr(_Reach(), torch.full((1, 3), 0.5, dtype=F64), T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3),
-                  early_stop=False, max_iter=3)
+    result = ilqr(
+        _Reach(),
+        torch.full((1, 3), 0.5, dtype=F64),
+        T,
+        0.1,
+        0.1,
+        torch.eye(3, dtype=F64).expand(T, 3, 3),
+        early_stop=False,
+        max_iter=3,
+    )
     assert result.cost.tolist() == [0.0] and result.reason == ["max_iter"] and result.iterations.tolist() == [0]
     stopped = ilqr(_Reach(), torch.full((1, 3), 0.5, dtype=F64), T, 0.1, 0.1, torch.eye(3, dtype=F64).expand(T, 3, 3))
     assert stopped.reason == ["converged"] and stopped.iterations.tolist() == [0]  # stopped before a step
@@ -192,8 +206,9 @@ def test_the_step_test_uses_each_problems_own_command_norm():
     first = ilqr(_Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, max_iter=1, tol=1e-15)
     step_tol = 0.8 * first.u.norm().item()  # problem 1 alone: a step is taken
     batch = ilqr(_Reach(), q0, T, 0.1, 0.1, precision, u_init=u_init, damping=None, tol=1e-15, step_tol=step_tol)
-    alone = ilqr(_Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, tol=1e-15,
-                 step_tol=step_tol)
+    alone = ilqr(
+        _Reach(), q0[1:], T, 0.1, 0.1, precision, u_init=u_init[1:], damping=None, tol=1e-15, step_tol=step_tol
+    )
     assert int(alone.iterations) >= 1 and int(batch.iterations[1]) == int(alone.iterations)
     torch.testing.assert_close(batch.u[1], alone.u[0], rtol=1e-12, atol=0)
 
@@ -235,9 +250,28 @@ def test_a_failed_search_below_working_precision_is_convergence(damping):
     reason."""
     q0 = torch.tensor([[0.0], [10.0]], dtype=F64)  # problem 1: a NaN cost
     for eps, reason in ((1e-8, "converged"), (1e-3, "line search failed")):
-        result = ilqr(_TinyUphillJacobian(eps), q0[:1], 1, 1.0, 1.0, torch.ones(1, 1, 1, dtype=F64), damping=damping,
-                      tol=1e-300, step_tol=1e-300, ls_max_steps=10)  # only the line search can stop it
+        result = ilqr(
+            _TinyUphillJacobian(eps),
+            q0[:1],
+            1,
+            1.0,
+            1.0,
+            torch.ones(1, 1, 1, dtype=F64),
+            damping=damping,
+            tol=1e-300,
+            step_tol=1e-300,
+            ls_max_steps=10,
+        )  # only the line search can stop it
         assert result.reason == [reason] and result.iterations.tolist() == [0], eps
-    result = ilqr(_TinyUphillJacobian(1e-8), q0, 1, 1.0, 1.0, torch.ones(1, 1, 1, dtype=F64), damping=damping,
-                  early_stop=False, max_iter=20)
+    result = ilqr(
+        _TinyUphillJacobian(1e-8),
+        q0,
+        1,
+        1.0,
+        1.0,
+        torch.ones(1, 1, 1, dtype=F64),
+        damping=damping,
+        early_stop=False,
+        max_iter=20,
+    )
     assert result.reason == ["max_iter", "non-finite cost"] and (result.u == 0).all()

@@ -1,7 +1,6 @@
 """Residuals of rotated and translated objects against object-frame poses built independently
 (scipy's ``Rotation``), in 3D and 2D, batched per problem and through ``take`` and the solver."""
 
-
 import numpy as np
 import pytest
 import torch
@@ -75,7 +74,9 @@ def _case(system, rng):
         p = np.einsum("bij,btj->bti", R0, p_local) + p0[:, None]
         R = np.einsum("bij,btjk->btik", R0, R_local)
         ref_p = p_local + 0.02 * rng.normal(size=p_local.shape)
-        ref_R = (Rotation.from_rotvec(0.1 * rng.normal(size=(B * T, 3))) * Rotation.from_matrix(R_local.reshape(-1, 3, 3))).as_matrix()
+        ref_R = (
+            Rotation.from_rotvec(0.1 * rng.normal(size=(B * T, 3))) * Rotation.from_matrix(R_local.reshape(-1, 3, 3))
+        ).as_matrix()
         ref_R = ref_R.reshape(B, T, 3, 3)
     else:
         p0, R0 = rng.normal(size=(B, 2)), rng.uniform(-3, 3, size=B)
@@ -136,7 +137,9 @@ def test_take_indexes_per_problem_rotations(system):
     index = torch.tensor([2, 0])
     sub = residual.take(index)
     sub.robot = _FixedPoses(p[index], R[index])
-    torch.testing.assert_close(sub.from_pose(p[index], R[index]), _expected(system, p, R, p0, R0, means)[index], rtol=0, atol=1e-10)
+    torch.testing.assert_close(
+        sub.from_pose(p[index], R[index]), _expected(system, p, R, p0, R0, means)[index], rtol=0, atol=1e-10
+    )
     for wrapper in (SelectedResidual([residual, residual], torch.tensor([0, 1, 1, 0])), StackedResidual([residual])):
         taken = wrapper.take(index)
         for part in taken.residuals:
@@ -158,7 +161,9 @@ def test_batched_solve_with_per_problem_objects_equals_solo_solves():
     precision = torch.diag(torch.tensor([1.0, 100.0, 10.0], dtype=F64)).expand(10, 3, 3)
     batch = ilqr(PoseResidual(arm, system, means, p0, a0), q0, 10, 0.1, 0.05, precision, max_iter=40)
     for b in range(B):
-        solo = ilqr(PoseResidual(arm, system, means[b], p0[b], a0[b]), q0[b : b + 1], 10, 0.1, 0.05, precision, max_iter=40)
+        solo = ilqr(
+            PoseResidual(arm, system, means[b], p0[b], a0[b]), q0[b : b + 1], 10, 0.1, 0.05, precision, max_iter=40
+        )
         torch.testing.assert_close(batch.u[b], solo.u[0], rtol=0, atol=1e-8)
         assert batch.reason[b] == solo.reason[0]
     assert (batch.cost < 0.2 * batch.cost_history[0]).all()

@@ -17,8 +17,14 @@ from torchgeom.sim import load_object
     "options",
     [
         SkillOptions(),
-        SkillOptions(systems=("cartesian", "spherical"), phases="bic", floor=None, reg=1e-6, modes=False,
-                     close_anchor=CloseAnchor(7, "phase")),  # fmt: skip
+        SkillOptions(
+            systems=("cartesian", "spherical"),
+            phases="bic",
+            floor=None,
+            reg=1e-6,
+            modes=False,
+            close_anchor=CloseAnchor(7, "phase"),
+        ),
         SolverOptions(),
         SolverOptions(strategy="system:2", warm_starts=False, fusion_fade=0.0, gains=False),
         TrialOptions(),
@@ -46,7 +52,10 @@ def test_options_round_trip_through_json(options):
         (lambda: SolverOptions(track_from=-1), r"SolverOptions\.track_from must be an int >= 0"),
         (lambda: SolverOptions(fusion_pool="mean"), r"SolverOptions\.fusion_pool"),
         (lambda: TrialOptions(object_noise=(-0.01, 5.0)), r"TrialOptions\.object_noise: .*>= 0"),
-        (lambda: TrialOptions(object_noise=(0.01,)), r"TrialOptions\.object_noise must be None or \(radius m, yaw deg\)"),
+        (
+            lambda: TrialOptions(object_noise=(0.01,)),
+            r"TrialOptions\.object_noise must be None or \(radius m, yaw deg\)",
+        ),
         (lambda: SolverOptions.from_json({"max_iters": 3}), r"SolverOptions: unknown option\(s\) \['max_iters'\]"),
     ],
 )
@@ -66,12 +75,20 @@ def test_the_command_line_and_the_experiments_take_the_librarys_defaults():
     skill = SkillOptions()
     assert fit["systems"].split(",") == list(skill.systems) and int(fit["phases"]) == skill.phases
     assert (fit["criterion"], fit["references"], fit["reg"], fit["terminal_steps"]) == (
-        skill.criterion, skill.references, skill.reg, skill.terminal_steps)  # fmt: skip
+        skill.criterion,
+        skill.references,
+        skill.reg,
+        skill.terminal_steps,
+    )
     assert not fit["no_modes"] and not fit["no_symmetry"] and fit["close_anchor"] is None  # None: the object's default
     plan = vars(sub["plan"].parse_args(["s", "--starts", "1", "--out", "p"]))
     solver = SolverOptions()
     assert (plan["strategy"], plan["control_weight"], plan["track_from"], plan["max_iter"]) == (
-        solver.strategy, solver.control_weight, solver.track_from, solver.max_iter)  # fmt: skip
+        solver.strategy,
+        solver.control_weight,
+        solver.track_from,
+        solver.max_iter,
+    )
     assert not plan["no_warm_starts"] and solver.warm_starts
     assert panda.settings() == (SkillOptions(), SolverOptions())
     skill_undone, solver_undone = panda.settings(["floor", "warm-start"])

@@ -60,12 +60,15 @@ def test_the_walk_through_runs_as_written(tmp_path):
             for line in body.strip().splitlines():
                 argv = shlex.split(line)
                 assert argv[0] == "python", line
-                done = subprocess.run([sys.executable, *argv[1:]], cwd=tmp_path, env=env, capture_output=True,
-                                      text=True, timeout=600)  # fmt: skip
+                done = subprocess.run(
+                    [sys.executable, *argv[1:]], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+                )
                 assert done.returncode == 0, f"{line}\n{done.stdout}\n{done.stderr}"
                 printed += done.stdout
         elif language == "python":
-            done = subprocess.run([sys.executable, "-c", body], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+            done = subprocess.run(
+                [sys.executable, "-c", body], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+            )
             assert done.returncode == 0, f"{body}\n{done.stdout}\n{done.stderr}"
             printed = done.stdout
         elif language == "output":

@@ -38,7 +38,9 @@ def _samples(positions):
 def test_temporal_weights_keep_unequal_priors():
     priors = torch.tensor([0.8, 0.2], dtype=F64)
     means = torch.tensor([[0.3, 0.0], [0.6, 1.0]], dtype=F64)
-    covs = torch.stack([torch.diag(torch.tensor([0.04, 1.0], dtype=F64)), torch.diag(torch.tensor([0.01, 1.0], dtype=F64))])
+    covs = torch.stack(
+        [torch.diag(torch.tensor([0.04, 1.0], dtype=F64)), torch.diag(torch.tensor([0.01, 1.0], dtype=F64))]
+    )
     h = PhaseModel(priors, means, covs).temporal_weights(11).numpy()
     t = np.linspace(0, 1, 11)
     joint = np.stack([p * norm.pdf(t, m, math.sqrt(c)) for p, m, c in ((0.8, 0.3, 0.04), (0.2, 0.6, 0.01))])
@@ -68,7 +70,9 @@ def _demos(g, spread=0.1):
     """Planar approaches to the origin from directions spread by ``spread`` rad, pointing at it."""
     phi = spread * (torch.rand(M, 1, dtype=F64, generator=g) - 0.5)
     rho = torch.linspace(0.5, 0.2, T, dtype=F64)[None, :]
-    pos = rho[..., None] * torch.stack((phi.cos(), phi.sin()), -1) + 0.003 * torch.randn(M, T, 2, dtype=F64, generator=g)
+    pos = rho[..., None] * torch.stack((phi.cos(), phi.sin()), -1) + 0.003 * torch.randn(
+        M, T, 2, dtype=F64, generator=g
+    )
     return pos, (phi + math.pi).expand(M, T) + 0.02 * torch.randn(M, T, dtype=F64, generator=g)
 
 
@@ -188,7 +192,10 @@ def test_fit_is_deterministic_across_processes():
     root = str(Path(__file__).resolve().parents[1])
     runs = [
         subprocess.Popen(
-            [sys.executable, "-c", _DIGEST, seed], stdout=subprocess.PIPE, text=True, cwd=root,
+            [sys.executable, "-c", _DIGEST, seed],
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=root,
             env={**os.environ, "PYTHONHASHSEED": seed, "PYTHONPATH": root},
         )
         for seed in ("1", "2")

@@ -32,7 +32,9 @@ def call(scorer, position: torch.Tensor, angle: torch.Tensor, object_position, o
     """``scorer`` on robot-frame poses ``(T, 2)``, ``(T,)`` at the steps, the hand resting at its
     first pose before the first step (a motion of ``1 + T`` samples, one per step)."""
     position, angle = torch.cat((position[:1], position)), torch.cat((angle[:1], angle))
-    return scorer(position, angle, torch.as_tensor(object_position, dtype=F64), torch.as_tensor(object_angle, dtype=F64), substeps)
+    return scorer(
+        position, angle, torch.as_tensor(object_position, dtype=F64), torch.as_tensor(object_angle, dtype=F64), substeps
+    )
 
 
 def grasp_score(scorer, along, lateral, pointing=0.0, direction=-2.0, obj=OBJECTS[0]):
@@ -104,7 +106,11 @@ def test_scorer_constants_follow_the_task_and_scale():
 
 
 def lid_path(
-    scorer: BoxScorer, radius_offset: float = 0.0, final_angle: float | None = None, chord: bool = False, via: float = 0.0
+    scorer: BoxScorer,
+    radius_offset: float = 0.0,
+    final_angle: float | None = None,
+    chord: bool = False,
+    via: float = 0.0,
 ):
     """A 60-step box opening in the object frame: reach to the handle, open along the arc (or the
     chord), hold; ``radius_offset`` added to the radius over the opening and hold; ``via`` an
@@ -200,8 +206,14 @@ def test_box_scorer_needs_the_closed_lids_handle_captured(obj):
     then follows the arc; one that meets it within the gripper's reach of the handle succeeds."""
     s = BoxScorer.at(4.0)
     pose = (torch.tensor(obj[0], dtype=F64), torch.tensor(obj[1], dtype=F64))
-    for meet, ok in [(0.0, True), (0.9 * s.capture_tol, True), (-0.9 * s.capture_tol, True),
-                     (1.1 * s.capture_tol, False), (math.radians(18), False), (math.radians(46), False)]:  # fmt: skip
+    for meet, ok in [
+        (0.0, True),
+        (0.9 * s.capture_tol, True),
+        (-0.9 * s.capture_tol, True),
+        (1.1 * s.capture_tol, False),
+        (math.radians(18), False),
+        (math.radians(46), False),
+    ]:
         result = call(s, *to_robot(*meet_arc_at(s, meet, 19), *obj), *pose)
         assert result["success"] is ok, (meet, result)
         assert result["max_radius_error"] < 1e-9 and result["final_angle_deg"] == pytest.approx(100.0)
@@ -263,7 +275,9 @@ def test_box_scorer_fails_a_hand_that_enters_the_closed_box_before_the_capture()
     world, heading = torch.cat((world[:1], world)), torch.cat((heading[:1], heading))  # at rest before step 0
     k = 8
     fraction = torch.arange(k, dtype=F64) / k
-    dense = torch.cat(((world[:-1, None] + fraction[None, :, None] * world.diff(dim=0)[:, None]).reshape(-1, 2), world[-1:]))
+    dense = torch.cat(
+        ((world[:-1, None] + fraction[None, :, None] * world.diff(dim=0)[:, None]).reshape(-1, 2), world[-1:])
+    )
     dense_heading = torch.cat(((heading[:-1, None] + fraction * heading.diff()[:, None]).reshape(-1), heading[-1:]))
     result = s(dense, dense_heading, torch.zeros(2, dtype=F64), torch.tensor(0.0, dtype=F64), k)
     assert not result["success"] and result["reason"] == "entered box"

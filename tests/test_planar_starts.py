@@ -28,7 +28,9 @@ def test_a_trials_plan_does_not_depend_on_its_batch():
     skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, joint_states=planar.teach(arm, task))
     args = planar.arguments("", "unused").parse_args(["--line-starts", "3", "--max-iter", "5"])
     q0, pos, ang = planar.trial_setups(task, 0, 3)
-    together = planar.solve(skill, arm, "M2", q0, pos, ang, args, planar.initial_commands(skill, arm, task, q0, pos, ang, args))
+    together = planar.solve(
+        skill, arm, "M2", q0, pos, ang, args, planar.initial_commands(skill, arm, task, q0, pos, ang, args)
+    )
     starts = planar.initial_commands(skill, arm, task, q0[2:], pos[2:], ang[2:], args)  # the taught IK alone too
     alone = planar.solve(skill, arm, "M2", q0[2:], pos[2:], ang[2:], args, starts)
     torch.testing.assert_close(alone.q[0], together.q[2], rtol=0, atol=1e-12)
@@ -44,13 +46,22 @@ def test_the_teachers_joint_states_follow_the_demonstrations_at_the_demo_pose():
     arm = scale.arm()
     for module in (planar_grasp, planar_box_opening):
         task = module.make_task(scale, 1)
-        task.demo_pose = (task.demo_pose[0] + torch.tensor([0.1, -0.2], dtype=F64), torch.tensor(0.2, dtype=F64))  # turned
+        task.demo_pose = (
+            task.demo_pose[0] + torch.tensor([0.1, -0.2], dtype=F64),
+            torch.tensor(0.2, dtype=F64),
+        )  # turned
         joints = planar.teach(arm, task)
         assert joints.shape == (*task.angles.shape, 3)
         position, angle = arm.fk(joints)
-        local = Rotation.from_euler("z", -0.2).apply(
-            torch.cat((position - task.demo_pose[0], torch.zeros(*position.shape[:-1], 1, dtype=F64)), -1).reshape(-1, 3).numpy()
-        )[:, :2].reshape(position.shape)
+        local = (
+            Rotation.from_euler("z", -0.2)
+            .apply(
+                torch.cat((position - task.demo_pose[0], torch.zeros(*position.shape[:-1], 1, dtype=F64)), -1)
+                .reshape(-1, 3)
+                .numpy()
+            )[:, :2]
+            .reshape(position.shape)
+        )
         torch.testing.assert_close(torch.from_numpy(local), task.positions, rtol=0, atol=1e-3)
         torch.testing.assert_close(planar.wrap(angle - 0.2 - task.angles), torch.zeros_like(angle), rtol=0, atol=1e-2)
         assert (joints.diff(dim=1).abs() < torch.pi / 2).all()  # one branch along the path, no jumps
@@ -114,9 +125,15 @@ def test_the_taught_start_shows_each_demonstration_at_the_trials_turned_object()
         states = q0[:, None, None] + dt * u.cumsum(2)
         for b in range(2):
             position, angle = arm.fk(states[b, :, start:])
-            local = Rotation.from_euler("z", -ang[b].item()).apply(
-                torch.cat((position - pos[b], torch.zeros(*position.shape[:-1], 1, dtype=F64)), -1).reshape(-1, 3).numpy()
-            )[:, :2].reshape(position.shape)
+            local = (
+                Rotation.from_euler("z", -ang[b].item())
+                .apply(
+                    torch.cat((position - pos[b], torch.zeros(*position.shape[:-1], 1, dtype=F64)), -1)
+                    .reshape(-1, 3)
+                    .numpy()
+                )[:, :2]
+                .reshape(position.shape)
+            )
             torch.testing.assert_close(torch.from_numpy(local), task.positions[:, start:], rtol=0, atol=1e-3)
             heading = planar.wrap(angle - ang[b] - task.angles[:, start:])
             torch.testing.assert_close(heading, torch.zeros_like(heading), rtol=0, atol=1e-2)
@@ -150,15 +167,24 @@ def test_a_far_side_box_start_is_a_local_minimum_of_the_old_starts_not_a_cheaper
     joints = planar.teach(arm, task)
     args = planar_box_opening.parse([])
     with pytest.warns(UserWarning):  # one demonstration
-        skill = Skill.fit(task.positions, task.angles, systems_2d(), task.n_phases, anchors=planar.anchors(args),
-                          anchor_cov=args.anchor_cov, joint_states=joints)  # fmt: skip
+        skill = Skill.fit(
+            task.positions,
+            task.angles,
+            systems_2d(),
+            task.n_phases,
+            anchors=planar.anchors(args),
+            anchor_cov=args.anchor_cov,
+            joint_states=joints,
+        )
     q0, pos, ang = (x[:1] for x in planar.trial_setups(task, 0, 1, avoid=joints[:, 0]))
     hand, _ = planar.object_frame(*arm.fk(q0[0]), pos[0], ang[0])
     assert torch.atan2(hand[1], hand[0]) < -0.9 * torch.pi
     plans = {}
     for name, argv in (("old", ["--line-starts", "8", "--warm-starts", "demos"]), ("taught", [])):
         a = planar_box_opening.parse(argv)
-        result = planar.solve(skill, arm, "M2", q0, pos, ang, a, planar.initial_commands(skill, arm, task, q0, pos, ang, a))
+        result = planar.solve(
+            skill, arm, "M2", q0, pos, ang, a, planar.initial_commands(skill, arm, task, q0, pos, ang, a)
+        )
         plans[name] = result.cost[0].item(), planar.score_plan(task, arm, q0[0], result.q[0], pos[0], ang[0])
     assert not plans["old"][1]["success"] and plans["taught"][1]["success"]
     assert plans["taught"][0] < plans["old"][0] / 10

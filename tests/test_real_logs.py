@@ -47,10 +47,15 @@ def _log(t: np.ndarray, alternate_signs: bool = False) -> Recording:
     if alternate_signs:  # a logger that writes q and -q in turn: the same rotations
         quaternions = quaternions * (-1.0) ** np.arange(len(t))[:, None]
     return Recording(
-        object_name="chips_can", time=t, joint_positions=joints, gripper=(t >= CLOSE_TIME).astype(np.float64),
-        ee_position=positions, ee_quaternion=quaternions,
-        object_position=np.array([0.55, 0.0, 0.125]), object_quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
-    )  # fmt: skip
+        object_name="chips_can",
+        time=t,
+        joint_positions=joints,
+        gripper=(t >= CLOSE_TIME).astype(np.float64),
+        ee_position=positions,
+        ee_quaternion=quaternions,
+        object_position=np.array([0.55, 0.0, 0.125]),
+        object_quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
+    )
 
 
 def _aligned_times(before: int, after: int) -> np.ndarray:
@@ -72,7 +77,10 @@ def test_quaternion_sign_flips_do_not_enter_the_rotations():
     """A log at 10 Hz writing q and -q in turn, aligned with one at 20 Hz: resampled (from 11
     to 21 steps before the closing, 6 to 11 after), its rotations follow the motion through
     the angle pi and through the quaternion pivot's sign change, as the other log's do."""
-    logs = [_log(np.linspace(0, END_TIME, 16), alternate_signs=True), _log(np.linspace(0, END_TIME, 31), alternate_signs=True)]
+    logs = [
+        _log(np.linspace(0, END_TIME, 16), alternate_signs=True),
+        _log(np.linspace(0, END_TIME, 31), alternate_signs=True),
+    ]
     aligned = align_at_close(logs)
     assert (aligned.close_step, aligned.n_steps) == (20, 31)
     times = _aligned_times(21, 11)
@@ -157,7 +165,9 @@ def test_uniform_stamps_keep_the_index_resampling_bit_for_bit(dt):
         for n in (25, 40, 67):
             plain, stamped = demonstrations.prepare(x, R, n), demonstrations.prepare(x, R, n, times)
             assert all(torch.equal(a, b) for a, b in zip(plain, stamped)), n
-            assert torch.equal(demonstrations.resample_joint_states(x, n), demonstrations.resample_joint_states(x, n, times=times))
+            assert torch.equal(
+                demonstrations.resample_joint_states(x, n), demonstrations.resample_joint_states(x, n, times=times)
+            )
 
 
 @pytest.mark.parametrize("n", [7, 40, 113])
@@ -196,11 +206,18 @@ def test_every_demonstration_closes_at_the_common_step(stamps):
         if stamps == "uneven":
             t = np.cumsum(np.concatenate(([0.0], rng.uniform(0.01, 0.09, T - 1))))
         positions, quaternions, joints = _motion(t)
-        logs.append(Recording(
-            object_name="bowl", time=t, joint_positions=joints, gripper=(np.arange(T) >= c).astype(np.float64),
-            ee_position=positions, ee_quaternion=quaternions,
-            object_position=np.zeros(3), object_quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
-        ))  # fmt: skip
+        logs.append(
+            Recording(
+                object_name="bowl",
+                time=t,
+                joint_positions=joints,
+                gripper=(np.arange(T) >= c).astype(np.float64),
+                ee_position=positions,
+                ee_quaternion=quaternions,
+                object_position=np.zeros(3),
+                object_quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
+            )
+        )
     aligned = align_at_close(logs)
     close = aligned.close_step
     assert (close, aligned.n_steps) == (20, 35)  # the longest approach (21 steps) and the longest rest (15)

@@ -41,7 +41,9 @@ def _problem_3d(system, g, B=3, T=6, fade=0.0, dtype=F64):
     R = _rotations(B * T, g).reshape(B, T, 3, 3)
     means = system.encode(0.4 * torch.randn(T, 3, dtype=F64, generator=g), _rotations(T, g))
     p0 = 0.1 * torch.randn(B, 3, dtype=F64, generator=g)
-    residual = PoseResidual(_NoRobot(), system, means.to(dtype), p0.to(dtype), _rotations(B, g, dtype), fade_length=fade)
+    residual = PoseResidual(
+        _NoRobot(), system, means.to(dtype), p0.to(dtype), _rotations(B, g, dtype), fade_length=fade
+    )
     return residual, p.to(dtype), R.to(dtype)
 
 
@@ -146,7 +148,7 @@ def test_the_hard_rotations_near_identity_and_near_pi(system):
     assert _scaled_error(J[:, smooth], J_fd) < 1e-8
     # Near pi the quaternion part is the half angle (pi/2) and its derivative still about 1:
     # d Log / d omega of the orientation block is well conditioned.
-    block = J[0, 6:, residual.dim - 3:, 3:]
+    block = J[0, 6:, residual.dim - 3 :, 3:]
     assert torch.linalg.svdvals(block).min() > 0.4
 
 

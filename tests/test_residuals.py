@@ -92,7 +92,13 @@ def test_bad_references_raise():
         PoseResidual(PANDA, cyl, torch.zeros(4, 7, dtype=F64))
     polar = systems_2d()[1]
     with pytest.raises(ValueError, match=r"object_rotation must be an angle \(\) or per-problem angles"):
-        PoseResidual(ARM, polar, polar.encode(*ARM.fk(torch.zeros(2, 3, dtype=F64))), torch.zeros(2, dtype=F64), torch.zeros(5, 7, dtype=F64))
+        PoseResidual(
+            ARM,
+            polar,
+            polar.encode(*ARM.fk(torch.zeros(2, 3, dtype=F64))),
+            torch.zeros(2, dtype=F64),
+            torch.zeros(5, 7, dtype=F64),
+        )
     with pytest.raises(ValueError, match="object_position must have shape"):
         PoseResidual(PANDA, cyl, cyl.encode(*PANDA.fk(torch.zeros(2, 7, dtype=F64))), torch.zeros(2, dtype=F64))
 
@@ -129,7 +135,9 @@ def test_take_gives_the_residual_of_a_subset_of_problems(strategy):
     q = torch.randn(4, 5, 3, dtype=F64, generator=g)
     positions = torch.randn(4, 2, dtype=F64, generator=g)
     angles = torch.randn(4, dtype=F64, generator=g)
-    parts = [PoseResidual(ARM, s, s.encode(*ARM.fk(q + 0.3)), positions, angles) for s in systems_2d()]  # means (B, T, .)
+    parts = [
+        PoseResidual(ARM, s, s.encode(*ARM.fk(q + 0.3)), positions, angles) for s in systems_2d()
+    ]  # means (B, T, .)
     residual = {
         "pose": parts[1],
         "selected": SelectedResidual(parts, torch.tensor([0, 1, 1, 0, 1])),

@@ -294,8 +294,6 @@ def test_serial_chain_from_urdf_with_base_link(panda):
     torch.testing.assert_close(rotation, r_02 @ r_2e)
 
 
-
-
 @pytest.mark.pybullet
 def test_serial_chain_general_urdf_matches_pybullet(tmp_path):
     """Roll, pitch and yaw in every origin, an unnormalised axis, a missing axis (URDF: x) and a continuous joint."""
@@ -417,7 +415,9 @@ def test_fused_kernel_second_derivatives_match_finite_differences(panda):
     (hessian_row,) = torch.autograd.grad(panda.jacobian(q)[:, 0, 3].sum(), q)  # d J[0, 3] / dq
     h = 1e-6
     steps = h * torch.eye(7, dtype=torch.float64)
-    fd = (panda.jacobian(q.detach().unsqueeze(-2) + steps)[..., 0, 3]
-          - panda.jacobian(q.detach().unsqueeze(-2) - steps)[..., 0, 3]) / (2 * h)
+    fd = (
+        panda.jacobian(q.detach().unsqueeze(-2) + steps)[..., 0, 3]
+        - panda.jacobian(q.detach().unsqueeze(-2) - steps)[..., 0, 3]
+    ) / (2 * h)
     torch.testing.assert_close(hessian_row, fd, atol=1e-7, rtol=0)
     assert hessian_row.abs().max() > 1e-3

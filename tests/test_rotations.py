@@ -106,7 +106,9 @@ def test_yaw_rotation_matches_scipy_and_follows_the_input_dtype():
     assert yaw_rotation(yaw.float()).dtype == torch.float32
 
 
-YAWS = np.concatenate(([0.0, math.pi, -math.pi, math.pi / 2, 2 * math.pi, -3.0, 1e-9], np.random.default_rng(5).uniform(-7, 7, 500)))
+YAWS = np.concatenate(
+    ([0.0, math.pi, -math.pi, math.pi / 2, 2 * math.pi, -3.0, 1e-9], np.random.default_rng(5).uniform(-7, 7, 500))
+)
 
 
 def test_yaw_quaternion_matches_pybullet_scipy_and_yaw_rotation():
@@ -124,7 +126,9 @@ def test_yaw_quaternion_matches_pybullet_scipy_and_yaw_rotation():
     # A number is a float64 angle, a tensor keeps its dtype, leading dims are kept.
     assert torch.equal(yaw_quaternion(0.3), yaw_quaternion(torch.tensor(0.3, dtype=torch.float64)))
     assert torch.equal(yaw_rotation(0.3), yaw_rotation(torch.tensor(0.3, dtype=torch.float64)))
-    assert yaw_quaternion(torch.zeros(2, 3)).shape == (2, 3, 4) and yaw_quaternion(torch.zeros(2)).dtype == torch.float32
+    assert (
+        yaw_quaternion(torch.zeros(2, 3)).shape == (2, 3, 4) and yaw_quaternion(torch.zeros(2)).dtype == torch.float32
+    )
 
 
 def test_quaternion_yaw_inverts_yaw_quaternion_sign_included():
@@ -172,8 +176,12 @@ def test_rotation_yaw_reads_upright_rotations_and_refuses_tilted_ones():
     yaw = torch.linspace(-3.1, 3.1, 13, dtype=torch.float64)
     torch.testing.assert_close(rotation_yaw(yaw_rotation(yaw)), yaw, rtol=0, atol=1e-15)
     torch.testing.assert_close(rotation_yaw(yaw_rotation(yaw)), quaternion_yaw(yaw_quaternion(yaw)), rtol=0, atol=1e-15)
-    tilt = torch.tensor([[1.0, 0, 0], [0, math.cos(1e-4), -math.sin(1e-4)], [0, math.sin(1e-4), math.cos(1e-4)]], dtype=torch.float64)
+    tilt = torch.tensor(
+        [[1.0, 0, 0], [0, math.cos(1e-4), -math.sin(1e-4)], [0, math.sin(1e-4), math.cos(1e-4)]], dtype=torch.float64
+    )
     turned = yaw_rotation(yaw) @ tilt  # 0.1 mrad off the vertical: not upright
     assert torch.isnan(rotation_yaw(turned)).all()
-    slight = torch.tensor([[1.0, 0, 0], [0, math.cos(1e-7), -math.sin(1e-7)], [0, math.sin(1e-7), math.cos(1e-7)]], dtype=torch.float64)
+    slight = torch.tensor(
+        [[1.0, 0, 0], [0, math.cos(1e-7), -math.sin(1e-7)], [0, math.sin(1e-7), math.cos(1e-7)]], dtype=torch.float64
+    )
     assert torch.isfinite(rotation_yaw(yaw_rotation(yaw) @ slight)).all()  # within the tolerance of quaternion_yaw

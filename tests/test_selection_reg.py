@@ -30,10 +30,13 @@ def test_polar_chart_jacobian_in_closed_form(generator):
     zero, one = torch.zeros_like(rho), torch.ones_like(rho)
     # d(x, y, heading) / d(phi, rho, heading - phi): the S^1 coordinate is the signed angle.
     expected = torch.stack(
-        (torch.stack((-rho * phi.sin(), phi.cos(), zero), -1),
-         torch.stack((rho * phi.cos(), phi.sin(), zero), -1),
-         torch.stack((one, zero, one), -1)), -2,
-    )  # fmt: skip
+        (
+            torch.stack((-rho * phi.sin(), phi.cos(), zero), -1),
+            torch.stack((rho * phi.cos(), phi.sin(), zero), -1),
+            torch.stack((one, zero, one), -1),
+        ),
+        -2,
+    )
     torch.testing.assert_close(chart_jacobian(polar, polar.encode(pos, angle)), expected, rtol=0, atol=1e-12)
 
 
@@ -49,8 +52,12 @@ def test_the_floor_is_one_pose_uncertainty_in_every_system(spatial_dim, generato
         J = chart_jacobian(system, mu)
         torch.testing.assert_close(torch.linalg.det(J).abs().log(), system.log_volume(pos), rtol=0, atol=1e-10)
         floor = physical_floor(system, mu, 1e-3, 2e-3)
-        torch.testing.assert_close(J @ floor @ J.transpose(-1, -2), F.expand_as(floor), rtol=0, atol=1e-9 * F.max().item())
-        torch.testing.assert_close(torch.logdet(floor) + 2 * system.log_volume(pos), torch.logdet(F).expand(5), rtol=0, atol=1e-9)
+        torch.testing.assert_close(
+            J @ floor @ J.transpose(-1, -2), F.expand_as(floor), rtol=0, atol=1e-9 * F.max().item()
+        )
+        torch.testing.assert_close(
+            torch.logdet(floor) + 2 * system.log_volume(pos), torch.logdet(F).expand(5), rtol=0, atol=1e-9
+        )
 
 
 def _arcs(g, scale=1.0, spread=1.2):

@@ -63,7 +63,9 @@ def test_a_batch_takes_numpy_close_steps_seeds_and_workers():
     plans, starts = np.stack([PLAN, PLAN]), np.stack([HOME, HOME])
     kwargs = dict(q_starts=starts, solver_reasons=["max_iter", "max_iter"])
     for closes in (np.array([1, 3]), np.int64(2), None):
-        verdicts = run_trials("baseball", plans, DT, close_steps=closes, seeds=np.arange(2), workers=np.int64(1), **kwargs)
+        verdicts = run_trials(
+            "baseball", plans, DT, close_steps=closes, seeds=np.arange(2), workers=np.int64(1), **kwargs
+        )
         assert [v.reason for v in verdicts] == ["solver", "solver"]
     with pytest.raises(ValueError, match=r"close_steps\[1\] must be an int in \[0, T - 1 = 3\], got np.int64\(4\)"):
         run_trials("baseball", plans, DT, close_steps=np.array([1, 4]), **kwargs)
@@ -129,8 +131,16 @@ def test_a_trial_perturbs_the_object_pose_by_the_perturbations_draw(monkeypatch)
 
     monkeypatch.setattr(execute, "_simulate", simulate)
     p = Perturbation(0.01, 0.1)
-    run_trial("baseball", PLAN, DT, q_start=HOME, object_position=[0.5, 0.1, 0.0], object_yaw=0.2, seed=np.int64(7),
-              perturbation=p)  # fmt: skip
+    run_trial(
+        "baseball",
+        PLAN,
+        DT,
+        q_start=HOME,
+        object_position=[0.5, 0.1, 0.0],
+        object_yaw=0.2,
+        seed=np.int64(7),
+        perturbation=p,
+    )
     offset, turn = p.draw(np.random.default_rng(7))
     position, yaw = seen["pose"]
     assert np.array_equal(position, np.array([0.5, 0.1, 0.0]) + offset) and yaw == 0.2 + turn

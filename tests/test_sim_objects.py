@@ -4,10 +4,10 @@ the generated URDF's mass properties match closed forms, and resets leak nothing
 from __future__ import annotations
 
 import math
-import tomllib
 
 import numpy as np
 import pytest
+import tomllib
 
 from torchgeom.sim import Scene, load_object, object_names
 from torchgeom.sim.objects import objects_dir

@@ -19,8 +19,7 @@ import torch
 
 from torchgeom import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path, solve_ik
-from torchgeom.sim import Perturbation, filmstrip, load_object, run_trial, run_trials
-from torchgeom.sim import execute
+from torchgeom.sim import Perturbation, execute, filmstrip, load_object, run_trial, run_trials
 from torchgeom.sim.execute import physics_steps
 from torchgeom.sim.families import GRASP_DEPTH, axis_rotations
 
@@ -46,7 +45,7 @@ GRASPS = {
 }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _panda() -> Panda:
     return Panda()
 
@@ -67,8 +66,14 @@ def _smooth(n: int) -> np.ndarray:
 
 def _line(q_from: np.ndarray, start: np.ndarray, end: np.ndarray, R: np.ndarray, n: int) -> np.ndarray:
     points = start + _smooth(n)[:, None] * (end - start)
-    q = cartesian_path(_panda(), torch.tensor(q_from), torch.tensor(points), torch.tensor(R).expand(n, 3, 3),
-                       position_tol=1e-3, rotation_tol=1e-2)  # fmt: skip
+    q = cartesian_path(
+        _panda(),
+        torch.tensor(q_from),
+        torch.tensor(points),
+        torch.tensor(R).expand(n, 3, 3),
+        position_tol=1e-3,
+        rotation_tol=1e-2,
+    )
     return q.numpy()
 
 
@@ -78,8 +83,13 @@ def scripted_grasp(world_point, approach, close, pregrasp: float = 0.15) -> np.n
     R = _hand_rotation(approach, close)
     hand = np.asarray(world_point, dtype=np.float64) - GRASP_DEPTH * R[:, 2]
     pre = hand - pregrasp * R[:, 2]
-    ik = solve_ik(_panda(), torch.tensor(pre)[None], torch.tensor(R)[None], torch.tensor(HOME)[None],
-                  generator=torch.Generator().manual_seed(0))  # fmt: skip
+    ik = solve_ik(
+        _panda(),
+        torch.tensor(pre)[None],
+        torch.tensor(R)[None],
+        torch.tensor(HOME)[None],
+        generator=torch.Generator().manual_seed(0),
+    )
     assert ik.position_error.item() < 1e-4
     q_pre = ik.q[0].numpy()
     reach = HOME + _smooth(40)[:, None] * (q_pre - HOME)
@@ -87,10 +97,12 @@ def scripted_grasp(world_point, approach, close, pregrasp: float = 0.15) -> np.n
     return np.concatenate([reach, line, np.repeat(line[-1:], 10, 0)])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def grasp_plan(name: str, variant: str) -> np.ndarray:
     """The object-frame grasp of :data:`GRASPS` (or its variant) at the object's placement."""
-    point, approach, close, turned, shift = (np.array(v, dtype=np.float64) if isinstance(v, list) else v for v in GRASPS[name])
+    point, approach, close, turned, shift = (
+        np.array(v, dtype=np.float64) if isinstance(v, list) else v for v in GRASPS[name]
+    )
     if variant == "turned":
         close = turned
     elif variant == "shifted":
@@ -101,7 +113,7 @@ def grasp_plan(name: str, variant: str) -> np.ndarray:
     return scripted_grasp(np.array(spec.position) + yaw @ point, yaw @ approach, yaw @ close)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def trial(name: str, variant: str):
     return run_trial(name, grasp_plan(name, variant), DT, q_start=HOME)
 
@@ -110,7 +122,10 @@ def trial(name: str, variant: str):
 def test_known_good_grasp_lifts_the_object(name: str) -> None:
     verdict = trial(name, "good")
     assert verdict.success and verdict.reason == "success", (verdict.reason, verdict.details)
-    assert verdict.details["rise"] >= 0.10 and verdict.details["lift_position_error"] <= execute.LIFT_TOLERANCES["position_tol"]
+    assert (
+        verdict.details["rise"] >= 0.10
+        and verdict.details["lift_position_error"] <= execute.LIFT_TOLERANCES["position_tol"]
+    )
     assert all(verdict.details["contacts_end"])
     assert 0.0 < verdict.details["finger_gap"] < 0.08  # held between the fingers, not closed on air
 
@@ -129,7 +144,7 @@ def test_grasp_3_cm_off_fails(name: str) -> None:
 
 
 # -- the lid ------------------------------------------------------------------------
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def lid_plan(motion: str) -> tuple[np.ndarray, int]:
     """Grip the tab from above (fingers across its width), then either pull it along the arc
     about the hinge to 1.25 rad (the hand turning by half the lid's angle: the tab pivots
@@ -148,8 +163,14 @@ def lid_plan(motion: str) -> tuple[np.ndarray, int]:
     else:
         points = hand + _smooth(40)[:, None] * np.array([0.08, 0.0, 0.0])
         rotations = np.repeat(R[None], len(points), 0)
-    q = cartesian_path(_panda(), torch.tensor(approach[-1]), torch.tensor(points), torch.tensor(rotations),
-                       position_tol=1e-3, rotation_tol=1e-2).numpy()  # fmt: skip
+    q = cartesian_path(
+        _panda(),
+        torch.tensor(approach[-1]),
+        torch.tensor(points),
+        torch.tensor(rotations),
+        position_tol=1e-3,
+        rotation_tol=1e-2,
+    ).numpy()
     return np.concatenate([approach, q, np.repeat(q[-1:], 10, 0)]), len(approach) - 1
 
 
@@ -178,7 +199,9 @@ def test_frames_and_filmstrip(tmp_path) -> None:
     assert all(f.shape == (240, 320, 3) and f.dtype == np.uint8 for f in frames)
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1.0  # the arm moved
     # Visual meshes do not take part in the physics: rendering leaves the trajectory alone.
-    np.testing.assert_array_equal(verdict.details["object_trajectory"], trial("baseball", "good").details["object_trajectory"])
+    np.testing.assert_array_equal(
+        verdict.details["object_trajectory"], trial("baseball", "good").details["object_trajectory"]
+    )
     path = filmstrip(verdict.frames, tmp_path / "strip.png", "baseball")
     with open(path, "rb") as handle:
         assert handle.read(8) == b"\x89PNG\r\n\x1a\n"
@@ -193,8 +216,13 @@ def test_failed_plans_and_simulator_errors_become_verdicts(monkeypatch) -> None:
         raise pybullet.error("Not connected to physics server.")
 
     monkeypatch.setattr(execute.Scene, "step", broken)
-    verdicts = run_trials("baseball", np.stack([plan, plan]), DT, q_starts=np.stack([HOME, HOME]),
-                          solver_reasons=[None, "line search failed"])  # fmt: skip
+    verdicts = run_trials(
+        "baseball",
+        np.stack([plan, plan]),
+        DT,
+        q_starts=np.stack([HOME, HOME]),
+        solver_reasons=[None, "line search failed"],
+    )
     assert [v.reason for v in verdicts] == ["simulator", "solver"]
     assert "Not connected" in verdicts[0].details["error"]
 
@@ -247,8 +275,13 @@ def test_same_seed_same_verdict_and_trajectory_in_two_processes(tmp_path) -> Non
     path = tmp_path / "plan.npy"
     np.save(path, plan)
     children = [
-        subprocess.Popen([sys.executable, "-c", _CHILD, str(path), mode], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, cwd=Path(__file__).resolve().parents[1])  # fmt: skip
+        subprocess.Popen(
+            [sys.executable, "-c", _CHILD, str(path), mode],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=Path(__file__).resolve().parents[1],
+        )
         for mode in ("fresh", "after_other_trials")
     ]
     outputs = []
@@ -269,7 +302,9 @@ def test_a_lift_that_misses_its_ik_tolerance_is_executed_best_effort() -> None:
     panda = _panda()
     q = torch.from_numpy(AT_LIMIT)
     p, R = panda.fk(q)
-    heights = torch.linspace(execute.LIFT / execute.LIFT_WAYPOINTS, execute.LIFT, execute.LIFT_WAYPOINTS, dtype=torch.float64)
+    heights = torch.linspace(
+        execute.LIFT / execute.LIFT_WAYPOINTS, execute.LIFT, execute.LIFT_WAYPOINTS, dtype=torch.float64
+    )
     targets = p + heights[:, None] * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
     with pytest.raises(IKFailure):  # strict: a waypoint is not met within 1 mm
         cartesian_path(panda, q, targets, R.expand(len(heights), 3, 3), **execute.LIFT_TOLERANCES)
@@ -305,7 +340,8 @@ def test_a_grasp_failed_at_closing_ends_there_with_the_scorers_reason() -> None:
         verdict = trial(name, "turned")
         assert verdict.reason in ("collision", "missed") and "rise" not in verdict.details
         collided = verdict.details["displacement"] > load_object(name).success["knock_distance"] or (
-            verdict.details["rotation"] > load_object(name).success["knock_angle"])  # fmt: skip
+            verdict.details["rotation"] > load_object(name).success["knock_angle"]
+        )
         assert (verdict.reason == "collision") == collided
         assert (verdict.reason == "missed") == (not collided and not all(verdict.details["contacts_closed"]))
 

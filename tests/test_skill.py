@@ -31,7 +31,9 @@ def _face(g):
     """Approaches to one face of a box along -x, with lateral and vertical scatter."""
     x = torch.linspace(0.45, 0.15, T, dtype=F64)[None, :].expand(M, T)
     yz = 0.02 * torch.randn(M, 1, 2, dtype=F64, generator=g).expand(M, T, 2)
-    pos = torch.cat((x[..., None], yz + torch.tensor([0.0, 0.1], dtype=F64)), -1) + 0.002 * torch.randn(M, T, 3, dtype=F64, generator=g)
+    pos = torch.cat((x[..., None], yz + torch.tensor([0.0, 0.1], dtype=F64)), -1) + 0.002 * torch.randn(
+        M, T, 3, dtype=F64, generator=g
+    )
     return pos, approach_frame(torch.tensor([-1.0, 0.0, 0.0], dtype=F64).expand(M, T, 3))
 
 
@@ -128,7 +130,9 @@ def _planar_skill():
     g = _gen(6)
     phi = torch.linspace(0.6, 2.2, M, dtype=F64)[:, None].expand(M, T)
     rho = torch.linspace(0.6, 0.2, T, dtype=F64)
-    pos = rho[None, :, None] * torch.stack((phi.cos(), phi.sin()), -1) + 0.003 * torch.randn(M, T, 2, dtype=F64, generator=g)
+    pos = rho[None, :, None] * torch.stack((phi.cos(), phi.sin()), -1) + 0.003 * torch.randn(
+        M, T, 2, dtype=F64, generator=g
+    )
     return Skill.fit(pos, phi + math.pi, systems_2d(), 3)
 
 

@@ -46,8 +46,24 @@ def test_the_checked_fields_are_the_skills_attributes(saved):
     assert set(payload["state"]) == set(vars(skill))
 
 
-@pytest.mark.parametrize("name", ["systems", "h", "phases", "gaussians", "terminal", "references", "regularisation",
-                                  "scores", "criterion", "tie_margin", "demonstrations", "joint_states", "scale"])  # fmt: skip
+@pytest.mark.parametrize(
+    "name",
+    [
+        "systems",
+        "h",
+        "phases",
+        "gaussians",
+        "terminal",
+        "references",
+        "regularisation",
+        "scores",
+        "criterion",
+        "tie_margin",
+        "demonstrations",
+        "joint_states",
+        "scale",
+    ],
+)
 def test_a_missing_field_is_named(saved, tmp_path, name):
     _, payload = saved
     with pytest.raises(ValueError, match=rf"mangled\.pt: field 'state\.{name}' is missing"):
@@ -74,9 +90,16 @@ def _cases(skill):
         ("tie_margin", -1.0, r"state\.tie_margin: expected a number >= 0, got -1\.0"),
         ("tie_margin", True, r"state\.tie_margin: expected a number >= 0"),
         ("scale", "1", r"state\.scale: expected a number, got '1'"),
-        ("demonstrations", encode((skill.demonstrations[0][:, :5], skill.demonstrations[1]), "x"),
-         r"state\.demonstrations: expected a tuple \(positions \(M, 20, p\), orientations\)"),  # fmt: skip
-        ("joint_states", skill.joint_states[0], r"state\.joint_states: expected None or a floating tensor \(M, 20, D\)"),
+        (
+            "demonstrations",
+            encode((skill.demonstrations[0][:, :5], skill.demonstrations[1]), "x"),
+            r"state\.demonstrations: expected a tuple \(positions \(M, 20, p\), orientations\)",
+        ),
+        (
+            "joint_states",
+            skill.joint_states[0],
+            r"state\.joint_states: expected None or a floating tensor \(M, 20, D\)",
+        ),
         ("regularisation", [torch.zeros(3)] * 2, r"state\.regularisation: expected a list of 2 floating tensors"),
     ]
 
@@ -98,31 +121,54 @@ def test_a_file_from_before_anchors_loads_and_reports(saved, tmp_path):
     """Skill files written before anchors and the symmetry existed lack their fields: a skill
     without anchors and with no demonstration turned."""
     skill, payload = saved
-    state = {k: v for k, v in payload["state"].items() if k not in ("anchors", "anchor_gaussians", "turned", "symmetry")}
+    state = {
+        k: v for k, v in payload["state"].items() if k not in ("anchors", "anchor_gaussians", "turned", "symmetry")
+    }
     path = tmp_path / "old.pt"
     torch.save({**payload, "state": state}, path)
     loaded = Skill.load(path)
-    assert loaded.anchors == [] and loaded.anchor_gaussians is None and loaded.turned is None and loaded.symmetry is None
+    assert (
+        loaded.anchors == [] and loaded.anchor_gaussians is None and loaded.turned is None and loaded.symmetry is None
+    )
     assert loaded.report() == skill.report()
 
 
 # The saved planar skill has 4 demonstrations and 2 systems.
-@pytest.mark.parametrize("value", ["garbage", torch.zeros(2, 4), torch.zeros(3, 4, dtype=torch.bool), torch.zeros(2, 6, dtype=torch.bool)])
+@pytest.mark.parametrize(
+    "value", ["garbage", torch.zeros(2, 4), torch.zeros(3, 4, dtype=torch.bool), torch.zeros(2, 6, dtype=torch.bool)]
+)
 def test_a_mangled_turned_field_is_named(saved, tmp_path, value):
     _, payload = saved
-    with pytest.raises(ValueError, match=r"mangled\.pt: state\.turned: expected None or a boolean tensor \(2, M\), M the demonstrations"):
-        _load_with(tmp_path, {**payload, "state": {**payload["state"], "symmetry": torch.diag(torch.tensor([-1.0, -1, 1]))}}, "turned", value)
+    with pytest.raises(
+        ValueError,
+        match=r"mangled\.pt: state\.turned: expected None or a boolean tensor \(2, M\), M the demonstrations",
+    ):
+        _load_with(
+            tmp_path,
+            {**payload, "state": {**payload["state"], "symmetry": torch.diag(torch.tensor([-1.0, -1, 1]))}},
+            "turned",
+            value,
+        )
 
 
-@pytest.mark.parametrize("turned, symmetry", [
-    (None, torch.eye(3)),  # a symmetry without decisions
-    (torch.zeros(2, 4, dtype=torch.bool), None),  # decisions without a symmetry
-    (torch.zeros(2, 4, dtype=torch.bool), torch.diag(torch.tensor([-1.0, 1, 1]))),  # not a rotation
-    (torch.zeros(2, 4, dtype=torch.bool), torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])),  # a quarter turn: not its own inverse
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "turned, symmetry",
+    [
+        (None, torch.eye(3)),  # a symmetry without decisions
+        (torch.zeros(2, 4, dtype=torch.bool), None),  # decisions without a symmetry
+        (torch.zeros(2, 4, dtype=torch.bool), torch.diag(torch.tensor([-1.0, 1, 1]))),  # not a rotation
+        (
+            torch.zeros(2, 4, dtype=torch.bool),
+            torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]),
+        ),  # a quarter turn: not its own inverse
+    ],
+)
 def test_a_mangled_symmetry_is_refused(saved, tmp_path, turned, symmetry):
     _, payload = saved
-    with pytest.raises(ValueError, match=r"state\.symmetry: expected a rotation \(3, 3\) with S @ S = I where turned is given, else None"):
+    with pytest.raises(
+        ValueError,
+        match=r"state\.symmetry: expected a rotation \(3, 3\) with S @ S = I where turned is given, else None",
+    ):
         _load_with(tmp_path, {**payload, "state": {**payload["state"], "turned": turned}}, "symmetry", symmetry)
 
 

@@ -8,10 +8,10 @@ import warnings
 
 import pytest
 import torch
+from conftest import assert_same_tree
 
 from torchgeom import Panda, PlanarArm, Skill, ilqr, systems_2d, systems_3d
 from torchgeom.control.residuals import object_frame
-from conftest import assert_same_tree
 from torchgeom.skill_io import SCHEMA_VERSION, encode
 
 F64 = torch.float64
@@ -27,7 +27,11 @@ def _joint_paths(home: torch.Tensor, spread: float, M: int, T: int, g: torch.Gen
     """``(M, T, D)`` smooth joint paths from near ``home`` to spread-out ends (reachable poses)."""
     D = home.shape[0]
     start = home + 0.05 * torch.randn(M, 1, D, dtype=F64, generator=g)
-    end = home + spread * torch.randn(1, 1, D, dtype=F64, generator=g) + 0.03 * torch.randn(M, 1, D, dtype=F64, generator=g)
+    end = (
+        home
+        + spread * torch.randn(1, 1, D, dtype=F64, generator=g)
+        + 0.03 * torch.randn(M, 1, D, dtype=F64, generator=g)
+    )
     s = torch.linspace(0, 1, T, dtype=F64)[None, :, None]
     return start + (3 * s**2 - 2 * s**3) * (end - start)
 
@@ -51,8 +55,18 @@ def _plan(skill: Skill, robot, obj, strategy: str, dtype=F64, max_iter: int = 3)
     q0 = skill.joint_states[:2, 0].to(dtype) + 0.02  # on the skill's device
     residual, precision = skill.residual(robot, strategy, *(x.to(q0) for x in obj))
     limits = getattr(robot, "joint_limits", None)
-    return ilqr(residual, q0, skill.n_steps, DT, 0.1, precision, track_from=5, joint_limits=limits,
-                u_init=skill.warm_start(q0, DT), max_iter=max_iter)  # fmt: skip
+    return ilqr(
+        residual,
+        q0,
+        skill.n_steps,
+        DT,
+        0.1,
+        precision,
+        track_from=5,
+        joint_limits=limits,
+        u_init=skill.warm_start(q0, DT),
+        max_iter=max_iter,
+    )
 
 
 def _strategies(skill: Skill) -> list[str]:

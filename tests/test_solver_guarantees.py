@@ -135,8 +135,9 @@ def test_a_model_that_points_uphill_is_a_failed_line_search_not_convergence(damp
     target = torch.tensor([[[1.0, 2.0]]], dtype=F64).expand(2, 4, 2)
     q0 = torch.tensor([[0.0, 0.0], [3.0, -1.0]], dtype=F64)
     precision = torch.eye(2, dtype=F64).expand(4, 2, 2)
-    result = ilqr(_WrongSignJacobian(target), q0, 4, 0.5, 0.1, precision, damping=damping,
-                  early_stop=early_stop, max_iter=50)
+    result = ilqr(
+        _WrongSignJacobian(target), q0, 4, 0.5, 0.1, precision, damping=damping, early_stop=early_stop, max_iter=50
+    )
     assert result.reason == ["line search failed"] * 2, result.reason
     assert not result.converged.any()
     assert (result.iterations == 0).all(), result.iterations  # no step changed the cost

@@ -17,11 +17,11 @@ import pytest
 
 from experiments import panda, replay, table1
 from torchgeom.imitation import MultiModeSkill, load_plans, planning
-from torchgeom.trials import executor
 from torchgeom.recordings import load_recordings
 from torchgeom.rotations import HALF_TURN
 from torchgeom.sim import load_object
 from torchgeom.skill import DEFAULT_FLOOR, Skill
+from torchgeom.trials import executor
 
 pytestmark = [pytest.mark.pybullet, pytest.mark.slow]
 
@@ -67,14 +67,20 @@ def test_smoke_sweep_writes_a_summary_and_a_table_that_agree_with_the_log(smoke)
             mine = [r for r in records if (r["task"], r["method"]) == (name, method)]
             assert summary[name][method] == {"successes": sum(r["success"] for r in mine), "trials": len(mine)}
     table = (smoke / "table1.md").read_text()
-    rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in table.splitlines() if line.startswith("| ") and "object" not in line}
+    rows = {
+        line.split("|")[1].strip(): line.split("|")[2:-1]
+        for line in table.splitlines()
+        if line.startswith("| ") and "object" not in line
+    }
     assert set(rows) == set(OBJECTS)
     for name, cells in rows.items():
         for method, cell in zip(("M1", "M3"), cells):
             c = summary[name][method]
             count = f"{c['successes']}/{c['trials']}"
             assert (f"**{count}**" in cell) == (c["successes"] < 0.8 * c["trials"]) and count in cell
-            failures = Counter(r["reason"] for r in records if (r["task"], r["method"]) == (name, method) and not r["success"])
+            failures = Counter(
+                r["reason"] for r in records if (r["task"], r["method"]) == (name, method) and not r["success"]
+            )
             for reason, n in failures.items():
                 assert f"{reason} {n}" in cell
     for r in records:  # every trial's plan is on disk, with its set-up, and the solve is logged
@@ -109,9 +115,12 @@ def test_sigkill_mid_sweep_then_resume_neither_repeats_nor_loses_a_trial(tmp_pat
     out = fresh(tmp_path, taught)
     argv = ["--objects", "cracker_box", "--methods", "M1,M3", "--trials", "2", "--no-figures", "--out", str(out)]
     process = subprocess.Popen(
-        [sys.executable, "-m", "experiments.table1", *argv], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+        [sys.executable, "-m", "experiments.table1", *argv],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     log = out / "trials.jsonl"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.poll() is None:
@@ -156,8 +165,20 @@ def test_undo_reaches_the_skill_and_the_solver_and_the_configuration(tmp_path, t
     monkeypatch.setattr(planning, "ilqr", solver)
     out = fresh(tmp_path, taught)
     with pytest.raises(_Planned):
-        table1.main(["--objects", "rubiks_cube", "--methods", "fusion", "--trials", "1", "--no-figures", "--out", str(out),
-                     *[a for u in undo for a in ("--undo", u)]])  # fmt: skip
+        table1.main(
+            [
+                "--objects",
+                "rubiks_cube",
+                "--methods",
+                "fusion",
+                "--trials",
+                "1",
+                "--no-figures",
+                "--out",
+                str(out),
+                *[a for u in undo for a in ("--undo", u)],
+            ]
+        )
     kwargs = seen["fit"][0]
     assert (kwargs["floor"], kwargs["reg"]) == ((None, 1e-6) if "floor" in undo else (DEFAULT_FLOOR, 0.0))
     assert all(("symmetry" in k) == ("grasp-orientation" not in undo) for k in seen["fit"])
@@ -172,7 +193,9 @@ def test_undo_reaches_the_skill_and_the_solver_and_the_configuration(tmp_path, t
     assert changed == bool(undo)  # so is the fingerprint
 
 
-def test_with_workers_the_solves_run_in_the_workers_and_give_the_same_plans_and_verdicts(smoke, tmp_path, taught, monkeypatch):
+def test_with_workers_the_solves_run_in_the_workers_and_give_the_same_plans_and_verdicts(
+    smoke, tmp_path, taught, monkeypatch
+):
     out = fresh(tmp_path, taught)
 
     def plan(*args, **kwargs):
@@ -184,7 +207,13 @@ def test_with_workers_the_solves_run_in_the_workers_and_give_the_same_plans_and_
     reference = {r["id"]: r for r in lines(smoke / "trials.jsonl")}
     assert set(mine) == set(reference)
     for key, r in mine.items():
-        assert (r["success"], r["reason"], r["cost"]) == (reference[key]["success"], reference[key]["reason"], reference[key]["cost"])
-        assert r["details"].get("displacement") == reference[key]["details"].get("displacement")  # the same physics, bit for bit
+        assert (r["success"], r["reason"], r["cost"]) == (
+            reference[key]["success"],
+            reference[key]["reason"],
+            reference[key]["cost"],
+        )
+        assert r["details"].get("displacement") == reference[key]["details"].get(
+            "displacement"
+        )  # the same physics, bit for bit
         a, b = (load_plans(folder / r["plan_file"], [r["trial"]])[0].states for folder in (out, smoke))
         assert a.equal(b)

@@ -112,7 +112,6 @@ def test_teacher_demonstrations_succeed_when_replayed_in_the_simulator(turned_cu
 @pytest.mark.pybullet
 def test_teach_script_writes_loadable_recordings_a_report_and_a_figure(tmp_path):
     from experiments.teach import main
-
     from torchgeom.recordings import load_recordings
     from torchgeom.sim.objects import objects_dir
 
@@ -159,4 +158,6 @@ def test_stored_quaternions_are_continuous_and_the_same_rotations():
     assert np.linalg.norm(np.diff(raw, axis=0), axis=1).max() > 1.5
     q = continuous_quaternions(raw)
     assert q[0, 0] >= 0 and np.linalg.norm(np.diff(q, axis=0), axis=1).max() < 0.2
-    np.testing.assert_allclose(quaternion_to_matrix(torch.from_numpy(q)), quaternion_to_matrix(torch.from_numpy(raw)), atol=1e-12)
+    np.testing.assert_allclose(
+        quaternion_to_matrix(torch.from_numpy(q)), quaternion_to_matrix(torch.from_numpy(raw)), atol=1e-12
+    )

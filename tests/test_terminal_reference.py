@@ -23,8 +23,18 @@ def test_the_planar_grasp_ends_at_the_demonstrated_radius():
     for steps in (0, 3):
         skill = Skill.fit(positions, angles, systems_2d(), 3, terminal_steps=steps)
         residual, precision = skill.residual(arm, "system:1", obj_pos, obj_angle)
-        result = ilqr(residual, q0, skill.n_steps, 0.1, 0.1, precision, track_from=10,
-                      joint_limits=arm.joint_limits, max_iter=30, compute_gains=False)  # fmt: skip
+        result = ilqr(
+            residual,
+            q0,
+            skill.n_steps,
+            0.1,
+            0.1,
+            precision,
+            track_from=10,
+            joint_limits=arm.joint_limits,
+            max_iter=30,
+            compute_gains=False,
+        )
         p = torch.stack([planar.object_frame(*arm.fk(result.q[b]), obj_pos[b], obj_angle[b])[0][-1] for b in range(8)])
         errors[steps], costs[steps] = (p.norm(dim=-1) - final_radius).abs(), result.cost
     grasped = (costs[0] < 100) & (costs[3] < 100)  # the others end in another basin, far away
@@ -56,7 +66,9 @@ def test_terminal_steps_take_the_final_states_mean_and_keep_the_rest(references,
         x = system.encode(pos[:, -1], R[:, -1])
         torch.testing.assert_close(phase.terminal[n].mean[0], system.manifold.mean(x), rtol=0, atol=1e-10)
         torch.testing.assert_close(phase.references[n].covs, base.references[n].covs, rtol=0, atol=0)
-        torch.testing.assert_close(final.references[n].covs[-4:], final.terminal[n].cov.expand(4, -1, -1), rtol=0, atol=0)
+        torch.testing.assert_close(
+            final.references[n].covs[-4:], final.terminal[n].cov.expand(4, -1, -1), rtol=0, atol=0
+        )
     torch.testing.assert_close(phase.terminal[0].mean[0, :3], pos[:, -1].mean(0), rtol=0, atol=1e-12)
     assert torch.equal(phase.selected, base.selected)  # covariances, hence the selection, unchanged
     assert "end" in final.report() and "end" not in phase.report()

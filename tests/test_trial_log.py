@@ -142,13 +142,28 @@ def test_sigkill_mid_run_then_resume_neither_repeats_nor_loses_a_trial(tmp_path)
     """Kill a running experiment with SIGKILL after a few trials are logged, resume it, and
     compare with an uninterrupted run: the same trials, each once, with the same results."""
     trials, methods = 6, ["M2", "fusion"]
-    argv = ["--trials", str(trials), "--seeds", "0", "--max-iter", "5", "--batch", "1", "--no-plots", "--methods", *methods]
+    argv = [
+        "--trials",
+        str(trials),
+        "--seeds",
+        "0",
+        "--max-iter",
+        "5",
+        "--batch",
+        "1",
+        "--no-plots",
+        "--methods",
+        *methods,
+    ]
     killed = tmp_path / "killed"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     process = subprocess.Popen(
         [sys.executable, "-m", "experiments.planar_grasp", *argv, "--out", str(killed)],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     log = killed / "trials.jsonl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and process.poll() is None:

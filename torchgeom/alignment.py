@@ -21,7 +21,7 @@ The poses are expressed in a frame given in the object frame, ``(origin (3,), ro
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -87,8 +87,9 @@ class AlignedDemonstrations:
         return int(self.positions.shape[1])
 
 
-def align_at_close(recordings: Sequence[Recording], frame: Frame | None = None,
-                   demos: Sequence[int] | None = None) -> AlignedDemonstrations:  # fmt: skip
+def align_at_close(
+    recordings: Sequence[Recording], frame: Frame | None = None, demos: Sequence[int] | None = None
+) -> AlignedDemonstrations:
     """The recordings' poses, joint states and gripper commands aligned at the gripper's
     closing (the module's docstring says how).
 
@@ -126,17 +127,23 @@ def align_at_close(recordings: Sequence[Recording], frame: Frame | None = None,
     return AlignedDemonstrations(p, R, q, g, before - 1)
 
 
-def _part(recordings: Sequence[Recording], positions: list[Tensor], rotations: list[Tensor],
-          segments: list[slice], n: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
+def _part(
+    recordings: Sequence[Recording], positions: list[Tensor], rotations: list[Tensor], segments: list[slice], n: int
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """The recordings' ``segments`` resampled to ``n`` steps on their time stamps: positions
     ``(M, n, 3)``, rotations ``(M, n, 3, 3)``, joints ``(M, n, 7)``, gripper ``(M, n)``."""
     times = [torch.from_numpy(r.time[s]) for r, s in zip(recordings, segments)]
-    p, R = demonstrations.prepare([x[s] for x, s in zip(positions, segments)],
-                                  [x[s] for x, s in zip(rotations, segments)], n, times)  # fmt: skip
+    p, R = demonstrations.prepare(
+        [x[s] for x, s in zip(positions, segments)], [x[s] for x, s in zip(rotations, segments)], n, times
+    )
     joints = [torch.from_numpy(r.joint_positions[s]) for r, s in zip(recordings, segments)]
     q = demonstrations.resample_joint_states(joints, n, N_JOINTS, times)
-    g = torch.stack([demonstrations.resample_held(torch.from_numpy(r.gripper[s]), n, t)
-                     for r, s, t in zip(recordings, segments, times)])  # fmt: skip
+    g = torch.stack(
+        [
+            demonstrations.resample_held(torch.from_numpy(r.gripper[s]), n, t)
+            for r, s, t in zip(recordings, segments, times)
+        ]
+    )
     return p, R, q, g
 
 
@@ -150,17 +157,23 @@ def _check_recordings(recordings: object) -> list[int]:
     names = [r.object_name for r in recordings]
     if len(set(names)) > 1:
         m = next(m for m, name in enumerate(names) if name != names[0])
-        raise ValueError(f"recordings must all be of one object, got recordings[0] of {names[0]!r} and recordings[{m}] of {names[m]!r}")
+        raise ValueError(
+            f"recordings must all be of one object, got recordings[0] of {names[0]!r} and recordings[{m}] of {names[m]!r}"
+        )
     closes = [r.close_step for r in recordings]
     if all(c is None for c in closes):  # a motion without a grasp: the plain resampling, "closing" at the end
         return [r.n_steps - 1 for r in recordings]
     for m, c in enumerate(closes):
         if c is None:
             k = next(k for k, c in enumerate(closes) if c is not None)
-            raise ValueError(f"recordings[{m}] never closes the gripper (no command >= 0.5) but recordings[{k}] does: "
-                             "there is no common closing to align at")  # fmt: skip
+            raise ValueError(
+                f"recordings[{m}] never closes the gripper (no command >= 0.5) but recordings[{k}] does: "
+                "there is no common closing to align at"
+            )
         if c == 0:
-            raise ValueError(f"recordings[{m}] closes the gripper at its first step: there are no steps before the closing to align")
+            raise ValueError(
+                f"recordings[{m}] closes the gripper at its first step: there are no steps before the closing to align"
+            )
     at_end = [c == r.n_steps - 1 for r, c in zip(recordings, closes)]
     if any(at_end) and not all(at_end):
         m, k = at_end.index(True), at_end.index(False)

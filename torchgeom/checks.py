@@ -8,7 +8,7 @@ once, where user data enters; hot loops (the iLQR) skip them.
 from __future__ import annotations
 
 import numbers
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor
@@ -33,7 +33,9 @@ def check_linalg_dtype(name: str, x: Tensor) -> None:
     """Raise ``TypeError`` unless ``x`` is float32 or float64: torch's Cholesky and solves have
     no half-precision kernels (float16 and bfloat16 work in the manifolds and coordinates only)."""
     if x.dtype not in (torch.float32, torch.float64):
-        raise TypeError(f"{name} must be float32 or float64 (torch.linalg has no {x.dtype} Cholesky), got {x.dtype}; use .float()")
+        raise TypeError(
+            f"{name} must be float32 or float64 (torch.linalg has no {x.dtype} Cholesky), got {x.dtype}; use .float()"
+        )
 
 
 def check_finite(name: str, x: Tensor) -> None:
@@ -87,7 +89,9 @@ def check_weights(name: str, weights: Tensor, batch_shape: torch.Size) -> Tensor
     try:
         weights = torch.broadcast_to(weights, batch_shape)
     except RuntimeError as err:
-        raise ValueError(f"{name} must broadcast to (..., N) = {tuple(batch_shape)}, got {tuple(weights.shape)}") from err
+        raise ValueError(
+            f"{name} must broadcast to (..., N) = {tuple(batch_shape)}, got {tuple(weights.shape)}"
+        ) from err
     if bool((weights < 0).any()):
         raise ValueError(f"{name} must be non-negative, got minimum {weights.min().item():.3g}")
     if bool((weights.sum(-1) <= 0).any()):
@@ -126,7 +130,9 @@ def is_int(value: object) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
-def check_int(name: str, value: object, low: int, high: int | None = None, high_name: str = "", low_name: str = "") -> int:
+def check_int(
+    name: str, value: object, low: int, high: int | None = None, high_name: str = "", low_name: str = ""
+) -> int:
     """``value`` as an int in ``[low, high]`` (``high = None``: no upper bound; NumPy integers
     accepted, bools and floats refused), or ``ValueError`` naming ``name`` and the bounds (``low_name``,
     ``high_name`` name them where they come from another argument, e.g. ``"T - 1"``)."""
@@ -155,6 +161,8 @@ def check_sample_weights(weights: object, x: Tensor) -> Tensor:
     N = x.shape[-2]
     if weights.dim() == 0 or weights.shape[-1] != N:
         # A (N, 1) column would broadcast to N weightings of uniform weights: never what was meant.
-        raise ValueError(f"weights must have shape (..., N) with N = {N} samples along the last axis, got {tuple(weights.shape)}")
+        raise ValueError(
+            f"weights must have shape (..., N) with N = {N} samples along the last axis, got {tuple(weights.shape)}"
+        )
     lead = check_broadcast(("x", "weights"), (x.shape[:-2], weights.shape[:-1]))
     return check_weights("weights", weights, (*lead, x.shape[-2]))

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor
@@ -51,7 +51,9 @@ def prepare(
     pos_list = _as_list("positions", positions)
     ori_list = _as_list("orientations", orientations)
     if len(pos_list) != len(ori_list):
-        raise ValueError(f"positions and orientations must hold as many demonstrations, got {len(pos_list)} and {len(ori_list)}")
+        raise ValueError(
+            f"positions and orientations must hold as many demonstrations, got {len(pos_list)} and {len(ori_list)}"
+        )
     if not pos_list:
         raise ValueError("positions must hold at least one demonstration, got none")
     p = pos_list[0].shape[-1] if pos_list[0].dim() == 2 else None
@@ -63,7 +65,9 @@ def prepare(
         checks.check_finite(f"positions[{m}]", x)
         expected = (x.shape[0], 3, 3) if p == 3 else (x.shape[0],)
         if tuple(o.shape) != expected:
-            raise ValueError(f"orientations[{m}] must have shape {expected} to match positions[{m}], got {tuple(o.shape)}")
+            raise ValueError(
+                f"orientations[{m}] must have shape {expected} to match positions[{m}], got {tuple(o.shape)}"
+            )
         if p == 3:
             check_rotation(f"orientations[{m}]", o)
         else:
@@ -79,7 +83,9 @@ def prepare(
     if p == 3:
         orientations = torch.stack([_resample_rotations(o, n_steps, t) for o, t in zip(ori_list, time_list)])
     else:
-        orientations = torch.stack([_resample(_unwrap(o)[:, None], n_steps, t)[:, 0] for o, t in zip(ori_list, time_list)])
+        orientations = torch.stack(
+            [_resample(_unwrap(o)[:, None], n_steps, t)[:, 0] for o, t in zip(ori_list, time_list)]
+        )
     if len(pos_list) == 1:
         warnings.warn(
             "only 1 demonstration: covariances then come from the variation over time within each "
@@ -87,7 +93,7 @@ def prepare(
             UserWarning,
             stacklevel=3,
         )
-    elif bool(((positions - positions[:1]).abs().amax() < 1e-12)):
+    elif bool((positions - positions[:1]).abs().amax() < 1e-12):
         warnings.warn(
             "all demonstrations are identical: their covariances are degenerate and only the "
             "regularisation keeps them invertible",
@@ -107,8 +113,12 @@ def _as_list(name: str, x: Tensor | Sequence[Tensor]) -> list[Tensor]:
     return [checks.as_float_tensor(f"{name}[{m}]", item) for m, item in enumerate(x)]
 
 
-def resample_joint_states(joint_states: Tensor | Sequence[Tensor], n: int | None = None,
-                          dof: int | None = None, times: Tensor | Sequence[Tensor] | None = None) -> Tensor:
+def resample_joint_states(
+    joint_states: Tensor | Sequence[Tensor],
+    n: int | None = None,
+    dof: int | None = None,
+    times: Tensor | Sequence[Tensor] | None = None,
+) -> Tensor:
     """Joint trajectories resampled to ``n`` steps equally spaced in time, stacked: ``(M, n, D)``.
 
     Args:

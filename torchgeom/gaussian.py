@@ -66,7 +66,7 @@ class ManifoldGaussian(nn.Module):
         tol: float | None = None,
         max_iter: int = 100,
         mean: Tensor | None = None,
-    ) -> "ManifoldGaussian":
+    ) -> ManifoldGaussian:
         """Maximum-likelihood style fit: weighted Fréchet mean (eq. 5) and tangent covariance.
 
         ``Sigma = sum_n w_n Log_mu(x_n) Log_mu(x_n)^T / sum_n w_n + reg * I`` (or ``+ reg`` for a matrix).

@@ -88,8 +88,12 @@ def dunn_index(points: Tensor, labels: Tensor, *, metric: str = "euclidean") -> 
         raise ValueError(f"points must have shape {layout}, got {tuple(points.shape)}")
     labels = torch.as_tensor(labels, device=points.device)
     if labels.shape != points.shape[:1] or labels.dtype.is_floating_point or labels.dtype == torch.bool:
-        raise ValueError(f"labels must be integers of shape ({points.shape[0]},), got {labels.dtype} {tuple(labels.shape)}")
-    distances = points if metric == "precomputed" else torch.cdist(points, points, compute_mode="donot_use_mm_for_euclid_dist")
+        raise ValueError(
+            f"labels must be integers of shape ({points.shape[0]},), got {labels.dtype} {tuple(labels.shape)}"
+        )
+    distances = (
+        points if metric == "precomputed" else torch.cdist(points, points, compute_mode="donot_use_mm_for_euclid_dist")
+    )
     same = labels[:, None] == labels[None, :]
     if bool(same.all()):
         return 0.0

@@ -50,7 +50,7 @@ class PhaseModel:
         reg: float = DEFAULT_PHASE_REG,
         max_iter: int = 500,
         tol: float = 1e-7,
-    ) -> "PhaseModel":
+    ) -> PhaseModel:
         """Fit by EM from a deterministic start: equal time splits.
 
         Args:
@@ -84,7 +84,9 @@ class PhaseModel:
                 break
             model.priors, model.means, model.covs = _m_step(x, torch.softmax(log_joint, -1), reg)
         else:
-            warnings.warn(f"PhaseModel.fit: EM did not converge in max_iter={max_iter} iterations", RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                f"PhaseModel.fit: EM did not converge in max_iter={max_iter} iterations", RuntimeWarning, stacklevel=2
+            )
         return model
 
     def _log_joint(self, x: Tensor) -> Tensor:

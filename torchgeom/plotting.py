@@ -70,7 +70,10 @@ def planar_gaussians(skill, positions: Tensor, path: Path) -> Path:
     ax_c.set(title="M1 Cartesian: position $(x_{1,1}, x_{2,1})$", xlabel="x", ylabel="y", aspect="equal")
     ax_p.set(title="M2 polar: position $(x_{1,2}, x_{2,2})$", xlabel="polar angle [rad]", ylabel="radius")
     ax_pc.set(title="M2 Gaussians drawn in Cartesian space", xlabel="x", ylabel="y", aspect="equal")
-    for ax, title in ((ax_oc, "M1 orientation on $S^1$ (absolute)"), (ax_op, "M2 orientation on $S^1$ (relative to polar angle)")):
+    for ax, title in (
+        (ax_oc, "M1 orientation on $S^1$ (absolute)"),
+        (ax_op, "M2 orientation on $S^1$ (relative to polar angle)"),
+    ):
         circle = torch.linspace(0, 2 * math.pi, 128)
         ax.plot(circle.cos(), circle.sin(), c="0.8", lw=1)
         ax.set(title=title, aspect="equal", xlim=(-1.5, 1.5), ylim=(-1.5, 1.5))
@@ -134,7 +137,9 @@ def planar_paths(
         for trial, ok in zip(paths[method], successes[method]):
             colour = "tab:green" if ok else "tab:red"
             _before_start(ax, trial, start)
-            ax.plot(trial[start:, 0], trial[start:, 1], c=colour, lw=1.6 if ok else 0.8, alpha=0.9 if ok else 0.6, zorder=3)
+            ax.plot(
+                trial[start:, 0], trial[start:, 1], c=colour, lw=1.6 if ok else 0.8, alpha=0.9 if ok else 0.6, zorder=3
+            )
             ax.scatter(*trial[-1], c=colour, marker="o" if ok else "x", s=36, zorder=5)
         _outline(ax, outline)
         n_ok = sum(successes[method])
@@ -193,7 +198,9 @@ def planar_phase_paths(
             ax.annotate(f"P{k + 1}", at.tolist(), color=PHASE_COLOURS[k % 6], fontsize=12, fontweight="bold", zorder=6)
             ax.plot([], [], c=PHASE_COLOURS[k % 6], lw=2, label=f"P{k + 1}")
         n_ok = sum(successes[method])
-        ax.set(title=f"{method}: regenerated paths ({n_ok}/{len(successes[method])} succeed)", xlabel="x (object frame)")
+        ax.set(
+            title=f"{method}: regenerated paths ({n_ok}/{len(successes[method])} succeed)", xlabel="x (object frame)"
+        )
         _frame(ax, demos, *[p for p, _ in outline], pad=0.35)
         ax.legend(loc="lower left", fontsize=8)
     axes[0, 0].set_ylabel("y (object frame)")

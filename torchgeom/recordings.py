@@ -28,8 +28,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -112,9 +112,14 @@ def _validate(rec: Recording, source: str) -> None:
         raise ValueError(f"{source}: object_name must be a non-empty string, got {rec.object_name!r}")
     T = None
     shapes = {
-        "time": ("T",), "joint_positions": ("T", N_JOINTS), "gripper": ("T",), "ee_position": ("T", 3),
-        "ee_quaternion": ("T", 4), "object_position": (3,), "object_quaternion": (4,),
-    }  # fmt: skip
+        "time": ("T",),
+        "joint_positions": ("T", N_JOINTS),
+        "gripper": ("T",),
+        "ee_position": ("T", 3),
+        "ee_quaternion": ("T", 4),
+        "object_position": (3,),
+        "object_quaternion": (4,),
+    }
     for name, expected in shapes.items():
         value = getattr(rec, name)
         if not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu":
@@ -129,7 +134,9 @@ def _validate(rec: Recording, source: str) -> None:
         if value.shape != want:
             raise ValueError(f"{source}: {name} must have shape {_layout(expected)}, got {value.shape}")
         if not np.isfinite(value).all():
-            raise ValueError(f"{source}: {name} must be finite, got {int((~np.isfinite(value)).sum())} NaN/inf value(s)")
+            raise ValueError(
+                f"{source}: {name} must be finite, got {int((~np.isfinite(value)).sum())} NaN/inf value(s)"
+            )
     if T < 2:
         raise ValueError(f"{source}: time must have at least 2 steps, got {T}")
     if rec.time[0] != 0 or not (np.diff(rec.time) > 0).all():
@@ -139,7 +146,9 @@ def _validate(rec: Recording, source: str) -> None:
     for name in ("ee_quaternion", "object_quaternion"):
         norm = np.linalg.norm(getattr(rec, name), axis=-1)
         if (np.abs(norm - 1) > _UNIT_TOLERANCE).any():
-            raise ValueError(f"{source}: {name} must hold unit quaternions, got norms in [{norm.min():.6g}, {norm.max():.6g}]")
+            raise ValueError(
+                f"{source}: {name} must hold unit quaternions, got norms in [{norm.min():.6g}, {norm.max():.6g}]"
+            )
 
 
 def _layout(expected: tuple) -> str:
@@ -220,7 +229,9 @@ def _starts(recordings: Sequence[Recording] | np.ndarray) -> np.ndarray:
     """The start configurations ``(M, 7)`` of recordings, or such an array as given."""
     if isinstance(recordings, np.ndarray):
         if recordings.ndim != 2 or recordings.shape[1] != N_JOINTS or not np.isfinite(recordings).all():
-            raise ValueError(f"recordings: an array of starts must be finite and (M, {N_JOINTS}), got {recordings.shape}")
+            raise ValueError(
+                f"recordings: an array of starts must be finite and (M, {N_JOINTS}), got {recordings.shape}"
+            )
         return recordings.astype(np.float64)
     return np.stack([r.start for r in recordings])
 

@@ -51,9 +51,7 @@ def matrix_to_quaternion(R: Tensor) -> Tensor:
     """
     r = R.reshape(*R.shape[:-2], 9)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r.unbind(-1)
-    pivots = torch.stack(
-        (1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22), -1
-    )
+    pivots = torch.stack((1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22), -1)
     # Clamp before sqrt so the unused candidates keep finite values and gradients.
     s = 2 * torch.sqrt(pivots.clamp_min(torch.finfo(R.dtype).eps))  # s_i = 4 |q_i|
     a, b, c = r21 - r12, r02 - r20, r10 - r01

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import torch
 from torch import Tensor
@@ -168,7 +168,7 @@ class Skill:
         joint_states: Tensor | Sequence[Tensor] | None = None,
         symmetry: Tensor | None = None,
         symmetry_step: int = -1,
-    ) -> "Skill":
+    ) -> Skill:
         """Learn a skill from ``M`` demonstrations in the object frame.
 
         Args:
@@ -280,7 +280,9 @@ class Skill:
         M, T, _ = positions.shape
         if n_phases != "bic":
             if not checks.is_int(n_phases) or not 1 <= n_phases <= T:
-                raise ValueError(f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}")
+                raise ValueError(
+                    f"n_phases must be 'bic' or an int in [1, the number of time steps T = {T}], got {n_phases!r}"
+                )
             n_phases = int(n_phases)
         terminal_steps = checks.check_int("terminal_steps", terminal_steps, 0, T, "T")
         if anchor_cov not in ("phase", "key"):
@@ -309,7 +311,16 @@ class Skill:
         h = phases.temporal_weights(T)  # (K, T)
         _warn_if_not_temporal(h, phase_data)
         weights = h.repeat(1, M)  # (K, M * T): sample (m, t) lies at m * T + t
-        gaussians, terminals, refs, regularisation, volumes, scores, anchor_gaussians, turned = [], [], [], [], [], [], [], []
+        gaussians, terminals, refs, regularisation, volumes, scores, anchor_gaussians, turned = (
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+        )
         reference = None  # the demonstration whose finger order every system keeps
         for system in systems:
             x = system.encode(positions, orientations)  # (M, T, ambient)
@@ -319,7 +330,9 @@ class Skill:
                 turned.append(flips)
             gaussian, P = _fit_with_floor(system, x.reshape(M * T, -1), weights, floor, reg)  # one per phase
             ref = _step_references(system, gaussian, h, references)
-            volume = torch.zeros(n_phases, dtype=positions.dtype, device=positions.device)  # 2 E_k[log|det J|] per phase
+            volume = torch.zeros(
+                n_phases, dtype=positions.dtype, device=positions.device
+            )  # 2 E_k[log|det J|] per phase
             if criterion == "likelihood":
                 log_volume = system.log_volume(positions).reshape(M * T)
                 volume = 2 * (weights * log_volume).sum(-1) / weights.sum(-1)
@@ -353,10 +366,25 @@ class Skill:
             volumes.append(volume)
             scores.append(step_score)
         skill = cls(
-            systems, phases, h, gaussians, terminals or None, refs, regularisation, torch.stack(volumes),
-            torch.stack(scores), criterion, float(tie_margin), (positions, orientations), joint_states, terminal_cov,
-            anchors, anchor_gaussians or None, torch.stack(turned) if turned else None, symmetry,
-        )  # fmt: skip
+            systems,
+            phases,
+            h,
+            gaussians,
+            terminals or None,
+            refs,
+            regularisation,
+            torch.stack(volumes),
+            torch.stack(scores),
+            criterion,
+            float(tie_margin),
+            (positions, orientations),
+            joint_states,
+            terminal_cov,
+            anchors,
+            anchor_gaussians or None,
+            torch.stack(turned) if turned else None,
+            symmetry,
+        )
         skill._warn_if_regularisation_decides()
         return skill
 
@@ -396,7 +424,9 @@ class Skill:
     def _labels(self) -> list[str]:
         """Names of the decision columns (see :meth:`_parts`)."""
         anchors = [f"a{step}" for step, _ in self.anchors] if self.anchor_gaussians else []
-        return [f"P{k + 1}" for k in range(self.phases.n_phases)] + anchors + (["end"] if self._terminal_decides else [])
+        return (
+            [f"P{k + 1}" for k in range(self.phases.n_phases)] + anchors + (["end"] if self._terminal_decides else [])
+        )
 
     @property
     def _terminal_decides(self) -> bool:
@@ -443,7 +473,9 @@ class Skill:
 
     def _warn_if_regularisation_decides(self) -> None:
         low, high = SANE_REG_RANGE
-        factors = torch.logspace(torch.log10(torch.tensor(low)), torch.log10(torch.tensor(high)), 9, dtype=torch.float64)
+        factors = torch.logspace(
+            torch.log10(torch.tensor(low)), torch.log10(torch.tensor(high)), 9, dtype=torch.float64
+        )
         decisions = self._decisions(factors)  # (S, C)
         unstable = torch.nonzero((decisions != decisions[:1]).any(0)).flatten().tolist()
         if unstable:
@@ -537,10 +569,12 @@ class Skill:
         the log-likelihood of the ``M`` demonstrations' poses at step ``t``.
         """
         # The residuals' pose Jacobians (PoseResidual.twist_jacobian) need no robot: none is given.
-        log_likelihood = torch.stack([
-            _pose_log_density(PoseResidual(None, s, r.means), r.covs, *self.fitted_demonstrations(n)).sum(0)
-            for n, (s, r) in enumerate(zip(self.systems, self.references))
-        ])  # fmt: skip
+        log_likelihood = torch.stack(
+            [
+                _pose_log_density(PoseResidual(None, s, r.means), r.covs, *self.fitted_demonstrations(n)).sum(0)
+                for n, (s, r) in enumerate(zip(self.systems, self.references))
+            ]
+        )
         return torch.softmax(log_likelihood, 0)
 
     def fitted_demonstrations(self, system: int) -> tuple[Tensor, Tensor]:
@@ -597,7 +631,7 @@ class Skill:
         return {name: skill_io.encode(value, name) for name, value in vars(self).items()}
 
     @classmethod
-    def from_state(cls, state: dict) -> "Skill":
+    def from_state(cls, state: dict) -> Skill:
         """The skill of a decoded :meth:`state` (checked: ``ValueError`` naming the first bad field)."""
         skill = cls.__new__(cls)
         skill.__dict__.update(skill_io.complete_skill_state(dict(state)))
@@ -609,18 +643,18 @@ class Skill:
         return skill_io.write_file(path, "Skill", self.state(), metadata)
 
     @classmethod
-    def read(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple["Skill", dict]:
+    def read(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple[Skill, dict]:
         """The skill saved at ``path`` by :meth:`save` and the metadata saved with it; a file of
         a multi-mode skill is refused (load it with ``torchgeom.imitation.MultiModeSkill.load``)."""
         refusal = "holds a MultiModeSkill; load it with torchgeom.imitation.MultiModeSkill.load"
         return skill_io.read_as(path, "Skill", cls.from_state, refusal, map_location)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> "Skill":
+    def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> Skill:
         """The skill saved at ``path`` by :meth:`save` (:meth:`read` without the metadata)."""
         return cls.read(path, map_location)[0]
 
-    def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> "Skill":
+    def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> Skill:
         """Move every tensor to ``device`` and floating ones to ``dtype``, in place, as
         ``torch.nn.Module.to``; returns the skill. The Gaussians are rebuilt in the new dtype."""
         moved = skill_io.move(self.state(), device, dtype)
@@ -648,7 +682,9 @@ def _check_anchors(anchors: Sequence[tuple[int, int]], T: int, terminal_steps: i
     for a in anchors:
         ok = isinstance(a, (tuple, list)) and len(a) == 2 and all(checks.is_int(v) for v in a)
         if not ok or not (0 <= a[0] < T and 1 <= a[1] <= a[0] + 1):
-            raise ValueError(f"anchors must be pairs (step, n) of ints with 0 <= step < T = {T} and 1 <= n <= step + 1, got {a!r}")
+            raise ValueError(
+                f"anchors must be pairs (step, n) of ints with 0 <= step < T = {T} and 1 <= n <= step + 1, got {a!r}"
+            )
         window = slice(a[0] - a[1] + 1, a[0] + 1)
         if taken[window].any():
             raise ValueError(f"anchors: the window of {tuple(a)!r} overlaps another anchor's or the terminal steps")
@@ -660,7 +696,9 @@ def _check_anchors(anchors: Sequence[tuple[int, int]], T: int, terminal_steps: i
 def _check_symmetry(symmetry: object, orientations: Tensor) -> Tensor:
     """``symmetry`` as a rotation ``(3, 3)`` of ``orientations``' dtype with ``S @ S = I``."""
     if orientations.dim() != 4:
-        raise ValueError(f"symmetry needs rotation matrices (M, T, 3, 3) as orientations, got angles of shape {tuple(orientations.shape)}")
+        raise ValueError(
+            f"symmetry needs rotation matrices (M, T, 3, 3) as orientations, got angles of shape {tuple(orientations.shape)}"
+        )
     S = rotations.check_rotation("symmetry", symmetry).to(orientations)
     if S.shape != (3, 3):
         raise ValueError(f"symmetry must be one rotation of shape (3, 3), got {tuple(S.shape)}")
@@ -669,7 +707,9 @@ def _check_symmetry(symmetry: object, orientations: Tensor) -> Tensor:
     return S
 
 
-def _one_orientation(system: CoordinateSystem, x: Tensor, x_turned: Tensor, step: int, reference: int | None) -> tuple[Tensor, Tensor, int]:
+def _one_orientation(
+    system: CoordinateSystem, x: Tensor, x_turned: Tensor, step: int, reference: int | None
+) -> tuple[Tensor, Tensor, int]:
     """Per demonstration the taught points ``x (M, T, ambient)`` or the turned ``x_turned``,
     whichever is nearer at ``step`` the ``reference`` demonstration's (see :meth:`Skill.fit`'s
     ``symmetry``); None: the demonstration that the most stay nearest as taught (the first on a
@@ -678,7 +718,9 @@ def _one_orientation(system: CoordinateSystem, x: Tensor, x_turned: Tensor, step
     M = key.shape[0]
     pairs = (M, M, key.shape[-1])
     against = key[:, None].expand(pairs)  # [j, m]: demonstration m against reference j
-    stays = system.manifold.dist(key[None].expand(pairs), against) <= system.manifold.dist(key_turned[None].expand(pairs), against)
+    stays = system.manifold.dist(key[None].expand(pairs), against) <= system.manifold.dist(
+        key_turned[None].expand(pairs), against
+    )
     if reference is None:
         reference = int(stays.sum(1).argmax())  # argmax: the first of the largest counts
     keep = stays[reference]
@@ -701,7 +743,12 @@ def _fit_with_floor(
 
 
 def _fit_key_state(
-    system: CoordinateSystem, x: Tensor, positions: Tensor, floor: tuple[float, float] | None, reg: float, criterion: str
+    system: CoordinateSystem,
+    x: Tensor,
+    positions: Tensor,
+    floor: tuple[float, float] | None,
+    reg: float,
+    criterion: str,
 ) -> tuple[ManifoldGaussian, Tensor, Tensor]:
     """The Gaussian ``(1,)`` of the demonstrations' states ``x (M, ambient)`` at one step (with
     the floor), its regularisation ``(1, dim, dim)`` and its volume term ``(1,)`` (0 for

@@ -33,20 +33,32 @@ import dataclasses
 import os
 import pickle
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import Tensor
 
 from torchgeom import coordinates
-from torchgeom.version import __version__
 from torchgeom.gaussian import ManifoldGaussian
 from torchgeom.manifolds import Euclidean, Manifold, Product, Sphere, UnitQuaternion
 from torchgeom.phases import PhaseModel
 from torchgeom.references import References
+from torchgeom.version import __version__
 
-__all__ = ["FORMAT", "SCHEMA_VERSION", "KINDS", "write_file", "read_file", "read_as", "check_skill_state", "move", "encode", "decode"]
+__all__ = [
+    "FORMAT",
+    "SCHEMA_VERSION",
+    "KINDS",
+    "write_file",
+    "read_file",
+    "read_as",
+    "check_skill_state",
+    "move",
+    "encode",
+    "decode",
+]
 
 FORMAT = "torchgeom.skill"
 #: Incremented whenever a file of the previous version would load into a different skill
@@ -59,7 +71,13 @@ KINDS = ("Skill", "MultiModeSkill")
 _DATACLASSES: dict[str, type] = {"References": References, "PhaseModel": PhaseModel}
 _SYSTEMS: dict[str, type] = {
     cls.__name__: cls
-    for cls in (coordinates.Cartesian3D, coordinates.Cylindrical, coordinates.Spherical, coordinates.Cartesian2D, coordinates.Polar)
+    for cls in (
+        coordinates.Cartesian3D,
+        coordinates.Cylindrical,
+        coordinates.Spherical,
+        coordinates.Cartesian2D,
+        coordinates.Polar,
+    )
 }
 
 
@@ -105,8 +123,12 @@ def encode(value: Any, where: str = "state") -> Any:
             raise TypeError(f"{where}: only dicts with string keys can be saved")
         return {"__type__": "dict", "items": {k: encode(v, f"{where}.{k}") for k, v in value.items()}}
     if isinstance(value, ManifoldGaussian):
-        return {"__type__": "ManifoldGaussian", "manifold": _manifold(value.manifold, where),
-                "mean": value.mean.detach(), "cov": value.cov.detach()}  # fmt: skip
+        return {
+            "__type__": "ManifoldGaussian",
+            "manifold": _manifold(value.manifold, where),
+            "mean": value.mean.detach(),
+            "cov": value.cov.detach(),
+        }
     if isinstance(value, Manifold):
         return _manifold(value, where)
     name = type(value).__name__
@@ -147,7 +169,9 @@ def decode(data: Any, where: str = "state") -> Any:
         if kind == "dict":
             return {k: decode(v, f"{where}.{k}") for k, v in data["items"].items()}
         if kind == "ManifoldGaussian":
-            gaussian = ManifoldGaussian(_decode_manifold(data["manifold"], f"{where}.manifold"), data["mean"], data["cov"])
+            gaussian = ManifoldGaussian(
+                _decode_manifold(data["manifold"], f"{where}.manifold"), data["mean"], data["cov"]
+            )
             # The constructor validates and re-projects the mean onto the manifold: keep the saved bits.
             gaussian.mean, gaussian.cov = data["mean"], data["cov"]
             return gaussian
@@ -173,11 +197,17 @@ def _is_symmetry(value: Any) -> bool:
     if not (_is_tensor(value, 2) and tuple(value.shape) == (3, 3)):
         return False
     eye = torch.eye(3, dtype=value.dtype)
-    return bool((value.T @ value - eye).abs().max() < 1e-6) and bool((value @ value - eye).abs().max() < 1e-6) and float(torch.linalg.det(value)) > 0
+    return (
+        bool((value.T @ value - eye).abs().max() < 1e-6)
+        and bool((value @ value - eye).abs().max() < 1e-6)
+        and float(torch.linalg.det(value)) > 0
+    )
 
 
 def _is_list_of(value: Any, kind: type, n: int | None = None) -> bool:
-    return isinstance(value, list) and bool(value) and all(isinstance(v, kind) for v in value) and n in (None, len(value))
+    return (
+        isinstance(value, list) and bool(value) and all(isinstance(v, kind) for v in value) and n in (None, len(value))
+    )
 
 
 def check_skill_state(state: dict[str, Any]) -> None:
@@ -189,9 +219,15 @@ def check_skill_state(state: dict[str, Any]) -> None:
     expected: dict[str, tuple[str, Callable[[Any], bool]]] = {
         "systems": ("a non-empty list of coordinate systems", lambda v: _is_list_of(v, coordinates.CoordinateSystem)),
         "h": ("a floating tensor (K, T)", lambda v: _is_tensor(v, 2)),
-        "phases": ("a PhaseModel with K components", lambda v: isinstance(v, PhaseModel) and v.priors.shape == h.shape[:1]),
+        "phases": (
+            "a PhaseModel with K components",
+            lambda v: isinstance(v, PhaseModel) and v.priors.shape == h.shape[:1],
+        ),
         "gaussians": (f"a list of {N} ManifoldGaussian", lambda v: _is_list_of(v, ManifoldGaussian, N)),
-        "terminal": (f"None or a list of {N} ManifoldGaussian", lambda v: v is None or _is_list_of(v, ManifoldGaussian, N)),
+        "terminal": (
+            f"None or a list of {N} ManifoldGaussian",
+            lambda v: v is None or _is_list_of(v, ManifoldGaussian, N),
+        ),
         "terminal_cov": ("'phase' or 'final'", lambda v: v in ("phase", "final")),
         "references": (
             f"a list of {N} References of {T} steps",
@@ -210,18 +246,36 @@ def check_skill_state(state: dict[str, Any]) -> None:
             f"a tuple (positions (M, {T}, p), orientations)",
             lambda v: isinstance(v, tuple) and len(v) == 2 and _is_tensor(v[0], 3) and v[0].shape[1] == T,
         ),
-        "joint_states": (f"None or a floating tensor (M, {T}, D)", lambda v: v is None or (_is_tensor(v, 3) and v.shape[1] == T)),
+        "joint_states": (
+            f"None or a floating tensor (M, {T}, D)",
+            lambda v: v is None or (_is_tensor(v, 3) and v.shape[1] == T),
+        ),
         "anchors": (
             f"a list of pairs (step, n) of ints, 0 <= step < {T}",
-            lambda v: isinstance(v, list) and all(
-                isinstance(a, (tuple, list)) and len(a) == 2 and all(type(x) is int for x in a) and 0 <= a[0] < T
-                for a in v),
+            lambda v: (
+                isinstance(v, list)
+                and all(
+                    isinstance(a, (tuple, list)) and len(a) == 2 and all(type(x) is int for x in a) and 0 <= a[0] < T
+                    for a in v
+                )
+            ),
         ),
-        "anchor_gaussians": (f"None or a list of {N} ManifoldGaussian", lambda v: v is None or _is_list_of(v, ManifoldGaussian, N)),
+        "anchor_gaussians": (
+            f"None or a list of {N} ManifoldGaussian",
+            lambda v: v is None or _is_list_of(v, ManifoldGaussian, N),
+        ),
         "turned": (
             f"None or a boolean tensor ({N}, M), M the demonstrations",
-            lambda v: v is None or (isinstance(v, Tensor) and v.dtype == torch.bool and v.dim() == 2 and len(v) == N
-                                    and v.shape[1] == len(state["demonstrations"][0])),
+            lambda v: (
+                v is None
+                or (
+                    isinstance(v, Tensor)
+                    and v.dtype == torch.bool
+                    and v.dim() == 2
+                    and len(v) == N
+                    and v.shape[1] == len(state["demonstrations"][0])
+                )
+            ),
         ),
         "symmetry": (
             "a rotation (3, 3) with S @ S = I where turned is given, else None",
@@ -268,7 +322,9 @@ def _check_finite(data: Any, where: str) -> None:
 
 
 # -- files -----------------------------------------------------------------------------------
-def write_file(path: str | os.PathLike, kind: str, state: dict[str, Any], metadata: dict[str, Any] | None = None) -> Path:
+def write_file(
+    path: str | os.PathLike, kind: str, state: dict[str, Any], metadata: dict[str, Any] | None = None
+) -> Path:
     """Write an encoded ``state`` of ``kind`` (one of :data:`KINDS`) and the caller's
     ``metadata`` (plain tensors, numbers, strings, lists and string-keyed dicts) to ``path``."""
     if kind not in KINDS:
@@ -289,8 +345,13 @@ def write_file(path: str | os.PathLike, kind: str, state: dict[str, Any], metada
     return path
 
 
-def read_as(path: str | os.PathLike, kind: str, from_state: Callable[[dict[str, Any]], Any], refusal: str,
-            map_location: str | torch.device | None = None) -> tuple[Any, dict[str, Any]]:
+def read_as(
+    path: str | os.PathLike,
+    kind: str,
+    from_state: Callable[[dict[str, Any]], Any],
+    refusal: str,
+    map_location: str | torch.device | None = None,
+) -> tuple[Any, dict[str, Any]]:
     """``(from_state(state), metadata)`` of the skill file ``path``, which must hold a ``kind``
     (else ``ValueError`` with ``refusal``); every error names the file."""
     found, state, metadata = read_file(path, map_location)
@@ -302,7 +363,9 @@ def read_as(path: str | os.PathLike, kind: str, from_state: Callable[[dict[str, 
         raise ValueError(f"{path}: {err}") from None
 
 
-def read_file(path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple[str, dict[str, Any], dict[str, Any]]:
+def read_file(
+    path: str | os.PathLike, map_location: str | torch.device | None = None
+) -> tuple[str, dict[str, Any], dict[str, Any]]:
     """``(kind, state, metadata)`` of the skill file ``path``: the state decoded, not checked.
 
     Raises:
@@ -315,7 +378,9 @@ def read_file(path: str | os.PathLike, map_location: str | torch.device | None =
     except FileNotFoundError:
         raise ValueError(f"{path}: no such skill file") from None
     except (OSError, RuntimeError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as err:
-        raise ValueError(f"{path}: not a readable torchgeom skill file ({type(err).__name__}: {str(err).splitlines()[0]})") from None
+        raise ValueError(
+            f"{path}: not a readable torchgeom skill file ({type(err).__name__}: {str(err).splitlines()[0]})"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{path}: not a torchgeom skill file (its 'format' field is not {FORMAT!r})")
     version = payload.get("schema_version")

@@ -29,8 +29,9 @@ from torch import Tensor
 __all__ = ["cyclic_step"]
 
 
-def cyclic_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
-                damping: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def cyclic_step(
+    H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float, damping: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """Gauss-Newton step of eq. 8 by block cyclic reduction of the state system.
 
     Args:
@@ -74,15 +75,20 @@ def cyclic_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
         m = G.shape[1]
         neighbours = torch.cat((x[:, :m], torch.nn.functional.pad(x[:, 1:], (0, 0, 0, m - x.shape[1] + 1))), -1)
         coupled = (G[..., : 2 * dim] @ neighbours[..., None]).squeeze(-1)
-        x = _interleave(x, torch.linalg.solve_triangular(factor.transpose(-1, -2), (G[..., -1] - coupled)[..., None],
-                                                         upper=True).squeeze(-1))
+        x = _interleave(
+            x,
+            torch.linalg.solve_triangular(
+                factor.transpose(-1, -2), (G[..., -1] - coupled)[..., None], upper=True
+            ).squeeze(-1),
+        )
     if first is not None:
         factor, X, y = first
         m = X.shape[1]
         right = torch.nn.functional.pad(x[:, 1:], (0, 0, 0, m - x.shape[1] + 1))  # zero past the end
         coupled = (X @ (x[:, :m] + right)[..., None]).squeeze(-1)
-        x = _interleave(x, torch.linalg.solve_triangular(factor.transpose(-1, -2), (y - coupled)[..., None],
-                                                         upper=True).squeeze(-1))
+        x = _interleave(
+            x, torch.linalg.solve_triangular(factor.transpose(-1, -2), (y - coupled)[..., None], upper=True).squeeze(-1)
+        )
     du = torch.diff(x, dim=1, prepend=torch.zeros_like(x[:, :1])) / dt
     ok = ok & torch.isfinite(du.sum((1, 2)))
     return torch.where(ok[:, None, None], du, torch.zeros((), dtype=du.dtype, device=du.device)), ok

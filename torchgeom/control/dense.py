@@ -37,8 +37,9 @@ def _reverse_cumsum(x: Tensor, dim: int) -> Tensor:
     return x.flip(dim).cumsum(dim).flip(dim)
 
 
-def dense_system(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
-                 damping: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def dense_system(
+    H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float, damping: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """Assemble the normal equations of eq. 8 for B problems.
 
     Args:
@@ -65,8 +66,9 @@ def dense_system(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
     return A, b.reshape(batch, horizon * dim)
 
 
-def dense_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
-               damping: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def dense_step(
+    H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float, damping: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """Gauss-Newton step of eq. 8 by a batched dense Cholesky solve.
 
     Args: as :func:`dense_system`.

@@ -22,8 +22,8 @@ import contextlib
 import math
 import operator
 import time
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterator, Sequence
 
 import torch
 from torch import Tensor
@@ -219,7 +219,9 @@ class _Problem:
                 f"got {tuple(f.shape)} and {tuple(J.shape)}"
             )
         if f.dtype != q.dtype or J.dtype != q.dtype:
-            raise TypeError(f"residual.jacobian must return f and J of dtype {q.dtype} (that of q0), got {f.dtype} and {J.dtype}")
+            raise TypeError(
+                f"residual.jacobian must return f and J of dtype {q.dtype} (that of q0), got {f.dtype} and {J.dtype}"
+            )
         f, J = self._masked(f), self._masked(J)
         QJ = self.Q @ J
         H = J.transpose(-1, -2) @ QJ
@@ -255,8 +257,21 @@ def _integer(name: str, value: object, minimum: int) -> int:
     return value
 
 
-def _validate(residual, q0, horizon, dt, control_weight, precision, active, track_from, joint_limits,
-              limit_weight, u_init, max_iter, solver):
+def _validate(
+    residual,
+    q0,
+    horizon,
+    dt,
+    control_weight,
+    precision,
+    active,
+    track_from,
+    joint_limits,
+    limit_weight,
+    u_init,
+    max_iter,
+    solver,
+):
     """Check the user inputs of :func:`ilqr`; return the problem (tensors in q0's dtype and
     device), the initial commands, their states and costs (from the residual evaluated for the
     check), and ``max_iter``."""
@@ -290,8 +305,7 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, trac
     if Q.dim() == 3:
         Q = Q.expand(B, *Q.shape)
     if Q.dim() != 4 or Q.shape[0] != B or Q.shape[1] != T or Q.shape[2] != Q.shape[3] or Q.shape[3] == 0:
-        raise ValueError(f"precision must have shape (T, r, r) or (B, T, r, r) with B={B}, T={T}, r >= 1, "
-                         f"got {given}")
+        raise ValueError(f"precision must have shape (T, r, r) or (B, T, r, r) with B={B}, T={T}, r >= 1, got {given}")
     checks.check_finite("precision", Q)
     Q = 0.5 * (Q + Q.transpose(-1, -2))
 
@@ -310,8 +324,10 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, trac
     if joint_limits is not None:
         if len(joint_limits) != 2:
             raise ValueError("joint_limits must be a pair (lower, upper)")
-        lower, upper = (checks.as_float_tensor(f"joint_limits {n}", x).detach().to(**like)
-                        for n, x in zip(("lower", "upper"), joint_limits))
+        lower, upper = (
+            checks.as_float_tensor(f"joint_limits {n}", x).detach().to(**like)
+            for n, x in zip(("lower", "upper"), joint_limits)
+        )
         for name, x in (("joint_limits lower", lower), ("joint_limits upper", upper)):
             if x.shape != (D,):
                 raise ValueError(f"{name} must have shape ({D},), got {tuple(x.shape)}")
@@ -337,16 +353,19 @@ def _validate(residual, q0, horizon, dt, control_weight, precision, active, trac
         f = residual(q)
     if not isinstance(f, Tensor) or f.shape != (B, T, Q.shape[-1]):
         given = tuple(f.shape) if isinstance(f, Tensor) else type(f).__name__
-        raise ValueError(f"residual must map q (B, T, D) = {(B, T, D)} to (B, T, r) = {(B, T, Q.shape[-1])} "
-                         f"(r from precision), got {given}")
+        raise ValueError(
+            f"residual must map q (B, T, D) = {(B, T, D)} to (B, T, r) = {(B, T, Q.shape[-1])} "
+            f"(r from precision), got {given}"
+        )
     if f.dtype != q0.dtype:
         raise TypeError(f"residual must return dtype {q0.dtype} (that of q0), got {f.dtype}")
     problem = _Problem(residual, q0, dt, R, Q, mask, limits, limit_weight)
     return problem, u, q, problem.cost(q, u, f), max_iter
 
 
-def _warm_starts(residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_init, n_warm_starts: int,
-                 warm_start_spread: float) -> Tensor | None:
+def _warm_starts(
+    residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_init, n_warm_starts: int, warm_start_spread: float
+) -> Tensor | None:
     """The initial commands ``(B, S, T, D)`` of a solve from several warm starts per problem, or
     None for one.
 
@@ -367,8 +386,10 @@ def _warm_starts(residual, q0: Tensor, horizon: int, dt: float, joint_limits, u_
         if given.dim() == 3:
             given = given.unsqueeze(1)
         if given.dim() != 4 or given.shape[0] != B or given.shape[2:] != (horizon, D):
-            raise ValueError(f"u_init must have shape (B, T, D) = {(B, horizon, D)} or (B, S, T, D) = "
-                             f"{(B, 'S', horizon, D)}, got {tuple(given.shape)}")
+            raise ValueError(
+                f"u_init must have shape (B, T, D) = {(B, horizon, D)} or (B, S, T, D) = "
+                f"{(B, 'S', horizon, D)}, got {tuple(given.shape)}"
+            )
         extra = [torch.zeros(B, 1, horizon, D, dtype=q0.dtype, device=q0.device)] if n_warm_starts > 0 else []
     n_lines = n_warm_starts - len(extra)
     if n_lines > 0:
@@ -492,9 +513,33 @@ def ilqr(
     begin = time.perf_counter()
     charged = 0.0 if timings is None else sum(timings.get(key, 0.0) for key in _Clock.KEYS)
     with _thread_setting(None if threads is None else _integer("threads", threads, 1)):
-        result = _ilqr(residual, q0, horizon, dt, control_weight, precision, active, track_from, joint_limits, limit_weight,
-                       u_init, n_warm_starts, warm_start_spread, max_iter, tol, step_tol, solver, damping, ls_factor,
-                       ls_max_steps, ls_candidates, armijo, compute_gains, early_stop, timings)
+        result = _ilqr(
+            residual,
+            q0,
+            horizon,
+            dt,
+            control_weight,
+            precision,
+            active,
+            track_from,
+            joint_limits,
+            limit_weight,
+            u_init,
+            n_warm_starts,
+            warm_start_spread,
+            max_iter,
+            tol,
+            step_tol,
+            solver,
+            damping,
+            ls_factor,
+            ls_max_steps,
+            ls_candidates,
+            armijo,
+            compute_gains,
+            early_stop,
+            timings,
+        )
     if timings is not None:  # what the phases' clock did not see (checks, starts, the best start's pick)
         charged = sum(timings[key] for key in _Clock.KEYS) - charged
         timings["other"] += time.perf_counter() - begin - charged
@@ -515,16 +560,54 @@ def _thread_setting(threads: int | None) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, track_from, joint_limits, limit_weight, u_init,
-          n_warm_starts, warm_start_spread, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps, ls_candidates,
-          armijo, compute_gains, early_stop, timings) -> ILQRResult:
+def _ilqr(
+    residual,
+    q0,
+    horizon,
+    dt,
+    control_weight,
+    precision,
+    active,
+    track_from,
+    joint_limits,
+    limit_weight,
+    u_init,
+    n_warm_starts,
+    warm_start_spread,
+    max_iter,
+    tol,
+    step_tol,
+    solver,
+    damping,
+    ls_factor,
+    ls_max_steps,
+    ls_candidates,
+    armijo,
+    compute_gains,
+    early_stop,
+    timings,
+) -> ILQRResult:
     """:func:`ilqr` at the thread setting in force."""
     n_warm_starts = _integer("n_warm_starts", n_warm_starts, 0)
     warm_start_spread = checks.check_positive("warm_start_spread", warm_start_spread)
-    options = dict(active=active, track_from=track_from, joint_limits=joint_limits, limit_weight=limit_weight,
-                   max_iter=max_iter, tol=tol, step_tol=step_tol, solver=solver, damping=damping,
-                   ls_factor=ls_factor, ls_max_steps=ls_max_steps, ls_candidates=ls_candidates, armijo=armijo,
-                   compute_gains=compute_gains, early_stop=early_stop, timings=timings)
+    options = dict(
+        active=active,
+        track_from=track_from,
+        joint_limits=joint_limits,
+        limit_weight=limit_weight,
+        max_iter=max_iter,
+        tol=tol,
+        step_tol=step_tol,
+        solver=solver,
+        damping=damping,
+        ls_factor=ls_factor,
+        ls_max_steps=ls_max_steps,
+        ls_candidates=ls_candidates,
+        armijo=armijo,
+        compute_gains=compute_gains,
+        early_stop=early_stop,
+        timings=timings,
+    )
     q0 = checks.as_float_tensor("q0", q0).detach()
     if q0.dim() != 2:
         raise ValueError(f"q0 must have shape (B, D), got {tuple(q0.shape)}")
@@ -541,19 +624,35 @@ def _ilqr(residual, q0, horizon, dt, control_weight, precision, active, track_fr
     precision = torch.as_tensor(precision)
     if precision.dim() == 4:
         if precision.shape[0] != B:
-            raise ValueError(f"precision must have shape (T, r, r) or (B, T, r, r) with B={B}, "
-                             f"got {tuple(precision.shape)}")
+            raise ValueError(
+                f"precision must have shape (T, r, r) or (B, T, r, r) with B={B}, got {tuple(precision.shape)}"
+            )
         precision = precision[index.to(precision.device)]
-    many = _solve(residual.take(index), q0[index], T, dt, control_weight, precision,
-                  u_init=starts.reshape(B * S, T, -1), **options)
+    many = _solve(
+        residual.take(index),
+        q0[index],
+        T,
+        dt,
+        control_weight,
+        precision,
+        u_init=starts.reshape(B * S, T, -1),
+        **options,
+    )
     cost = torch.where(torch.isfinite(many.cost), many.cost, torch.full_like(many.cost, math.inf)).reshape(B, S)
     best = torch.argmin(cost, 1)  # a problem whose starts all fail keeps its first
     rows = torch.arange(B, device=q0.device) * S + best
     rows_list = rows.tolist()
-    return ILQRResult(u=many.u[rows], q=many.q[rows], cost=many.cost[rows], cost_history=many.cost_history[:, rows],
-                      iterations=many.iterations[rows], converged=many.converged[rows],
-                      reason=[many.reason[r] for r in rows_list],
-                      gains=None if many.gains is None else many.gains[rows], warm_start=best)
+    return ILQRResult(
+        u=many.u[rows],
+        q=many.q[rows],
+        cost=many.cost[rows],
+        cost_history=many.cost_history[:, rows],
+        iterations=many.iterations[rows],
+        converged=many.converged[rows],
+        reason=[many.reason[r] for r in rows_list],
+        gains=None if many.gains is None else many.gains[rows],
+        warm_start=best,
+    )
 
 
 def _check_problem_counts(residual, B: int) -> None:
@@ -562,16 +661,54 @@ def _check_problem_counts(residual, B: int) -> None:
     counts = residual.problem_counts() if hasattr(residual, "problem_counts") else {}
     wrong = [f"{name} (given for {n})" for name, n in counts.items() if n != B]
     if wrong:
-        raise ValueError(f"the residual's per-problem inputs {', '.join(wrong)} must have B = {B} problems, those of q0")
+        raise ValueError(
+            f"the residual's per-problem inputs {', '.join(wrong)} must have B = {B} problems, those of q0"
+        )
 
 
-def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, track_from, joint_limits, limit_weight,
-           u_init, max_iter, tol, step_tol, solver, damping, ls_factor, ls_max_steps, ls_candidates, armijo,
-           compute_gains, early_stop, timings) -> ILQRResult:
+def _solve(
+    residual,
+    q0,
+    horizon,
+    dt,
+    control_weight,
+    precision,
+    *,
+    active,
+    track_from,
+    joint_limits,
+    limit_weight,
+    u_init,
+    max_iter,
+    tol,
+    step_tol,
+    solver,
+    damping,
+    ls_factor,
+    ls_max_steps,
+    ls_candidates,
+    armijo,
+    compute_gains,
+    early_stop,
+    timings,
+) -> ILQRResult:
     """:func:`ilqr` for one warm start per problem."""
     clock = _Clock(timings)
-    problem, u, q, cost, max_iter = _validate(residual, q0, horizon, dt, control_weight, precision, active, track_from,
-                                     joint_limits, limit_weight, u_init, max_iter, solver)
+    problem, u, q, cost, max_iter = _validate(
+        residual,
+        q0,
+        horizon,
+        dt,
+        control_weight,
+        precision,
+        active,
+        track_from,
+        joint_limits,
+        limit_weight,
+        u_init,
+        max_iter,
+        solver,
+    )
     q0, dt = problem.q0, problem.dt
     clock.cuda = q0.device if q0.is_cuda else None
     B = q0.shape[0]
@@ -650,8 +787,9 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, trac
         at_precision = (1 + lam) * pred <= 100 * eps * cost.abs()
         if early_stop:
             u_norm = u.flatten(1).norm(dim=1)
-            small = (((1 + lam) * pred <= tol * cost.abs())
-                     | ((1 + lam) * du.flatten(1).norm(dim=1) <= step_tol * (1 + u_norm)))
+            small = ((1 + lam) * pred <= tol * cost.abs()) | (
+                (1 + lam) * du.flatten(1).norm(dim=1) <= step_tol * (1 + u_norm)
+            )
             done = running & small
             converged |= done
             freeze(done, "converged")
@@ -659,8 +797,18 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, trac
 
         pending = running.clone() if early_stop else running & ~at_precision
         new_u, new_q, new_cost, alpha, pending = backtracking(
-            evaluate, u, q, du, cost, pred, pending,
-            factor=ls_factor, max_steps=ls_max_steps, armijo=armijo, candidates=ls_candidates)
+            evaluate,
+            u,
+            q,
+            du,
+            cost,
+            pred,
+            pending,
+            factor=ls_factor,
+            max_steps=ls_max_steps,
+            armijo=armijo,
+            candidates=ls_candidates,
+        )
         clock.lap("line_search")
         stalled = pending & at_precision
         converged |= stalled
@@ -682,12 +830,15 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, trac
         iterations += accepted.to(torch.int64)
         scale = 1 + lam  # the stopping test below judges the step just taken, with its own damping
         if damping is not None:
-            lam, nu = _adapt_damping(lam, nu, accepted, alpha, cost - new_cost,
-                                     -(2.0 * alpha * linear + alpha.square() * quadratic))
+            lam, nu = _adapt_damping(
+                lam, nu, accepted, alpha, cost - new_cost, -(2.0 * alpha * linear + alpha.square() * quadratic)
+            )
         if early_stop:
             step_norm = (new_u - u).flatten(1).norm(dim=1)
-            done = accepted & ((scale * (cost - new_cost) <= tol * cost.abs())
-                               | (scale * step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1))))
+            done = accepted & (
+                (scale * (cost - new_cost) <= tol * cost.abs())
+                | (scale * step_norm <= step_tol * (1 + new_u.flatten(1).norm(dim=1)))
+            )
             converged |= done
             freeze(done, "converged")
         moved = (new_u != u).flatten(1).any(1)
@@ -704,8 +855,16 @@ def _solve(residual, q0, horizon, dt, control_weight, precision, *, active, trac
         gains = torch.where(_per_problem(gains, finite & ok), gains, zero)
         clock.lap("gains")
     clock.lap("other")
-    return ILQRResult(u=u, q=q, cost=cost, cost_history=torch.stack(history), iterations=iterations,
-                      converged=converged, reason=reason, gains=gains)
+    return ILQRResult(
+        u=u,
+        q=q,
+        cost=cost,
+        cost_history=torch.stack(history),
+        iterations=iterations,
+        converged=converged,
+        reason=reason,
+        gains=gains,
+    )
 
 
 _DAMPING_MIN, _DAMPING_MAX = 1e-12, 1e12
@@ -727,8 +886,9 @@ def _raise_damping(lam: Tensor, nu: Tensor, failed: Tensor) -> tuple[Tensor, Ten
     return lam, torch.where(failed, 2 * nu, nu)
 
 
-def _adapt_damping(lam: Tensor, nu: Tensor, accepted: Tensor, alpha: Tensor, actual: Tensor,
-                   predicted: Tensor) -> tuple[Tensor, Tensor]:
+def _adapt_damping(
+    lam: Tensor, nu: Tensor, accepted: Tensor, alpha: Tensor, actual: Tensor, predicted: Tensor
+) -> tuple[Tensor, Tensor]:
     """Nielsen's update of the Levenberg-Marquardt factors ``lam (B,)`` of the accepted problems.
 
     A full step (``alpha = 1``) with gain ratio ``rho = actual / predicted`` scales ``lam`` by

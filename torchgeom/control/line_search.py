@@ -11,7 +11,7 @@ A cost increase is never accepted: a problem that finds no step keeps its comman
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch import Tensor

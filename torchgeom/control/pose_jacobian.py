@@ -74,12 +74,32 @@ def _cylindrical(system: Cylindrical, x: Tensor) -> Blocks:
     zero = torch.zeros_like(radius)
     c, s = d[..., 0], d[..., 1]
     # local = Rz(phi)^T R turns at Rz^T omega - dphi e_z: columns (dp, omega) of that rate.
-    rate = torch.stack((zero[..., 0], zero[..., 0], zero[..., 0], c, s, zero[..., 0],
-                        zero[..., 0], zero[..., 0], zero[..., 0], -s, c, zero[..., 0],
-                        -dphi[..., 0], -dphi[..., 1], zero[..., 0], zero[..., 0], zero[..., 0], torch.ones_like(c)),
-                       -1).unflatten(-1, (3, 6))
-    radial = torch.stack((d[..., 0], d[..., 1], zero[..., 0], zero[..., 0], zero[..., 0], torch.ones_like(c)),
-                         -1).unflatten(-1, (2, 3))  # d(radius, height) / dp
+    rate = torch.stack(
+        (
+            zero[..., 0],
+            zero[..., 0],
+            zero[..., 0],
+            c,
+            s,
+            zero[..., 0],
+            zero[..., 0],
+            zero[..., 0],
+            zero[..., 0],
+            -s,
+            c,
+            zero[..., 0],
+            -dphi[..., 0],
+            -dphi[..., 1],
+            zero[..., 0],
+            zero[..., 0],
+            zero[..., 0],
+            torch.ones_like(c),
+        ),
+        -1,
+    ).unflatten(-1, (3, 6))
+    radial = torch.stack(
+        (d[..., 0], d[..., 1], zero[..., 0], zero[..., 0], zero[..., 0], torch.ones_like(c)), -1
+    ).unflatten(-1, (2, 3))  # d(radius, height) / dp
     return [(t[..., :, None] * dphi[..., None, :], 0), (radial, 0), (_quaternion_rate(ql) @ rate, 0)]
 
 
@@ -109,12 +129,20 @@ def _polar(system: Polar, x: Tensor) -> Blocks:
     t, dphi = _angle_rows(d, radius)
     # rel = (cos, sin)(a - phi): d rel = (-sin, cos)(a - phi) (da - dphi).
     turn = torch.stack((-rel[..., 1], rel[..., 0]), -1)[..., :, None]
-    return [(t[..., :, None] * dphi[..., None, :], 0), (d[..., None, :], 0),
-            (turn * torch.cat((-dphi, torch.ones_like(radius)), -1)[..., None, :], 0)]
+    return [
+        (t[..., :, None] * dphi[..., None, :], 0),
+        (d[..., None, :], 0),
+        (turn * torch.cat((-dphi, torch.ones_like(radius)), -1)[..., None, :], 0),
+    ]
 
 
-_CHARTS = {Cartesian3D: _cartesian3d, Cylindrical: _cylindrical, Spherical: _spherical,
-           Cartesian2D: _cartesian2d, Polar: _polar}
+_CHARTS = {
+    Cartesian3D: _cartesian3d,
+    Cylindrical: _cylindrical,
+    Spherical: _spherical,
+    Cartesian2D: _cartesian2d,
+    Polar: _polar,
+}
 
 
 # -- 2. Log maps ------------------------------------------------------------------------
@@ -124,7 +152,9 @@ def _log(manifold: Manifold, x: Tensor, base: Tensor, blocks: Blocks, k: int) ->
     if type(manifold) is not Product or len(blocks) != len(manifold.factors):
         return None
     fs, dfs = [], []
-    for factor, xi, bi, (dx, first) in zip(manifold.factors, manifold.split_point(x), manifold.split_point(base), blocks):
+    for factor, xi, bi, (dx, first) in zip(
+        manifold.factors, manifold.split_point(x), manifold.split_point(base), blocks
+    ):
         part = _factor_log(factor, xi, bi, dx)
         if part is None:
             return None
@@ -196,8 +226,9 @@ def _distance_gradient(system: CoordinateSystem, p: Tensor) -> Tensor | None:
     return None
 
 
-def residual_and_jacobian(system: CoordinateSystem, means: Tensor, fade_length: float, position: Tensor,
-                          orientation: Tensor) -> tuple[Tensor, Tensor] | None:
+def residual_and_jacobian(
+    system: CoordinateSystem, means: Tensor, fade_length: float, position: Tensor, orientation: Tensor
+) -> tuple[Tensor, Tensor] | None:
     """Residuals ``(..., dim)`` of object-frame poses and their derivative ``(..., dim, k)``
     with respect to an object-frame twist, or None where there is no closed form here.
 

@@ -39,7 +39,9 @@ class Robot(Protocol):
     def fk_jacobian(self, q: Tensor, *, check: bool = True) -> tuple[Tensor, Tensor, Tensor]: ...
 
 
-def object_frame(position: Tensor, orientation: Tensor, object_position: Tensor, object_rotation: Tensor) -> tuple[Tensor, Tensor]:
+def object_frame(
+    position: Tensor, orientation: Tensor, object_position: Tensor, object_rotation: Tensor
+) -> tuple[Tensor, Tensor]:
     """Base-frame end-effector poses expressed in an object's frame.
 
     Args:
@@ -107,13 +109,21 @@ class PoseResidual:
         checks.check_finite("object_position", object_position)
         if d == 3:
             eye = torch.eye(3, dtype=means.dtype, device=means.device)
-            object_rotation = eye if object_rotation is None else check_rotation("object_rotation", object_rotation).to(means)
+            object_rotation = (
+                eye if object_rotation is None else check_rotation("object_rotation", object_rotation).to(means)
+            )
         else:
             zero = torch.zeros((), dtype=means.dtype, device=means.device)
-            object_rotation = zero if object_rotation is None else checks.as_float_tensor("object_rotation", object_rotation).to(means)
+            object_rotation = (
+                zero
+                if object_rotation is None
+                else checks.as_float_tensor("object_rotation", object_rotation).to(means)
+            )
             checks.check_finite("object_rotation", object_rotation)
             if object_rotation.dim() > 1:
-                raise ValueError(f"object_rotation must be an angle () or per-problem angles (B,), got {tuple(object_rotation.shape)}")
+                raise ValueError(
+                    f"object_rotation must be an angle () or per-problem angles (B,), got {tuple(object_rotation.shape)}"
+                )
         self.robot = robot
         self.system = system
         self.means = means
@@ -124,7 +134,7 @@ class PoseResidual:
             raise ValueError(f"fade_length must be a finite number >= 0, got {fade_length}")
         self.fade_length = float(fade_length)
 
-    def take(self, index: Tensor) -> "PoseResidual":
+    def take(self, index: Tensor) -> PoseResidual:
         """The residual of problems ``index`` (per-problem references and poses indexed)."""
         out = copy.copy(self)
         batched_rotation = 3 if self.system.spatial_dim == 3 else 1
@@ -281,7 +291,7 @@ class SelectedResidual:
         steps = torch.arange(stacked.shape[2], device=stacked.device)
         return stacked[self._local.to(stacked.device), :, steps].transpose(0, 1)
 
-    def take(self, index: Tensor) -> "SelectedResidual":
+    def take(self, index: Tensor) -> SelectedResidual:
         """The residual of problems ``index``."""
         return SelectedResidual([r.take(index) for r in self.residuals], self.index)
 
@@ -310,7 +320,7 @@ class StackedResidual:
         self.residuals = residuals
         self.dim = sum(r.dim for r in residuals)
 
-    def take(self, index: Tensor) -> "StackedResidual":
+    def take(self, index: Tensor) -> StackedResidual:
         """The residual of problems ``index``."""
         return StackedResidual([r.take(index) for r in self.residuals])
 

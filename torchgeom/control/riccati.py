@@ -28,8 +28,9 @@ from torch import Tensor
 __all__ = ["riccati_step"]
 
 
-def riccati_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
-                 damping: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+def riccati_step(
+    H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float, damping: Tensor | None = None
+) -> tuple[Tensor, Tensor, Tensor]:
     """Gauss-Newton step of eq. 8 by a batched LQR backward/forward pass.
 
     Args:
@@ -79,8 +80,9 @@ def riccati_step(H: Tensor, g: Tensor, R: Tensor, u: Tensor, dt: float,
     states = [torch.zeros_like(drift[:, 0])]
     for t in range(horizon - 1):
         states.append(torch.baddbmm(drift[:, t], closed[:, t], states[-1]))
-    du = torch.baddbmm(k.reshape(-1, dim, 1), K.reshape(-1, dim, dim),
-                       torch.stack(states, 1).reshape(-1, dim, 1)).reshape(batch, horizon, dim)
+    du = torch.baddbmm(
+        k.reshape(-1, dim, 1), K.reshape(-1, dim, dim), torch.stack(states, 1).reshape(-1, dim, 1)
+    ).reshape(batch, horizon, dim)
     # Sums are finite exactly when every entry is (no overflow at these sizes).
     ok = (torch.stack(infos) == 0).all(0) & torch.isfinite(du.sum((1, 2))) & torch.isfinite(Kk.sum((1, 2, 3)))
     zero = torch.zeros((), **like)

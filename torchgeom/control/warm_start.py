@@ -9,7 +9,7 @@ from the demonstrations' samples at step ``t``.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor

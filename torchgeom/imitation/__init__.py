@@ -7,7 +7,14 @@ all run, and what a user with their own robot's recordings calls.
 """
 
 from torchgeom.imitation.multimode import MultiModeSkill
-from torchgeom.imitation.options import LID_SKILL, CloseAnchor, SkillOptions, SolverOptions, TrialOptions, object_defaults
+from torchgeom.imitation.options import (
+    LID_SKILL,
+    CloseAnchor,
+    SkillOptions,
+    SolverOptions,
+    TrialOptions,
+    object_defaults,
+)
 from torchgeom.imitation.planning import Plan, load_plans, plan, save_plans
 
 __all__ = [

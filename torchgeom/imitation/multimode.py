@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -90,7 +91,7 @@ class MultiModeSkill:
         recordings: Sequence[Recording],
         options: SkillOptions = SkillOptions(),
         frame: tuple[Any, Any] | None = None,
-    ) -> "MultiModeSkill":
+    ) -> MultiModeSkill:
         """Fit a skill to ``recordings`` (at least 2, of one object).
 
         Args:
@@ -103,7 +104,9 @@ class MultiModeSkill:
         if not isinstance(options, SkillOptions):
             raise TypeError(f"options must be a SkillOptions, got {type(options).__name__}")
         if len(recordings) < MIN_DEMONSTRATIONS:
-            raise ValueError(f"recordings: a skill needs at least {MIN_DEMONSTRATIONS} demonstrations, got {len(recordings)}")
+            raise ValueError(
+                f"recordings: a skill needs at least {MIN_DEMONSTRATIONS} demonstrations, got {len(recordings)}"
+            )
         frame = check_frame(identity_frame() if frame is None else frame)
         aligned = align_at_close(recordings, frame)
         if options.modes:
@@ -137,8 +140,10 @@ class MultiModeSkill:
 
     def report(self) -> str:
         """Each mode's determinant table (:meth:`Skill.report`) under a line naming its demonstrations."""
-        return "\n".join(f"mode {k} (demonstrations {demos})\n{skill.report()}" for k, (skill, demos) in
-                         enumerate(zip(self.modes, self.mode_demos)))  # fmt: skip
+        return "\n".join(
+            f"mode {k} (demonstrations {demos})\n{skill.report()}"
+            for k, (skill, demos) in enumerate(zip(self.modes, self.mode_demos))
+        )
 
     def describe(self) -> str:
         """One line per mode: its demonstrations and the system selected per phase."""
@@ -164,9 +169,13 @@ class MultiModeSkill:
         }
 
     @classmethod
-    def from_state(cls, state: dict[str, Any]) -> "MultiModeSkill":
+    def from_state(cls, state: dict[str, Any]) -> MultiModeSkill:
         """The skill of a decoded :meth:`state`, every field checked (``ValueError`` naming it)."""
-        missing = [k for k in ("modes", "mode_demos", "close_step", "frame", "dt", "starts", "object_name", "options") if k not in state]
+        missing = [
+            k
+            for k in ("modes", "mode_demos", "close_step", "frame", "dt", "starts", "object_name", "options")
+            if k not in state
+        ]
         if missing:
             raise ValueError(f"field 'state.{missing[0]}' is missing")
         modes = state["modes"]
@@ -183,10 +192,15 @@ class MultiModeSkill:
             raise ValueError(f"state.modes: every mode must have the same steps, got {[s.n_steps for s in skills]}")
         demos = state["mode_demos"]
         M = sum(len(d) for d in demos) if isinstance(demos, list) and all(isinstance(d, list) for d in demos) else -1
-        if M < 0 or len(demos) != len(skills) or sorted(i for d in demos for i in d) != list(range(M)) or any(
-            len(d) != len(s.demonstrations[0]) for d, s in zip(demos, skills)
+        if (
+            M < 0
+            or len(demos) != len(skills)
+            or sorted(i for d in demos for i in d) != list(range(M))
+            or any(len(d) != len(s.demonstrations[0]) for d, s in zip(demos, skills))
         ):
-            raise ValueError(f"state.mode_demos: expected per mode the indices of its demonstrations, a partition of 0..M-1, got {demos!r}")
+            raise ValueError(
+                f"state.mode_demos: expected per mode the indices of its demonstrations, a partition of 0..M-1, got {demos!r}"
+            )
         close = state["close_step"]
         if type(close) is not int or not 0 <= close < T:
             raise ValueError(f"state.close_step: expected an int in [0, {T}), got {close!r}")
@@ -199,7 +213,9 @@ class MultiModeSkill:
             raise ValueError(f"state.dt: expected a float > 0, got {dt!r}")
         starts = state["starts"]
         if not isinstance(starts, Tensor) or not starts.is_floating_point() or starts.dim() != 2 or len(starts) != M:
-            raise ValueError(f"state.starts: expected a floating tensor ({M}, D), got {getattr(starts, 'shape', type(starts).__name__)}")
+            raise ValueError(
+                f"state.starts: expected a floating tensor ({M}, D), got {getattr(starts, 'shape', type(starts).__name__)}"
+            )
         if not isinstance(state["object_name"], str):
             raise ValueError(f"state.object_name: expected a string, got {type(state['object_name']).__name__}")
         try:
@@ -213,19 +229,23 @@ class MultiModeSkill:
         return skill_io.write_file(path, "MultiModeSkill", self.state(), metadata)
 
     @classmethod
-    def read(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> tuple["MultiModeSkill", dict]:
+    def read(
+        cls, path: str | os.PathLike, map_location: str | torch.device | None = None
+    ) -> tuple[MultiModeSkill, dict]:
         """The skill saved at ``path`` by :meth:`save` and its metadata. A file of a bare
         :class:`Skill` (e.g. written before multi-mode skills) is refused with how to refit."""
-        refusal = ("holds a bare Skill (no close step, skill frame or modes); refit it from its recordings with "
-                   "`python -m torchgeom fit DEMOS --out SKILL` or MultiModeSkill.fit, or load it with Skill.load")  # fmt: skip
+        refusal = (
+            "holds a bare Skill (no close step, skill frame or modes); refit it from its recordings with "
+            "`python -m torchgeom fit DEMOS --out SKILL` or MultiModeSkill.fit, or load it with Skill.load"
+        )
         return skill_io.read_as(path, "MultiModeSkill", cls.from_state, refusal, map_location)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> "MultiModeSkill":
+    def load(cls, path: str | os.PathLike, map_location: str | torch.device | None = None) -> MultiModeSkill:
         """The skill saved at ``path`` (:meth:`read` without the metadata)."""
         return cls.read(path, map_location)[0]
 
-    def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> "MultiModeSkill":
+    def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> MultiModeSkill:
         """Move every mode's tensors (and :attr:`starts`) to ``device`` and ``dtype``, in place;
         returns the skill. The skill frame stays float64 on the CPU: it is data of the object
         (:func:`~torchgeom.imitation.plan` converts it to the solve's dtype and device)."""
@@ -244,8 +264,15 @@ def _fit_mode(aligned: AlignedDemonstrations, demos: list[int], options: SkillOp
     if options.close_anchor is not None:
         extra.update(anchors=[(close, options.close_anchor.steps)], anchor_cov=options.close_anchor.cov)
     return Skill.fit(
-        aligned.positions[demos], aligned.rotations[demos], [SYSTEMS[name]() for name in options.systems],
-        options.phases, references=options.references, floor=options.floor, reg=options.reg,
-        terminal_steps=options.terminal_steps, criterion=options.criterion, joint_states=aligned.joints[demos], **extra,
-    )  # fmt: skip
-
+        aligned.positions[demos],
+        aligned.rotations[demos],
+        [SYSTEMS[name]() for name in options.systems],
+        options.phases,
+        references=options.references,
+        floor=options.floor,
+        reg=options.reg,
+        terminal_steps=options.terminal_steps,
+        criterion=options.criterion,
+        joint_states=aligned.joints[demos],
+        **extra,
+    )

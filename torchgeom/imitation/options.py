@@ -22,10 +22,24 @@ from typing import Any, TypeVar
 from torchgeom import checks, coordinates
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, FUSION_POOL, FUSION_POOLS
 
-__all__ = ["CloseAnchor", "SkillOptions", "SolverOptions", "TrialOptions", "SYSTEMS", "STRATEGIES", "LID_SKILL", "check_strategy", "object_defaults"]
+__all__ = [
+    "CloseAnchor",
+    "SkillOptions",
+    "SolverOptions",
+    "TrialOptions",
+    "SYSTEMS",
+    "STRATEGIES",
+    "LID_SKILL",
+    "check_strategy",
+    "object_defaults",
+]
 
 #: The coordinate systems :class:`SkillOptions` ``systems`` can name.
-SYSTEMS = {"cartesian": coordinates.Cartesian3D, "cylindrical": coordinates.Cylindrical, "spherical": coordinates.Spherical}
+SYSTEMS = {
+    "cartesian": coordinates.Cartesian3D,
+    "cylindrical": coordinates.Cylindrical,
+    "spherical": coordinates.Spherical,
+}
 #: The planning strategies of :meth:`torchgeom.skill.Skill.residual`, ``system:<i>`` aside.
 STRATEGIES = ("selected", "fusion")
 
@@ -137,7 +151,11 @@ class SkillOptions(_Json):
     close_anchor: CloseAnchor | None = None
 
     def __post_init__(self) -> None:
-        if not self.systems or len(set(self.systems)) != len(self.systems) or any(n not in SYSTEMS for n in self.systems):
+        if (
+            not self.systems
+            or len(set(self.systems)) != len(self.systems)
+            or any(n not in SYSTEMS for n in self.systems)
+        ):
             raise ValueError(f"SkillOptions.systems must be distinct names from {list(SYSTEMS)}, got {self.systems!r}")
         if self.phases != "bic" and not (checks.is_int(self.phases) and self.phases >= 1):
             raise ValueError(f"SkillOptions.phases must be an int >= 1 or 'bic', got {self.phases!r}")
@@ -219,7 +237,9 @@ class TrialOptions(_Json):
 
     def __post_init__(self) -> None:
         if self.object_noise is not None and len(self.object_noise) != 2:
-            raise ValueError(f"TrialOptions.object_noise must be None or (radius m, yaw deg), got {self.object_noise!r}")
+            raise ValueError(
+                f"TrialOptions.object_noise must be None or (radius m, yaw deg), got {self.object_noise!r}"
+            )
         if self.object_noise is not None:
             try:
                 self.perturbation()  # checks the levels

@@ -20,9 +20,10 @@ import dataclasses
 import math
 import os
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -111,7 +112,7 @@ class Plan:
         """Per plan, whether the solver gave one (its status is not a failure to plan)."""
         return [s not in NO_PLAN for s in self.status]
 
-    def select(self, rows: Sequence[int]) -> "Plan":
+    def select(self, rows: Sequence[int]) -> Plan:
         """The plans ``rows`` only."""
         rows = list(rows)
         out = {}
@@ -153,16 +154,24 @@ def plan(
         raise TypeError(f"options must be a SolverOptions, got {type(options).__name__}")
     check_strategy(options.strategy, len(skill.systems))
     reference = skill.modes[0].references[0].means
-    q0 = torch.as_tensor(starts, dtype=reference.dtype, device=reference.device)  # numbers straight to the skill's dtype
+    q0 = torch.as_tensor(
+        starts, dtype=reference.dtype, device=reference.device
+    )  # numbers straight to the skill's dtype
     D = skill.starts.shape[-1]
     if q0.dim() != 2 or q0.shape[0] < 1 or q0.shape[1] != D or not q0.isfinite().all():
-        raise ValueError(f"starts must be finite (B >= 1, {D}) joint states (the skill's joints), got shape {tuple(q0.shape)}")
+        raise ValueError(
+            f"starts must be finite (B >= 1, {D}) joint states (the skill's joints), got shape {tuple(q0.shape)}"
+        )
     B = q0.shape[0]
     position, rotation, yaw = _object_poses(object_position, object_rotation, object_yaw, B, q0)
     if not options.track_from < skill.n_steps:
-        raise ValueError(f"options.track_from must be below the skill's {skill.n_steps} steps, got {options.track_from}")
+        raise ValueError(
+            f"options.track_from must be below the skill's {skill.n_steps} steps, got {options.track_from}"
+        )
     origin, R = (x.to(q0) for x in skill.frame)
-    results = [_solve(mode, robot, q0, position + rotation @ origin, rotation @ R, skill.dt, options) for mode in skill.modes]
+    results = [
+        _solve(mode, robot, q0, position + rotation @ origin, rotation @ R, skill.dt, options) for mode in skill.modes
+    ]
     planned = [torch.tensor([r not in NO_PLAN for r in res.reason], device=q0.device) for res in results]
     cost = torch.stack([torch.where(ok, res.cost, torch.inf) for ok, res in zip(planned, results)])
     mode = cost.argmin(0)  # (B,): the first of equal costs (every mode without a plan: mode 0)
@@ -176,23 +185,46 @@ def plan(
         demos = [torch.tensor(d, device=q0.device) for d in skill.mode_demos]
         warm = torch.stack([demos[m][s] for m, s in zip(mode.tolist(), kept("warm_start").tolist())])
     return Plan(
-        start=q0, states=kept("q"), commands=kept("u"), gains=kept("gains") if options.gains else None,
-        close_step=skill.close_step, dt=skill.dt, status=[results[m].reason[i] for i, m in enumerate(mode.tolist())],
-        cost=kept("cost"), iterations=kept("iterations"), mode=mode, mode_costs=cost.T, warm_start=warm,
-        object_position=position, object_rotation=rotation, object_yaw=yaw, object_name=skill.object_name,
+        start=q0,
+        states=kept("q"),
+        commands=kept("u"),
+        gains=kept("gains") if options.gains else None,
+        close_step=skill.close_step,
+        dt=skill.dt,
+        status=[results[m].reason[i] for i, m in enumerate(mode.tolist())],
+        cost=kept("cost"),
+        iterations=kept("iterations"),
+        mode=mode,
+        mode_costs=cost.T,
+        warm_start=warm,
+        object_position=position,
+        object_rotation=rotation,
+        object_yaw=yaw,
+        object_name=skill.object_name,
         strategy=options.strategy,
-    )  # fmt: skip
+    )
 
 
 def _solve(skill, robot: Robot, q0: Tensor, position: Tensor, rotation: Tensor, dt: float, options: SolverOptions):
     """One batched iLQR solve of every problem under one mode's skill."""
     fade = options.fusion_fade if options.strategy == "fusion" else None  # single systems: no fade
-    residual, precision = skill.residual(robot, options.strategy, position, rotation, fade=fade, pool=options.fusion_pool)
+    residual, precision = skill.residual(
+        robot, options.strategy, position, rotation, fade=fade, pool=options.fusion_pool
+    )
     warm = skill.warm_start(q0, dt) if options.warm_starts else None
     return ilqr(
-        residual, q0, skill.n_steps, dt, options.control_weight, precision, track_from=options.track_from,
-        joint_limits=robot.joint_limits, u_init=warm, max_iter=options.max_iter, compute_gains=options.gains,
-    )  # fmt: skip
+        residual,
+        q0,
+        skill.n_steps,
+        dt,
+        options.control_weight,
+        precision,
+        track_from=options.track_from,
+        joint_limits=robot.joint_limits,
+        u_init=warm,
+        max_iter=options.max_iter,
+        compute_gains=options.gains,
+    )
 
 
 def _object_poses(position: Any, rotation: Any, yaw: Any, B: int, like: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -210,9 +242,15 @@ def _object_poses(position: Any, rotation: Any, yaw: Any, B: int, like: Tensor) 
         yaw = yaw.expand(B)
         rotation = yaw_rotation(yaw)
     else:
-        rotation = torch.eye(3).to(like) if rotation is None else torch.as_tensor(rotation, dtype=like.dtype, device=like.device)
+        rotation = (
+            torch.eye(3).to(like)
+            if rotation is None
+            else torch.as_tensor(rotation, dtype=like.dtype, device=like.device)
+        )
         if rotation.shape not in ((3, 3), (B, 3, 3)) or not rotation.isfinite().all():
-            raise ValueError(f"object_rotation must be finite, (3, 3) or ({B}, 3, 3), got shape {tuple(rotation.shape)}")
+            raise ValueError(
+                f"object_rotation must be finite, (3, 3) or ({B}, 3, 3), got shape {tuple(rotation.shape)}"
+            )
         rotation = rotation.expand(B, 3, 3)
         yaw = rotation_yaw(rotation)
     return position.expand(B, 3), rotation, yaw
@@ -222,26 +260,59 @@ def _object_poses(position: Any, rotation: Any, yaw: Any, B: int, like: Tensor) 
 def _arrays(p: Plan, trials: np.ndarray, seeds: np.ndarray) -> dict[str, np.ndarray]:
     numpy = lambda t: t.detach().cpu().numpy()  # noqa: E731
     data = {
-        "plan_version": np.array(PLAN_VERSION), "trial": np.asarray(trials, dtype=np.int64),
-        "seed": np.asarray(seeds, dtype=np.int64), "start": numpy(p.start.double()), "states": numpy(p.states.double()),
-        "commands": numpy(p.commands.double()), "close_step": np.array(p.close_step), "dt": np.array(p.dt),
-        "status": np.array(p.status), "cost": numpy(p.cost.double()), "iterations": numpy(p.iterations),
-        "mode": numpy(p.mode), "mode_costs": numpy(p.mode_costs.double()), "warm_start": numpy(p.warm_start),
-        "object_position": numpy(p.object_position.double()), "object_rotation": numpy(p.object_rotation.double()),
-        "object_yaw": numpy(p.object_yaw.double()), "object_name": np.array(p.object_name), "strategy": np.array(p.strategy),
-    }  # fmt: skip
+        "plan_version": np.array(PLAN_VERSION),
+        "trial": np.asarray(trials, dtype=np.int64),
+        "seed": np.asarray(seeds, dtype=np.int64),
+        "start": numpy(p.start.double()),
+        "states": numpy(p.states.double()),
+        "commands": numpy(p.commands.double()),
+        "close_step": np.array(p.close_step),
+        "dt": np.array(p.dt),
+        "status": np.array(p.status),
+        "cost": numpy(p.cost.double()),
+        "iterations": numpy(p.iterations),
+        "mode": numpy(p.mode),
+        "mode_costs": numpy(p.mode_costs.double()),
+        "warm_start": numpy(p.warm_start),
+        "object_position": numpy(p.object_position.double()),
+        "object_rotation": numpy(p.object_rotation.double()),
+        "object_yaw": numpy(p.object_yaw.double()),
+        "object_name": np.array(p.object_name),
+        "strategy": np.array(p.strategy),
+    }
     if p.gains is not None:
         data["gains"] = numpy(p.gains.double())
     return data
 
 
 #: Per-plan fields (a leading ``B``): concatenated when trials are added to a file.
-_ROWS = ("trial", "seed", "start", "states", "commands", "gains", "status", "cost", "iterations", "mode",
-         "mode_costs", "warm_start", "object_position", "object_rotation", "object_yaw")  # fmt: skip
+_ROWS = (
+    "trial",
+    "seed",
+    "start",
+    "states",
+    "commands",
+    "gains",
+    "status",
+    "cost",
+    "iterations",
+    "mode",
+    "mode_costs",
+    "warm_start",
+    "object_position",
+    "object_rotation",
+    "object_yaw",
+)
 
 
-def save_plans(path: str | os.PathLike, plans: Plan, trials: Sequence[int] | None = None, seeds: Sequence[int] | None = None,
-               *, add: bool = False) -> Path:  # fmt: skip
+def save_plans(
+    path: str | os.PathLike,
+    plans: Plan,
+    trials: Sequence[int] | None = None,
+    seeds: Sequence[int] | None = None,
+    *,
+    add: bool = False,
+) -> Path:
     """Write ``plans`` to the plan file ``path`` (atomically). ``trials``: each plan's trial
     index, distinct (default ``0..B-1``); ``seeds``: each trial's simulator seed (default its
     trial index). ``add``: keep the plans the file holds, a trial already there replaced (a
@@ -250,8 +321,15 @@ def save_plans(path: str | os.PathLike, plans: Plan, trials: Sequence[int] | Non
     path = Path(path)
     trials = np.arange(len(plans)) if trials is None else np.asarray(trials)
     seeds = trials if seeds is None else np.asarray(seeds)
-    if trials.shape != (len(plans),) or seeds.shape != (len(plans),) or trials.dtype.kind not in "iu" or seeds.dtype.kind not in "iu":
-        raise ValueError(f"trials and seeds must hold one integer per plan ({len(plans)}), got {trials.shape} and {seeds.shape}")
+    if (
+        trials.shape != (len(plans),)
+        or seeds.shape != (len(plans),)
+        or trials.dtype.kind not in "iu"
+        or seeds.dtype.kind not in "iu"
+    ):
+        raise ValueError(
+            f"trials and seeds must hold one integer per plan ({len(plans)}), got {trials.shape} and {seeds.shape}"
+        )
     if len(np.unique(trials)) != len(trials):
         raise ValueError(f"trials must be distinct, got {trials.tolist()}")
     new = _arrays(plans, trials, seeds)
@@ -259,11 +337,15 @@ def save_plans(path: str | os.PathLike, plans: Plan, trials: Sequence[int] | Non
         old = _read(path)
         for k in ("close_step", "dt", "object_name", "strategy"):
             if not np.array_equal(old[k], new[k]):
-                raise ValueError(f"{path}: holds plans of another {k} ({old[k]!r}, adding {new[k]!r}); write them to another file")
+                raise ValueError(
+                    f"{path}: holds plans of another {k} ({old[k]!r}, adding {new[k]!r}); write them to another file"
+                )
         for k in ("states", "gains", "mode_costs"):  # steps and joints; gains or none; modes
             if (k in old) != (k in new) or (k in old and old[k].shape[1:] != new[k].shape[1:]):
                 shapes = [x[k].shape[1:] if k in x else None for x in (old, new)]
-                raise ValueError(f"{path}: holds {k} of shape (B, ...) {shapes[0]}, adding {shapes[1]}; write them to another file")
+                raise ValueError(
+                    f"{path}: holds {k} of shape (B, ...) {shapes[0]}, adding {shapes[1]}; write them to another file"
+                )
         keep = ~np.isin(old["trial"], new["trial"])
         new = {k: np.concatenate((old[k][keep], v)) if k in _ROWS else v for k, v in new.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -283,8 +365,10 @@ def _read(path: Path) -> dict[str, np.ndarray]:
         raise ValueError(f"{path}: not a readable .npz plan file ({err})") from None
     version = out.get("plan_version")
     if version is None or version.shape != () or int(version) != PLAN_VERSION:
-        raise ValueError(f"{path}: plan_version is {None if version is None else version.tolist()!r}; this torchgeom "
-                         f"reads version {PLAN_VERSION}: plan again (`python -m torchgeom plan`)")  # fmt: skip
+        raise ValueError(
+            f"{path}: plan_version is {None if version is None else version.tolist()!r}; this torchgeom "
+            f"reads version {PLAN_VERSION}: plan again (`python -m torchgeom plan`)"
+        )
     missing = [k for k in PLAN_FIELDS if k not in out and k not in _OPTIONAL]
     if missing:
         raise ValueError(f"{path}: missing field {missing[0]!r} ({PLAN_FIELDS[missing[0]]})")
@@ -302,10 +386,25 @@ def load_plans(path: str | os.PathLike, trials: Sequence[int] | None = None) -> 
         raise ValueError(f"{path}: holds no plan")
     D = data["start"].shape[-1]
     T = data["states"].shape[1] if data["states"].ndim == 3 else -1
-    layouts = {"start": (B, D), "states": (B, T, D), "commands": (B, T, D), "gains": (B, T, D, D), "seed": (B,),
-               "status": (B,), "cost": (B,), "iterations": (B,), "mode": (B,), "warm_start": (B,),
-               "object_position": (B, 3), "object_rotation": (B, 3, 3), "object_yaw": (B,), "close_step": (), "dt": (),
-               "object_name": (), "strategy": ()}  # fmt: skip
+    layouts = {
+        "start": (B, D),
+        "states": (B, T, D),
+        "commands": (B, T, D),
+        "gains": (B, T, D, D),
+        "seed": (B,),
+        "status": (B,),
+        "cost": (B,),
+        "iterations": (B,),
+        "mode": (B,),
+        "warm_start": (B,),
+        "object_position": (B, 3),
+        "object_rotation": (B, 3, 3),
+        "object_yaw": (B,),
+        "close_step": (),
+        "dt": (),
+        "object_name": (),
+        "strategy": (),
+    }
     for name, shape in layouts.items():
         if name in data and data[name].shape != shape:
             raise ValueError(f"{path}: {name} has shape {data[name].shape}, expected {shape} ({PLAN_FIELDS[name]})")
@@ -335,11 +434,22 @@ def load_plans(path: str | os.PathLike, trials: Sequence[int] | None = None) -> 
         rows = np.array([where[int(t)] for t in trials], dtype=np.int64)
     tensor = lambda k: torch.from_numpy(data[k][rows])  # noqa: E731
     plans = Plan(
-        start=tensor("start"), states=tensor("states"), commands=tensor("commands"),
-        gains=tensor("gains") if "gains" in data else None, close_step=close, dt=dt,
-        status=[str(s) for s in data["status"][rows]], cost=tensor("cost"), iterations=tensor("iterations"),
-        mode=tensor("mode"), mode_costs=tensor("mode_costs"), warm_start=tensor("warm_start"),
-        object_position=tensor("object_position"), object_rotation=tensor("object_rotation"),
-        object_yaw=tensor("object_yaw"), object_name=str(data["object_name"]), strategy=str(data["strategy"]),
-    )  # fmt: skip
+        start=tensor("start"),
+        states=tensor("states"),
+        commands=tensor("commands"),
+        gains=tensor("gains") if "gains" in data else None,
+        close_step=close,
+        dt=dt,
+        status=[str(s) for s in data["status"][rows]],
+        cost=tensor("cost"),
+        iterations=tensor("iterations"),
+        mode=tensor("mode"),
+        mode_costs=tensor("mode_costs"),
+        warm_start=tensor("warm_start"),
+        object_position=tensor("object_position"),
+        object_rotation=tensor("object_rotation"),
+        object_yaw=tensor("object_yaw"),
+        object_name=str(data["object_name"]),
+        strategy=str(data["strategy"]),
+    )
     return plans, data["trial"][rows], data["seed"][rows]

@@ -121,9 +121,21 @@ def _step(e: Tensor, jac: Tensor, damping: float, max_step: float, centring: Ten
 
 
 def _iterate(
-    robot: Robot, planar: bool, q: Tensor, position: Tensor, rotation: Tensor, lower: Tensor, upper: Tensor,
-    *, damping: float, max_step: float, n_iter: int, position_tol: float, rotation_tol: float, limit_gain: float = 0.0,
-) -> IKResult:  # fmt: skip
+    robot: Robot,
+    planar: bool,
+    q: Tensor,
+    position: Tensor,
+    rotation: Tensor,
+    lower: Tensor,
+    upper: Tensor,
+    *,
+    damping: float,
+    max_step: float,
+    n_iter: int,
+    position_tol: float,
+    rotation_tol: float,
+    limit_gain: float = 0.0,
+) -> IKResult:
     """Run ``n_iter`` damped steps on every row (stopping rows that converged).
 
     ``limit_gain > 0`` adds a null-space pull of each joint towards the middle of its range,
@@ -164,7 +176,9 @@ def _check_targets(robot: Robot, planar: bool, position: object, rotation: objec
     if planar:
         rotation = checks.as_float_tensor("rotation", rotation).to(position)
         if tuple(rotation.shape) != (position.shape[0],):
-            raise ValueError(f"rotation must hold heading angles of shape ({position.shape[0]},), got {tuple(rotation.shape)}")
+            raise ValueError(
+                f"rotation must hold heading angles of shape ({position.shape[0]},), got {tuple(rotation.shape)}"
+            )
         checks.check_finite("rotation", rotation)
     else:
         rotation = check_rotation("rotation", rotation)
@@ -174,12 +188,19 @@ def _check_targets(robot: Robot, planar: bool, position: object, rotation: objec
     return position, rotation
 
 
-def _check_options(n_starts: int, damping: float, max_step: float, max_iter: int, position_tol: float, rotation_tol: float) -> None:
+def _check_options(
+    n_starts: int, damping: float, max_step: float, max_iter: int, position_tol: float, rotation_tol: float
+) -> None:
     if not isinstance(n_starts, int) or n_starts < 1:
         raise ValueError(f"n_starts must be an int >= 1, got {n_starts!r}")
     if not isinstance(max_iter, int) or max_iter < 1:
         raise ValueError(f"max_iter must be an int >= 1, got {max_iter!r}")
-    for name, value in (("damping", damping), ("max_step", max_step), ("position_tol", position_tol), ("rotation_tol", rotation_tol)):
+    for name, value in (
+        ("damping", damping),
+        ("max_step", max_step),
+        ("position_tol", position_tol),
+        ("rotation_tol", rotation_tol),
+    ):
         checks.check_positive(name, value)
 
 
@@ -243,9 +264,17 @@ def solve_ik(
     # Multi-start pass to within 100 times the tolerances, then a tight pass on the winner.
     loose = dict(options, position_tol=100 * position_tol, rotation_tol=100 * rotation_tol)
     first = _iterate(
-        robot, planar, starts.reshape(B * S, D), position.repeat_interleave(S, 0), rotation.repeat_interleave(S, 0),
-        lower, upper, damping=damping, n_iter=max_iter, **loose,
-    )  # fmt: skip
+        robot,
+        planar,
+        starts.reshape(B * S, D),
+        position.repeat_interleave(S, 0),
+        rotation.repeat_interleave(S, 0),
+        lower,
+        upper,
+        damping=damping,
+        n_iter=max_iter,
+        **loose,
+    )
     pe, re = first.position_error.reshape(B, S), first.rotation_error.reshape(B, S)
     qs = first.q.reshape(B, S, D)
     converged = (pe <= loose["position_tol"]) & (re <= loose["rotation_tol"])
@@ -258,7 +287,16 @@ def solve_ik(
     best = score.argmin(1)
     q = qs[torch.arange(B, device=device), best]
     return _iterate(
-        robot, planar, q, position, rotation, lower, upper, damping=damping / 100, n_iter=max(max_iter // 3, 1), **options
+        robot,
+        planar,
+        q,
+        position,
+        rotation,
+        lower,
+        upper,
+        damping=damping / 100,
+        n_iter=max(max_iter // 3, 1),
+        **options,
     )
 
 
@@ -308,8 +346,10 @@ def cartesian_path(
     """
     accept_position, accept_rotation = (position_tol, rotation_tol) if accept is None else accept
     if not (accept_position >= position_tol and accept_rotation >= rotation_tol):
-        raise ValueError(f"accept must be (position, rotation) no tighter than the tolerances "
-                         f"({position_tol:g}, {rotation_tol:g}), got {accept!r}")
+        raise ValueError(
+            f"accept must be (position, rotation) no tighter than the tolerances "
+            f"({position_tol:g}, {rotation_tol:g}), got {accept!r}"
+        )
     planar = _planar(robot)
     positions = checks.as_float_tensor("positions", positions)
     size = 2 if planar else 3
@@ -346,8 +386,18 @@ def cartesian_path(
         res = _iterate(robot, planar, q, *target, lower, upper, damping=damping, n_iter=max_iter, **options)
         bad = ~((res.position_error <= position_tol) & (res.rotation_error <= rotation_tol))
         if bool(bad.any()):  # a tight pass, without the pull from the limits, finishes them
-            tight = _iterate(robot, planar, res.q[bad], target[0][bad], target[1][bad], lower, upper,
-                             damping=damping / 100, n_iter=max_iter, **dict(options, limit_gain=0.0))  # fmt: skip
+            tight = _iterate(
+                robot,
+                planar,
+                res.q[bad],
+                target[0][bad],
+                target[1][bad],
+                lower,
+                upper,
+                damping=damping / 100,
+                n_iter=max_iter,
+                **dict(options, limit_gain=0.0),
+            )
             for full, part in zip(res, tight):
                 full[bad] = part
             bad = ~((res.position_error <= position_tol) & (res.rotation_error <= rotation_tol))
@@ -358,7 +408,8 @@ def cartesian_path(
                 f"cartesian_path: waypoint {n} of {N} not reached: position error {res.position_error.max().item():.3g} m "
                 f"(accepted {accept_position:g}), rotation error {res.rotation_error.max().item():.3g} (accepted {accept_rotation:g}), "
                 f"largest joint change {jump.max().item():.3g} rad (max_joint_jump {max_joint_jump:g})",
-                n, q.reshape(*lead, robot.dof),
+                n,
+                q.reshape(*lead, robot.dof),
             )
         q = res.q
         out.append(q)

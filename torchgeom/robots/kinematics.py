@@ -17,10 +17,13 @@ All operations are plain differentiable torch operations in the dtype and device
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import Tensor
 
-import pytorch_kinematics as pk
+if TYPE_CHECKING:
+    import pytorch_kinematics as pk
 
 __all__ = ["ChainKernel"]
 
@@ -78,8 +81,11 @@ class ChainKernel:
     def _constants(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
         key = (dtype, device)
         if key not in self._cache:
-            self._cache[key] = (self._blocks.to(dtype=dtype, device=device), self._tool.to(dtype=dtype, device=device),
-                                self._revolute.to(device=device))
+            self._cache[key] = (
+                self._blocks.to(dtype=dtype, device=device),
+                self._tool.to(dtype=dtype, device=device),
+                self._revolute.to(device=device),
+            )
         return self._cache[key]
 
     def __call__(self, q: Tensor, jacobian: bool = True) -> tuple[Tensor, Tensor, Tensor | None]:

@@ -10,7 +10,7 @@ Everything is batched over any leading dimensions of ``q``.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor
@@ -56,7 +56,9 @@ class PlanarArm:
             if bool(torch.isnan(bound).any()):
                 raise ValueError(f"{name} must not hold NaN, got {bound.tolist()}")
         if bool((lower > upper).any()):
-            raise ValueError(f"joint_limits must satisfy lower <= upper, got lower {lower.tolist()}, upper {upper.tolist()}")
+            raise ValueError(
+                f"joint_limits must satisfy lower <= upper, got lower {lower.tolist()}, upper {upper.tolist()}"
+            )
         return lower, upper
 
     @property

@@ -17,17 +17,19 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import yourdfpy
 from torch import Tensor
 
-import pytorch_kinematics as pk
-import pytorch_kinematics.transforms as tf
 from torchgeom.checks import as_float_tensor, check_finite, check_last_dim
 from torchgeom.robots.kinematics import ChainKernel
+
+if TYPE_CHECKING:
+    import pytorch_kinematics as pk
 
 __all__ = [
     "SerialChain",
@@ -72,6 +74,8 @@ def _exact_offsets(chain: pk.Chain, robot: yourdfpy.URDF) -> None:
     defaults, so that a float64 chain is exact to float64 rounding. URDF links have
     no origin of their own: their offsets are the identity.
     """
+    import pytorch_kinematics.transforms as tf
+
     joints = robot.joint_map
     for name in chain.get_frame_names(exclude_fixed=False):
         frame = chain.find_frame(name)
@@ -89,9 +93,12 @@ def _exact_offsets(chain: pk.Chain, robot: yourdfpy.URDF) -> None:
 def _read_urdf(urdf_text: str) -> yourdfpy.URDF:
     """The URDF's kinematic description (no meshes are loaded)."""
     return yourdfpy.URDF.load(
-        io.StringIO(urdf_text), build_scene_graph=False, build_collision_scene_graph=False,
-        load_meshes=False, load_collision_meshes=False,
-    )  # fmt: skip
+        io.StringIO(urdf_text),
+        build_scene_graph=False,
+        build_collision_scene_graph=False,
+        load_meshes=False,
+        load_collision_meshes=False,
+    )
 
 
 class SerialChain:
@@ -111,6 +118,10 @@ class SerialChain:
             raise ValueError(
                 f"urdf_text must be URDF XML text, got {urdf_text[:60]!r}; use SerialChain.from_urdf(path, ...) for a file"
             )
+        # pytorch_kinematics imports pyplot (its ik module): imported here, when a chain is
+        # built, so that `import torchgeom` loads no plotting library.
+        import pytorch_kinematics as pk
+
         with _quiet_urdf_parser():
             full = pk.build_chain_from_urdf(urdf_text)
             _exact_offsets(full, _read_urdf(urdf_text))
@@ -131,7 +142,7 @@ class SerialChain:
         self.name = name
 
     @classmethod
-    def from_urdf(cls, path: str | os.PathLike, end_link: str, base_link: str | None = None) -> "SerialChain":
+    def from_urdf(cls, path: str | os.PathLike, end_link: str, base_link: str | None = None) -> SerialChain:
         """Read the URDF file at ``path`` and build the chain ``base_link -> end_link``."""
         with open(path, encoding="utf-8") as handle:
             text = handle.read()
@@ -238,4 +249,6 @@ class Panda(SerialChain):
             text = handle.read()
         super().__init__(text, end_link, None, name="panda.urdf")
         if self.dof != 7:
-            raise ValueError(f"end_link must lie beyond the 7 arm joints of the Panda, got {end_link!r} ({self.dof} joints)")
+            raise ValueError(
+                f"end_link must lie beyond the 7 arm joints of the Panda, got {end_link!r} ({self.dof} joints)"
+            )

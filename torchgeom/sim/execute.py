@@ -17,13 +17,13 @@ object trajectory bit for bit, in any process. PyBullet errors become the trial'
 from __future__ import annotations
 
 import dataclasses
-
 import math
 import os
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pybullet
@@ -35,10 +35,20 @@ from torchgeom.robots.ik import IKFailure, cartesian_path
 from torchgeom.rotations import rotation_error
 from torchgeom.sim.objects import ObjectSpec, load_object
 from torchgeom.sim.scene import Scene
-from torchgeom.sim.world import TIME_STEP
 from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
+from torchgeom.sim.world import TIME_STEP
 
-__all__ = ["run_trial", "run_trials", "physics_steps", "scorer_constants", "Perturbation", "SETTLE_TIME", "CLOSE_TIME", "LIFT", "LIFT_TIME"]
+__all__ = [
+    "run_trial",
+    "run_trials",
+    "physics_steps",
+    "scorer_constants",
+    "Perturbation",
+    "SETTLE_TIME",
+    "CLOSE_TIME",
+    "LIFT",
+    "LIFT_TIME",
+]
 
 SETTLE_TIME = 0.3  # s, the object comes to rest on the table before the plan starts
 CLOSE_TIME = 0.8  # s, fingers closing at the scene's finger force, arm holding still
@@ -91,8 +101,12 @@ def scorer_constants(spec: ObjectSpec) -> dict:
     the object file (without the teacher and the notes) and the trial's timing."""
     return {
         "object": {k: v for k, v in dataclasses.asdict(spec).items() if k not in ("teacher", "notes")},
-        "success": dict(spec.success.values), "settle": SETTLE_TIME, "close": CLOSE_TIME, "lift": LIFT, "lift_time": LIFT_TIME,
-    }  # fmt: skip
+        "success": dict(spec.success.values),
+        "settle": SETTLE_TIME,
+        "close": CLOSE_TIME,
+        "lift": LIFT,
+        "lift_time": LIFT_TIME,
+    }
 
 
 _SCENE: Scene | None = None
@@ -124,7 +138,9 @@ def _close_step(name: str, close_step: object, T: int) -> int:
     return T - 1 if close_step is None else checks.check_int(name, close_step, 0, T - 1, "T - 1")
 
 
-def _as_plan(plan: object, q_start: object, dt: float, close_step: int | None) -> tuple[np.ndarray, np.ndarray, int, int]:
+def _as_plan(
+    plan: object, q_start: object, dt: float, close_step: int | None
+) -> tuple[np.ndarray, np.ndarray, int, int]:
     if isinstance(plan, torch.Tensor):
         plan = plan.detach().cpu().double().numpy()
     if isinstance(q_start, torch.Tensor):
@@ -229,8 +245,16 @@ def physics_steps(T: int, dt: float, step_time: float) -> list[int]:
     return [b - a for a, b in zip([0] + ends[:-1], ends)]
 
 
-def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, close: int,
-              position: np.ndarray, yaw: float, record_frames: bool) -> Verdict:  # fmt: skip
+def _simulate(
+    spec: ObjectSpec,
+    plan: np.ndarray,
+    dt: float,
+    q0: np.ndarray,
+    close: int,
+    position: np.ndarray,
+    yaw: float,
+    record_frames: bool,
+) -> Verdict:
     scene = _scene()
     scene.reset(spec, q0, position, yaw, visuals=record_frames)
     step_time = scene.world.time_step
@@ -280,13 +304,21 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
             if decided in ("collision", "missed"):
                 return _ended(details, max_force, rec, decided)
     if lid:
-        details |= {"lid_angle": scene.lid_angle(), "max_force": max_force,
-                    "contact_fraction": on_lid / opening_steps if opening_steps else 0.0}  # fmt: skip
+        details |= {
+            "lid_angle": scene.lid_angle(),
+            "max_force": max_force,
+            "contact_fraction": on_lid / opening_steps if opening_steps else 0.0,
+        }
         rec.frame("opened")
         record = LidRecord(
-            details["displacement"], details["rotation"], details["lid_motion"], details["contacts_closed"],
-            details["contact_fraction"], max_force, details["lid_angle"],
-        )  # fmt: skip
+            details["displacement"],
+            details["rotation"],
+            details["lid_motion"],
+            details["contacts_closed"],
+            details["contact_fraction"],
+            max_force,
+            details["lid_angle"],
+        )
         success, reason = score_lid(spec.success, record)
     else:
         try:
@@ -300,11 +332,20 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
         scene.step(round(spec.success["hold_time"] / step_time))
         rec.pose()
         end = scene.object_pose()
-        details |= {"rise": float(end.position[2] - start.position[2]), "finger_gap": scene.finger_gap(),
-                    "contacts_end": scene.finger_contacts()}  # fmt: skip
+        details |= {
+            "rise": float(end.position[2] - start.position[2]),
+            "finger_gap": scene.finger_gap(),
+            "contacts_end": scene.finger_contacts(),
+        }
         rec.frame("lifted")
-        record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"],
-                             details["contacts_end"], details["rise"], details["rise_lifted"])  # fmt: skip
+        record = GraspRecord(
+            details["displacement"],
+            details["rotation"],
+            details["contacts_closed"],
+            details["contacts_end"],
+            details["rise"],
+            details["rise_lifted"],
+        )
         success, reason = score_grasp(spec.success, record)
     details["max_force"] = max_force
     details["object_trajectory"] = np.stack(rec.poses)
@@ -315,7 +356,9 @@ def _simulate(spec: ObjectSpec, plan: np.ndarray, dt: float, q0: np.ndarray, clo
 
 def _closing_verdict(spec: ObjectSpec, details: dict[str, Any]) -> str:
     """:func:`score_grasp`'s reason for the grasp as it stands at closing (nothing lifted)."""
-    record = GraspRecord(details["displacement"], details["rotation"], details["contacts_closed"], (False, False), 0.0, 0.0)
+    record = GraspRecord(
+        details["displacement"], details["rotation"], details["contacts_closed"], (False, False), 0.0, 0.0
+    )
     return score_grasp(spec.success, record)[1]
 
 
@@ -335,11 +378,20 @@ def _lift_path(q_last: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
     position, rotation = panda.fk(q)
     heights = torch.linspace(LIFT / LIFT_WAYPOINTS, LIFT, LIFT_WAYPOINTS, dtype=torch.float64)
     positions = position + heights[:, None] * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
-    path = cartesian_path(panda, q, positions, rotation.expand(LIFT_WAYPOINTS, 3, 3), accept=LIFT_ACCEPT,
-                          max_joint_jump=LIFT_MAX_JOINT_JUMP, **LIFT_TOLERANCES)  # fmt: skip
+    path = cartesian_path(
+        panda,
+        q,
+        positions,
+        rotation.expand(LIFT_WAYPOINTS, 3, 3),
+        accept=LIFT_ACCEPT,
+        max_joint_jump=LIFT_MAX_JOINT_JUMP,
+        **LIFT_TOLERANCES,
+    )
     reached_p, reached_r = panda.fk(path)
-    errors = {"lift_position_error": float((reached_p - positions).norm(dim=-1).max()),
-              "lift_rotation_error": float(rotation_error(reached_r, rotation).max())}  # fmt: skip
+    errors = {
+        "lift_position_error": float((reached_p - positions).norm(dim=-1).max()),
+        "lift_rotation_error": float(rotation_error(reached_r, rotation).max()),
+    }
     return path.numpy(), errors
 
 
@@ -384,7 +436,11 @@ def run_trials(
     ``if __name__ == "__main__":`` guard); the verdicts are the same as with one."""
     if isinstance(spec, (str, os.PathLike)):
         spec = load_object(spec)
-    plans = plans.detach().cpu().double().numpy() if isinstance(plans, torch.Tensor) else np.asarray(plans, dtype=np.float64)
+    plans = (
+        plans.detach().cpu().double().numpy()
+        if isinstance(plans, torch.Tensor)
+        else np.asarray(plans, dtype=np.float64)
+    )
     if isinstance(q_starts, torch.Tensor):
         q_starts = q_starts.detach().cpu().double().numpy()
     q_starts = np.asarray(q_starts, dtype=np.float64)
@@ -401,11 +457,21 @@ def run_trials(
     seeds = [checks.check_int(f"seeds[{b}]", s, 0) for b, s in enumerate(seeds)]
     workers = checks.check_int("workers", workers, 1)
     jobs = [
-        ((spec, plans[b], dt), dict(q_start=q_starts[b], close_step=closes[b], seed=seeds[b],
-                                    perturbation=perturbation, solver_reason=reasons[b]))
+        (
+            (spec, plans[b], dt),
+            dict(
+                q_start=q_starts[b],
+                close_step=closes[b],
+                seed=seeds[b],
+                perturbation=perturbation,
+                solver_reason=reasons[b],
+            ),
+        )
         for b in range(B)
-    ]  # fmt: skip
+    ]
     if workers == 1 or B == 1:
         return [_trial_kwargs(job) for job in jobs]
-    with ProcessPoolExecutor(max_workers=min(workers, B), mp_context=get_context("spawn"), initializer=_single_thread) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(workers, B), mp_context=get_context("spawn"), initializer=_single_thread
+    ) as pool:
         return list(pool.map(_trial_kwargs, jobs))

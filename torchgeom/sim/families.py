@@ -33,7 +33,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, ClassVar, Mapping, NamedTuple
+from collections.abc import Callable, Mapping
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -94,7 +95,9 @@ def axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + (1 - c) * (K @ K)
 
 
-def rotate_about_axis(points: np.ndarray, rotations: np.ndarray, origin: np.ndarray, axis: np.ndarray, angles: np.ndarray):
+def rotate_about_axis(
+    points: np.ndarray, rotations: np.ndarray, origin: np.ndarray, axis: np.ndarray, angles: np.ndarray
+):
     """Poses turned by ``angles (N,)`` about the line through ``origin (3,)`` along ``axis (3,)``.
 
     Args:
@@ -274,8 +277,12 @@ class Ring(Family):
 
     name: ClassVar[str] = "ring"
     KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
-        **Family.KINDS, "grasp_height": _number, "azimuth_bands": _bands, "tilt": _range, "hand_x": _HAND_X,
-    }  # fmt: skip
+        **Family.KINDS,
+        "grasp_height": _number,
+        "azimuth_bands": _bands,
+        "tilt": _range,
+        "hand_x": _HAND_X,
+    }
 
     def _sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         azimuths = _stratified(n, self.azimuth_bands, rng)
@@ -295,8 +302,13 @@ class Handle(Family):
 
     name: ClassVar[str] = "handle"
     KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
-        **Family.KINDS, "center": _point2, "height": _range, "azimuth_bands": _bands, "tilt": _range, "hand_x": _HAND_X,
-    }  # fmt: skip
+        **Family.KINDS,
+        "center": _point2,
+        "height": _range,
+        "azimuth_bands": _bands,
+        "tilt": _range,
+        "hand_x": _HAND_X,
+    }
 
     def _sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         azimuths = _stratified(n, self.azimuth_bands, rng)
@@ -316,8 +328,12 @@ class Cap(Family):
 
     name: ClassVar[str] = "cap"
     KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
-        **Family.KINDS, "grasp_height": _number, "polar": _range, "azimuth_bands": _bands, "roll": _range,
-    }  # fmt: skip
+        **Family.KINDS,
+        "grasp_height": _number,
+        "polar": _range,
+        "azimuth_bands": _bands,
+        "roll": _range,
+    }
 
     def _sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         azimuths = _stratified(n, self.azimuth_bands, rng)
@@ -351,9 +367,13 @@ class Face(Family):
 
     name: ClassVar[str] = "face"
     KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
-        **Family.KINDS, "face": _choice(*_FACES), "close_axis": _choice(*_AXES), "grasp_point": _vector,
-        "offset": lambda v: tuple(_range(r) for r in _pair2(v)), "roll": _range,
-    }  # fmt: skip
+        **Family.KINDS,
+        "face": _choice(*_FACES),
+        "close_axis": _choice(*_AXES),
+        "grasp_point": _vector,
+        "offset": lambda v: tuple(_range(r) for r in _pair2(v)),
+        "roll": _range,
+    }
 
     def __post_init__(self) -> None:
         if abs(_FACES[self.face] @ _AXES[self.close_axis]) > 0.5:
@@ -383,8 +403,12 @@ class Rim(Family):
 
     name: ClassVar[str] = "rim"
     KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
-        **Family.KINDS, "radius": _positive, "height": _number, "azimuth_bands": _bands, "tilt": _range,
-    }  # fmt: skip
+        **Family.KINDS,
+        "radius": _positive,
+        "height": _number,
+        "azimuth_bands": _bands,
+        "tilt": _range,
+    }
 
     def _sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
         azimuths = _stratified(n, self.azimuth_bands, rng)
@@ -421,15 +445,24 @@ class Hinge(Family):
 
     name: ClassVar[str] = "hinge"
     KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
-        **Family.KINDS, "grasp_point": _vector, "approach": _direction, "close": _direction, "edge": _direction,
-        "edge_offset": _range, "open_angle": _positive_range, "open_time": _positive_range, "wrist_turn": _fraction,
-    }  # fmt: skip
+        **Family.KINDS,
+        "grasp_point": _vector,
+        "approach": _direction,
+        "close": _direction,
+        "edge": _direction,
+        "edge_offset": _range,
+        "open_angle": _positive_range,
+        "open_time": _positive_range,
+        "wrist_turn": _fraction,
+    }
 
     def __post_init__(self) -> None:
         if abs(np.dot(self.approach, self.close)) > 0.99:
             raise ValueError("close must not be parallel to approach")
 
-    def opening(self, grasp: Grasp, origin: np.ndarray, axis: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def opening(
+        self, grasp: Grasp, origin: np.ndarray, axis: np.ndarray, angles: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Hand poses ``(N, 3)``, ``(N, 3, 3)`` while the lid turns by ``angles (N,)`` (rad) about
         the hinge line through ``origin (3,)`` along ``axis (3,)`` (all in one frame): the grasp
         point turns with the lid, the hand by ``wrist_turn`` times the angle."""
@@ -469,7 +502,9 @@ def parse_family(table: Mapping[str, Any], source: str) -> Family:
     kinds = cls.KINDS
     unknown = sorted(set(table) - set(kinds) - {"family"})
     if unknown:
-        raise ValueError(f"{source}: unknown key [teacher].{unknown[0]} for family {family!r}; expected keys: {', '.join(kinds)}")
+        raise ValueError(
+            f"{source}: unknown key [teacher].{unknown[0]} for family {family!r}; expected keys: {', '.join(kinds)}"
+        )
     missing = [key for key in kinds if key not in table]
     if missing:
         raise ValueError(f"{source}: missing key [teacher].{missing[0]} for family {family!r}")

@@ -16,16 +16,27 @@ import math
 import os
 import shutil
 import tempfile
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 
 from torchgeom.sim.families import Family, parse_family
 
-__all__ = ["Shape", "Hinge", "Success", "ObjectSpec", "load_object", "object_names", "objects_dir", "urdf_text", "urdf_path"]
+__all__ = [
+    "Shape",
+    "Hinge",
+    "Success",
+    "ObjectSpec",
+    "load_object",
+    "object_names",
+    "data_dir",
+    "objects_dir",
+    "urdf_text",
+    "urdf_path",
+]
 
 SHAPE_SIZES: dict[str, tuple[str, ...]] = {
     "cylinder": ("radius", "length"),
@@ -116,9 +127,17 @@ class ObjectSpec:
         return identity_frame() if self.hinge is None else hinge_frame(self.hinge.position, self.hinge.axis)
 
 
+def data_dir() -> Path:
+    """The bundled object files and the table: ``torchgeom/urdf/`` in an installed wheel,
+    ``urdf/`` at the root of a source tree (or an editable install of it)."""
+    package = Path(__file__).resolve().parents[1]
+    installed = package / "urdf"
+    return installed if installed.is_dir() else package.parent / "urdf"
+
+
 def objects_dir() -> Path:
-    """The bundled object files: ``urdf/objects/`` at the repository root."""
-    return Path(__file__).resolve().parents[2] / "urdf" / "objects"
+    """The bundled object files, ``data_dir() / "objects"``."""
+    return data_dir() / "objects"
 
 
 def object_names() -> list[str]:
@@ -155,7 +174,9 @@ class _Table:
             raise self.error(name, f"must be {_kind_name(kind)}, got {value!r}")
         return value
 
-    def number(self, name: str, default: object = ..., *, minimum: float | None = None, positive: bool = False) -> float:
+    def number(
+        self, name: str, default: object = ..., *, minimum: float | None = None, positive: bool = False
+    ) -> float:
         value = self.get(name, default, (int, float))
         value = float(value)
         if not math.isfinite(value):
@@ -174,7 +195,7 @@ class _Table:
             raise self.error(name, f"must be finite, got {value!r}")
         return tuple(float(v) for v in value)
 
-    def sub(self, name: str, required: bool = True) -> "_Table | None":
+    def sub(self, name: str, required: bool = True) -> _Table | None:
         if not required and name not in self.data:
             self.used.add(name)
             return None
@@ -183,7 +204,9 @@ class _Table:
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.used)
         if unknown:
-            raise self.error(unknown[0], "is not a known key" + (f" (also unknown: {unknown[1:]})" if unknown[1:] else ""))
+            raise self.error(
+                unknown[0], "is not a known key" + (f" (also unknown: {unknown[1:]})" if unknown[1:] else "")
+            )
 
 
 def _tuple(kind: type | tuple[type, ...]) -> tuple[type, ...]:
@@ -191,7 +214,14 @@ def _tuple(kind: type | tuple[type, ...]) -> tuple[type, ...]:
 
 
 def _kind_name(kind: type | tuple[type, ...]) -> str:
-    names = {int: "a number", float: "a number", str: "a string", bool: "true or false", list: "a list", dict: "a table"}
+    names = {
+        int: "a number",
+        float: "a number",
+        str: "a string",
+        bool: "true or false",
+        list: "a list",
+        dict: "a table",
+    }
     return " or ".join(dict.fromkeys(names.get(k, k.__name__) for k in _tuple(kind)))
 
 
@@ -213,7 +243,9 @@ def _shape(table: _Table, has_hinge: bool) -> Shape:
     if link not in links:
         raise table.error("link", f"must be one of {list(links)}, got {link!r}")
     color = table.vector("color", 4, (0.8, 0.5, 0.2, 1.0))
-    shape = Shape(kind, sizes, table.vector("position", 3, (0.0, 0.0, 0.0)), table.vector("rpy", 3, (0.0, 0.0, 0.0)), link, color)
+    shape = Shape(
+        kind, sizes, table.vector("position", 3, (0.0, 0.0, 0.0)), table.vector("rpy", 3, (0.0, 0.0, 0.0)), link, color
+    )
     table.done()
     return shape
 
@@ -266,7 +298,7 @@ def parse_object(data: dict, source: str) -> ObjectSpec:
         raise top.error("shapes", "must list at least one shape")
     shapes = tuple(_shape(_Table(s, source, f"shapes[{i}]"), hinge is not None) for i, s in enumerate(raw_shapes))
     if hinge is not None and not any(s.link == "lid" for s in shapes):
-        raise top.error("shapes", "must give the lid at least one shape (link = \"lid\")")
+        raise top.error("shapes", 'must give the lid at least one shape (link = "lid")')
     placement = top.sub("placement")
     position, yaw = placement.vector("position", 3), placement.number("yaw", 0.0)
     placement.done()
@@ -306,7 +338,9 @@ def load_object(name_or_path: str | os.PathLike) -> ObjectSpec:
     if not (path.suffix == ".toml" or os.sep in text or path.exists()):
         path = objects_dir() / f"{text}.toml"
         if not path.exists():
-            raise ValueError(f"name_or_path: no bundled object {text!r}; known: {object_names()} (or pass a .toml path)")
+            raise ValueError(
+                f"name_or_path: no bundled object {text!r}; known: {object_names()} (or pass a .toml path)"
+            )
     if not path.is_file():
         raise ValueError(f"name_or_path: no object file at {str(path)!r}")
     with open(path, "rb") as handle:
@@ -402,7 +436,7 @@ def _link(name: str, shapes: list[Shape], mass: float, origin: np.ndarray) -> st
         origin_xml = f'<origin xyz="{_fmt(np.array(shape.position) - origin)}" rpy="{_fmt(shape.rpy)}"/>'
         geometry = _geometry(shape)
         parts += [
-            f'    <visual>{origin_xml}<geometry>{geometry}</geometry>'
+            f"    <visual>{origin_xml}<geometry>{geometry}</geometry>"
             f'<material name="{name}_{k}"><color rgba="{_fmt(shape.color)}"/></material></visual>',
             f"    <collision>{origin_xml}<geometry>{geometry}</geometry></collision>",
         ]
@@ -414,7 +448,9 @@ def urdf_text(spec: ObjectSpec) -> str:
     """The URDF of a spec: link ``body`` (its link frame is the object frame) and, with a hinge,
     link ``lid`` on revolute joint ``hinge`` (lid frame on the axis, parallel to the object frame)."""
     body = [s for s in spec.shapes if s.link == "body"]
-    parts = [f'<?xml version="1.0"?>\n<!-- generated from {os.path.basename(spec.source)} -->\n<robot name="{spec.name}">']
+    parts = [
+        f'<?xml version="1.0"?>\n<!-- generated from {os.path.basename(spec.source)} -->\n<robot name="{spec.name}">'
+    ]
     parts.append(_link("body", body, spec.mass, np.zeros(3)))
     if spec.hinge is not None:
         h = spec.hinge

@@ -9,13 +9,13 @@ trials are independent and deterministic and no body is left behind.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from torchgeom.robots import PANDA_PYBULLET_ARM_JOINTS, PANDA_PYBULLET_LINKS, panda_urdf_path
 from torchgeom.rotations import yaw_quaternion
-from torchgeom.sim.objects import ObjectSpec, objects_dir, urdf_path
+from torchgeom.sim.objects import ObjectSpec, data_dir, urdf_path
 from torchgeom.sim.world import Pose, World
 
 __all__ = ["Scene", "ARM_FORCES", "FINGER_FORCE", "FINGER_OPEN", "FRICTION"]
@@ -42,9 +42,14 @@ class Scene:
 
     # -- building -------------------------------------------------------------
     def reset(
-        self, spec: ObjectSpec, q: Sequence[float], position: Sequence[float] | None = None,
-        yaw: float | None = None, *, visuals: bool = True,
-    ) -> None:  # fmt: skip
+        self,
+        spec: ObjectSpec,
+        q: Sequence[float],
+        position: Sequence[float] | None = None,
+        yaw: float | None = None,
+        *,
+        visuals: bool = True,
+    ) -> None:
         """Rebuild the world: the table, the Panda at ``q (7,)`` with open fingers, the object's
         frame at ``position (3,)`` and ``yaw`` (the spec's nominal pose where ``None``).
         ``visuals=False`` leaves out the Panda's visual meshes (faster; nothing to render then)."""
@@ -52,7 +57,7 @@ class Scene:
         w.reset()
         self.spec = spec
         origin = Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
-        self.table = w.load_urdf(str(objects_dir().parent / "table.urdf"), origin, fixed=True)
+        self.table = w.load_urdf(str(data_dir() / "table.urdf"), origin, fixed=True)
         w.set_dynamics(self.table, -1, lateralFriction=FRICTION["table"])
         self.robot = w.load_urdf(panda_urdf_path(), origin, fixed=True, visuals=visuals)
         for link in FINGER_JOINTS:
@@ -63,14 +68,20 @@ class Scene:
         self.open_gripper()
         pose = self.nominal_pose(position, yaw)
         self.object = w.load_urdf(
-            urdf_path(spec), pose, fixed=spec.fixed_base,
-            self_collision=spec.articulated, parent_collision=spec.articulated,
-        )  # fmt: skip
+            urdf_path(spec),
+            pose,
+            fixed=spec.fixed_base,
+            self_collision=spec.articulated,
+            parent_collision=spec.articulated,
+        )
         for link in range(-1, w.joint_count(self.object)):
             w.set_dynamics(
-                self.object, link, lateralFriction=spec.lateral_friction,
-                spinningFriction=spec.spinning_friction, rollingFriction=spec.rolling_friction,
-            )  # fmt: skip
+                self.object,
+                link,
+                lateralFriction=spec.lateral_friction,
+                spinningFriction=spec.spinning_friction,
+                rollingFriction=spec.rolling_friction,
+            )
         if spec.hinge is not None:
             w.passive_joint(self.object, 0, spec.hinge.friction)
 
@@ -139,4 +150,3 @@ class Scene:
         for c in self.world.contacts(self.robot, self.object):
             totals[c.link_a] = totals.get(c.link_a, 0.0) + c.normal_force
         return max(totals.values(), default=0.0)
-

@@ -33,9 +33,18 @@ from torchgeom.sim.objects import Success
 __all__ = ["Verdict", "GraspRecord", "LidRecord", "REASONS", "score_grasp", "score_lid", "knocked"]
 
 REASONS = (
-    "success", "solver", "unreachable", "simulator", "collision", "missed", "excess_force", "lost_contact", "not_opened",
-    "not_lifted", "slipped",
-)  # fmt: skip
+    "success",
+    "solver",
+    "unreachable",
+    "simulator",
+    "collision",
+    "missed",
+    "excess_force",
+    "lost_contact",
+    "not_opened",
+    "not_lifted",
+    "slipped",
+)
 
 
 @dataclass

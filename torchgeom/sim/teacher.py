@@ -21,6 +21,7 @@ import dataclasses
 import math
 import time
 import zlib
+
 import numpy as np
 import torch
 
@@ -169,7 +170,9 @@ def demonstration_plan(
         axis = R_obj @ np.asarray(spec.hinge.axis)
         # The lid opens towards positive angles about the hinge axis (its lower limit is closed).
         angles = grasp.open_angle * _min_jerk(n_open)
-        arc_p, arc_R = family.opening(grasp._replace(position=positions[-1], rotation=rotations[-1]), origin, axis, angles)
+        arc_p, arc_R = family.opening(
+            grasp._replace(position=positions[-1], rotation=rotations[-1]), origin, axis, angles
+        )
         n_hold = round(OPEN_HOLD / DT)
         positions = np.concatenate((positions, arc_p, np.repeat(arc_p[-1:], n_hold, 0)))
         rotations = np.concatenate((rotations, arc_R, np.repeat(arc_R[-1:], n_hold, 0)))
@@ -223,10 +226,16 @@ def _recording(spec: ObjectSpec, plan: np.ndarray, close_step: int, robot: Panda
     gripper = (np.arange(plan.shape[0]) >= close_step).astype(np.float64)
     obj_quat = yaw_quaternion(spec.yaw).numpy()
     return Recording(
-        object_name=spec.name, time=np.arange(plan.shape[0]) * DT, joint_positions=plan, gripper=gripper,
-        ee_position=ee_p, ee_quaternion=quat, object_position=p_obj.copy(), object_quaternion=obj_quat,
+        object_name=spec.name,
+        time=np.arange(plan.shape[0]) * DT,
+        joint_positions=plan,
+        gripper=gripper,
+        ee_position=ee_p,
+        ee_quaternion=quat,
+        object_position=p_obj.copy(),
+        object_quaternion=obj_quat,
         schema_version=SCHEMA_VERSION,
-    )  # fmt: skip
+    )
 
 
 def replay(spec: ObjectSpec | str, recording: Recording, **options):

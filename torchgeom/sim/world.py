@@ -9,7 +9,8 @@ geometry is written in), not PyBullet's base centre of mass.
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import pybullet
@@ -94,9 +95,15 @@ class World:
 
     # -- bodies ---------------------------------------------------------------
     def load_urdf(
-        self, path: str, pose: Pose, *, fixed: bool = False, self_collision: bool = False,
-        parent_collision: bool = False, visuals: bool = True,
-    ) -> int:  # fmt: skip
+        self,
+        path: str,
+        pose: Pose,
+        *,
+        fixed: bool = False,
+        self_collision: bool = False,
+        parent_collision: bool = False,
+        visuals: bool = True,
+    ) -> int:
         """Load a URDF with its link frame at ``pose``; inertias are read from the file.
 
         ``self_collision`` turns on collisions between the body's own links;
@@ -124,7 +131,11 @@ class World:
     def dynamics(self, body: int, link: int) -> tuple[float, np.ndarray, Pose]:
         """Mass (kg), principal inertia ``(3,)`` and the inertial frame in the link frame."""
         info = self.client.getDynamicsInfo(body, link)
-        return float(info[0]), np.array(info[2], dtype=np.float64), Pose(np.array(info[3], dtype=np.float64), from_pybullet(info[4]))
+        return (
+            float(info[0]),
+            np.array(info[2], dtype=np.float64),
+            Pose(np.array(info[3], dtype=np.float64), from_pybullet(info[4])),
+        )
 
     def joint_count(self, body: int) -> int:
         return self.client.getNumJoints(body)
@@ -181,15 +192,22 @@ class World:
             body, list(joints), pybullet.POSITION_CONTROL, targetPositions=[float(v) for v in values]
         )
 
-    def position_control(self, body: int, joints: Sequence[int], targets: Sequence[float], forces: Sequence[float]) -> None:
+    def position_control(
+        self, body: int, joints: Sequence[int], targets: Sequence[float], forces: Sequence[float]
+    ) -> None:
         self.client.setJointMotorControlArray(
-            body, list(joints), pybullet.POSITION_CONTROL,
-            targetPositions=[float(v) for v in targets], forces=[float(f) for f in forces],
-        )  # fmt: skip
+            body,
+            list(joints),
+            pybullet.POSITION_CONTROL,
+            targetPositions=[float(v) for v in targets],
+            forces=[float(f) for f in forces],
+        )
 
     def passive_joint(self, body: int, joint: int, friction_force: float = 0.0) -> None:
         """Disable the default velocity motor that holds every joint (a small force acts as friction)."""
-        self.client.setJointMotorControl2(body, joint, pybullet.VELOCITY_CONTROL, targetVelocity=0.0, force=friction_force)
+        self.client.setJointMotorControl2(
+            body, joint, pybullet.VELOCITY_CONTROL, targetVelocity=0.0, force=friction_force
+        )
 
     def joint_positions(self, body: int, joints: Sequence[int]) -> np.ndarray:
         return np.array([s[0] for s in self.client.getJointStates(body, list(joints))], dtype=np.float64)
@@ -198,9 +216,15 @@ class World:
         """Couple two joints of one body (PyBullet ignores URDF ``<mimic>``)."""
         c = self.client
         constraint = c.createConstraint(
-            body, joint_a, body, joint_b, jointType=pybullet.JOINT_GEAR,
-            jointAxis=[1, 0, 0], parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0],
-        )  # fmt: skip
+            body,
+            joint_a,
+            body,
+            joint_b,
+            jointType=pybullet.JOINT_GEAR,
+            jointAxis=[1, 0, 0],
+            parentFramePosition=[0, 0, 0],
+            childFramePosition=[0, 0, 0],
+        )
         c.changeConstraint(constraint, gearRatio=ratio, erp=erp, maxForce=max_force)
         return constraint
 
@@ -209,7 +233,9 @@ class World:
         """Contact points between two bodies (after the last step)."""
         return [Contact(int(pt[3]), int(pt[4]), float(pt[9])) for pt in self.client.getContactPoints(body_a, body_b)]
 
-    def camera_image(self, width: int, height: int, eye: Sequence[float], target: Sequence[float], fov: float = 50.0) -> np.ndarray:
+    def camera_image(
+        self, width: int, height: int, eye: Sequence[float], target: Sequence[float], fov: float = 50.0
+    ) -> np.ndarray:
         """An RGB image ``(height, width, 3)`` uint8 from the CPU TinyRenderer (works in DIRECT mode)."""
         width, height = checks.check_int("width", width, 1), checks.check_int("height", height, 1)
         c = self.client

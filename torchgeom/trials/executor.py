@@ -17,10 +17,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Callable, Iterator, Protocol, Sequence
+from typing import Any, Protocol
 
 import torch
 from tqdm import tqdm
@@ -28,13 +29,23 @@ from tqdm import tqdm
 from torchgeom.imitation.multimode import MultiModeSkill
 from torchgeom.imitation.options import SolverOptions, TrialOptions
 from torchgeom.imitation.planning import Plan, plan, save_plans
-from torchgeom.robots import Panda
 from torchgeom.recordings import Recording
+from torchgeom.robots import Panda
 from torchgeom.sim import ObjectSpec, Verdict, run_trial, scorer_constants
 from torchgeom.trials.log import TrialLog, fingerprint, versions
 from torchgeom.trials.setups import TrialSetups, draw_setups
 
-__all__ = ["Cell", "SimCell", "Timing", "TrialJob", "execute_plan", "execute_plans", "plan_path", "run_sweep", "sim_fingerprint"]
+__all__ = [
+    "Cell",
+    "SimCell",
+    "Timing",
+    "TrialJob",
+    "execute_plan",
+    "execute_plans",
+    "plan_path",
+    "run_sweep",
+    "sim_fingerprint",
+]
 
 #: A trial to run: ``(function, argument)``; the function (module-level, so that it pickles)
 #: returns the record's outcome, a dict with ``success`` at least.
@@ -101,8 +112,18 @@ class SimCell:
     folder: Path
 
     @classmethod
-    def draw(cls, spec: ObjectSpec, method: str, skill: MultiModeSkill, solver: SolverOptions, seed: int,
-             trials: Sequence[int], options: TrialOptions, folder: Path, fields: dict[str, Any]) -> "SimCell":  # fmt: skip
+    def draw(
+        cls,
+        spec: ObjectSpec,
+        method: str,
+        skill: MultiModeSkill,
+        solver: SolverOptions,
+        seed: int,
+        trials: Sequence[int],
+        options: TrialOptions,
+        folder: Path,
+        fields: dict[str, Any],
+    ) -> SimCell:
         """The cell of ``trials`` of seed ``seed``: their set-ups drawn (:func:`draw_setups`, the
         Panda's joint limits, the object's nominal pose), their plans kept in the sweep folder
         ``folder`` (:func:`plan_path`)."""
@@ -126,10 +147,14 @@ class SimCell:
         out = []
         for j, i in enumerate(self.setups.trials.tolist()):
             fields = {
-                **self.fields, "method": self.method, "trial": i, "id": f"{self.spec.name}/{self.method}/{i}",
-                **trial_fields(planned, j), "plan_file": str(self.plan_file.relative_to(self.folder)),
+                **self.fields,
+                "method": self.method,
+                "trial": i,
+                "id": f"{self.spec.name}/{self.method}/{i}",
+                **trial_fields(planned, j),
+                "plan_file": str(self.plan_file.relative_to(self.folder)),
                 "plan_seconds": seconds / len(self),
-            }  # fmt: skip
+            }
             out.append((fields, (_simulate_job, (self.spec, planned.select([j]), int(self.setups.seeds[j])))))
         return out
 
@@ -138,8 +163,13 @@ def sim_fingerprint(config: dict[str, Any], recordings: Sequence[Recording], spe
     """The fingerprint of a group of simulated trials (:meth:`TrialLog.register`): the
     result-changing ``config``, everything the fit and the trials read of the recordings, the
     scorer's constants (:func:`torchgeom.sim.scorer_constants`) and the package versions."""
-    arrays = [[torch.from_numpy(getattr(r, k)) for k in ("time", "joint_positions", "gripper", "ee_position", "ee_quaternion")]
-              for r in recordings]  # fmt: skip
+    arrays = [
+        [
+            torch.from_numpy(getattr(r, k))
+            for k in ("time", "joint_positions", "gripper", "ee_position", "ee_quaternion")
+        ]
+        for r in recordings
+    ]
     return fingerprint(config, arrays, scorer_constants(spec), versions())
 
 
@@ -148,10 +178,17 @@ def execute_plan(spec: ObjectSpec, plans: Plan, row: int, seed: int, record_fram
     solver gave no plan); ``seed`` seeds the trial."""
     numpy = lambda t: t.detach().cpu().double().numpy()  # noqa: E731  (plans of a skill on any device)
     return run_trial(
-        spec, numpy(plans.states[row]), plans.dt, q_start=numpy(plans.start[row]), close_step=plans.close_step,
-        object_position=numpy(plans.object_position[row]), object_yaw=float(plans.object_yaw[row]), seed=int(seed),
-        solver_reason=None if plans.planned[row] else plans.status[row], record_frames=record_frames,
-    )  # fmt: skip
+        spec,
+        numpy(plans.states[row]),
+        plans.dt,
+        q_start=numpy(plans.start[row]),
+        close_step=plans.close_step,
+        object_position=numpy(plans.object_position[row]),
+        object_yaw=float(plans.object_yaw[row]),
+        seed=int(seed),
+        solver_reason=None if plans.planned[row] else plans.status[row],
+        record_frames=record_frames,
+    )
 
 
 def execute_plans(spec: ObjectSpec, plans: Plan, seeds: Sequence[int], workers: int = 1) -> Iterator[Verdict]:
@@ -200,14 +237,22 @@ def _trial_job(job: TrialJob) -> tuple[dict, float, float]:
 def trial_fields(plans: Plan, row: int) -> dict[str, Any]:
     """What a trial's record says of its plan (JSON-able)."""
     return {
-        "solver": plans.status[row], "cost": float(plans.cost[row]), "iterations": int(plans.iterations[row]),
-        "warm_start": int(plans.warm_start[row]), "mode": int(plans.mode[row]),
+        "solver": plans.status[row],
+        "cost": float(plans.cost[row]),
+        "iterations": int(plans.iterations[row]),
+        "warm_start": int(plans.warm_start[row]),
+        "mode": int(plans.mode[row]),
         "mode_costs": [float(c) if math.isfinite(c) else None for c in plans.mode_costs[row].tolist()],  # None: no plan
-    }  # fmt: skip
+    }
 
 
-def run_sweep(cells: Sequence[Cell], log: TrialLog, workers: int = 1, timing: Timing | None = None,
-              on_record: Callable[[dict], None] | None = None) -> Timing:  # fmt: skip
+def run_sweep(
+    cells: Sequence[Cell],
+    log: TrialLog,
+    workers: int = 1,
+    timing: Timing | None = None,
+    on_record: Callable[[dict], None] | None = None,
+) -> Timing:
     """Plan and run every cell's trials, logging each record as it finishes (a progress bar
     shows the running success); returns the time spent (added to ``timing`` if given). A record
     holds the fields of :meth:`Cell.jobs`, the trial's outcome and the seconds it took
@@ -215,7 +260,9 @@ def run_sweep(cells: Sequence[Cell], log: TrialLog, workers: int = 1, timing: Ti
     timing = Timing() if timing is None else timing
     bar = tqdm(total=sum(len(c) for c in cells), desc="trials", unit="trial")
     wins = done = 0
-    pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init) if workers > 1 else None
+    pool = (
+        ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init) if workers > 1 else None
+    )
     pending: dict = {}  # future -> ("plan", cell) or ("trial", the trial's record fields)
 
     def planned(cell: Cell, outcome: tuple[Any, float, float]) -> None:

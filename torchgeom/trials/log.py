@@ -29,9 +29,10 @@ import math
 import os
 import warnings
 from collections import defaultdict
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
@@ -113,7 +114,9 @@ class TrialLog:
             try:
                 records.append(json.loads(line))
             except json.JSONDecodeError as error:
-                raise ValueError(f"{self.path} line {n + 1} is not a JSON record ({error}); the log is damaged") from None
+                raise ValueError(
+                    f"{self.path} line {n + 1} is not a JSON record ({error}); the log is damaged"
+                ) from None
         if tail.strip():
             warnings.warn(
                 f"{self.path}: dropped a torn last line ({len(tail)} bytes, the run was killed mid-write); "
@@ -138,7 +141,9 @@ class TrialLog:
             changed = sorted(
                 k for k in set(previous["config"]) | set(config) if previous["config"].get(k) != config.get(k)
             )
-            what = f"settings {changed} differ" if changed else "the demonstrations, scorer constants or versions differ"
+            what = (
+                f"settings {changed} differ" if changed else "the demonstrations, scorer constants or versions differ"
+            )
             raise ValueError(
                 f"{self.folder} holds trials of {group} from another configuration ({what}; "
                 f"logged {previous['config']}); use another --out or delete it"
@@ -179,9 +184,12 @@ class TrialLog:
     def seconds(self) -> dict:
         """Planning and simulation seconds summed over every logged trial (across resumed runs)."""
         records = self.records
-        return {"planning": sum(r.get("plan_seconds", 0.0) for r in records),
-                "simulation": sum(r.get("sim_seconds", 0.0) for r in records),
-                "simulation_cpu": sum(r.get("sim_cpu_seconds", 0.0) for r in records), "trials": len(records)}  # fmt: skip
+        return {
+            "planning": sum(r.get("plan_seconds", 0.0) for r in records),
+            "simulation": sum(r.get("sim_seconds", 0.0) for r in records),
+            "simulation_cpu": sum(r.get("sim_cpu_seconds", 0.0) for r in records),
+            "trials": len(records),
+        }
 
     def summary(self) -> dict:
         """Write and return ``summary.json`` (see the module docstring)."""
@@ -197,7 +205,9 @@ class TrialLog:
                 rates = [s["successes"] / s["trials"] for s in cell["per_seed"].values()]
                 cell["rate_mean"] = sum(rates) / len(rates)
                 cell["rate_std"] = (
-                    math.sqrt(sum((x - cell["rate_mean"]) ** 2 for x in rates) / (len(rates) - 1)) if len(rates) > 1 else None
+                    math.sqrt(sum((x - cell["rate_mean"]) ** 2 for x in rates) / (len(rates) - 1))
+                    if len(rates) > 1
+                    else None
                 )
         (self.folder / "summary.json").write_text(json.dumps(table, indent=2))
         return dict(table)

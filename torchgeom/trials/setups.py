@@ -11,8 +11,8 @@ is perturbed too (:meth:`TrialOptions.perturbation`).
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -79,13 +79,23 @@ def draw_setups(
         joint_limits: ``(lower (D,), upper (D,))``: starts outside are drawn again.
     """
     trials = [checks.check_int(f"trials[{k}]", t, 0, 2**62) for k, t in enumerate(trials)]
-    demo_starts = np.asarray(demo_starts.cpu() if isinstance(demo_starts, torch.Tensor) else demo_starts, dtype=np.float64)
+    demo_starts = np.asarray(
+        demo_starts.cpu() if isinstance(demo_starts, torch.Tensor) else demo_starts, dtype=np.float64
+    )
     noise = options.perturbation()
     starts, positions, yaws = [], [], []
     for i in trials:
         rng = trial_generator(tag, seed, i)
-        starts.append(sample_starts(demo_starts, 1, rng, reg=options.start_reg, min_distance=options.start_min_distance,
-                                    joint_limits=joint_limits)[0])  # fmt: skip
+        starts.append(
+            sample_starts(
+                demo_starts,
+                1,
+                rng,
+                reg=options.start_reg,
+                min_distance=options.start_min_distance,
+                joint_limits=joint_limits,
+            )[0]
+        )
         position, yaw = np.array(nominal_position, dtype=np.float64), float(nominal_yaw)
         if noise is not None:
             position, yaw = noise.perturb(position, yaw, rng)
@@ -93,7 +103,9 @@ def draw_setups(
         yaws.append(yaw)
     D = demo_starts.shape[1]
     return TrialSetups(
-        np.array(trials, dtype=np.int64), np.stack(starts) if starts else np.zeros((0, D)),
-        np.stack(positions) if positions else np.zeros((0, 3)), np.array(yaws),
+        np.array(trials, dtype=np.int64),
+        np.stack(starts) if starts else np.zeros((0, D)),
+        np.stack(positions) if positions else np.zeros((0, 3)),
+        np.array(yaws),
         np.array([trial_seed(seed, i) for i in trials], dtype=np.int64),
-    )  # fmt: skip
+    )
