@@ -7,6 +7,7 @@ once, where user data enters; hot loops (the iLQR) skip them.
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Sequence
 
@@ -109,19 +110,54 @@ def as_number(name: str, value: object) -> float:
         raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}") from err
 
 
+def _interval(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
+    """The words for the values :func:`check_number` accepts, after ``must``."""
+    if low is not None and high is not None:
+        return f"lie in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+    if low is not None:
+        if low == 0 and low_open:
+            return "be a finite positive number"
+        return f"be a finite number {'>' if low_open else '>='} {low}"
+    if high is not None:
+        return f"be a finite number {'<' if high_open else '<='} {high}"
+    return "be a finite number"
+
+
+def check_number(
+    name: str,
+    value: object,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float:
+    """``value`` as a finite float within ``[low, high]`` (``None``: unbounded on that side;
+    ``low_open``, ``high_open`` exclude the bound), or ``ValueError`` naming ``name`` and the
+    interval (``TypeError`` if not a number, :func:`as_number`)."""
+    value = as_number(name, value)
+    below = low is not None and not (value > low if low_open else value >= low)
+    above = high is not None and not (value < high if high_open else value <= high)
+    if not math.isfinite(value) or below or above:
+        raise ValueError(f"{name} must {_interval(low, high, low_open, high_open)}, got {value}")
+    return value
+
+
 def check_positive(name: str, value: float) -> float:
     """Raise ``ValueError`` unless ``value`` is a finite number > 0 (``TypeError`` if not a number)."""
-    value = as_number(name, value)
-    if not value > 0 or value == float("inf"):
-        raise ValueError(f"{name} must be a finite positive number, got {value}")
-    return value
+    return check_number(name, value, 0, low_open=True)
 
 
 def check_nonnegative(name: str, value: float) -> float:
     """Raise ``ValueError`` unless ``value`` is a finite number >= 0 (``TypeError`` if not a number)."""
-    value = as_number(name, value)
-    if not value >= 0 or value == float("inf"):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+    return check_number(name, value, 0)
+
+
+def check_choice(name: str, value: object, options: Sequence[object]) -> object:
+    """``value`` if it is one of ``options``, else ``ValueError`` naming ``name`` and the options."""
+    # isinstance first: an array or a tensor is never compared elementwise.
+    if not any(isinstance(value, type(option)) and value == option for option in options):
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}")
     return value
 
 

@@ -300,8 +300,10 @@ class Skill:
             scale = position_scale(positions)
             if scale == 0:
                 raise ValueError(
-                    "floor: every demonstrated position lies at the object's origin, so the floor's length "
-                    "(relative to their RMS distance from it) would be 0; pass floor=None and a reg > 0"
+                    "positions: the demonstrations have no spread: every demonstrated position lies at the "
+                    "object's origin, which leaves no length (their RMS distance from it) to state the "
+                    "covariance floor in; record demonstrations that move about the object, or pass "
+                    "floor=None and a reg > 0"
                 )
             floor = (float(floor[0]) * scale, float(floor[1]))
         phase_positions = positions if phase_data == "demonstrations" else positions.mean(0, keepdim=True)
@@ -328,7 +330,8 @@ class Skill:
                 turned_x = system.encode(positions, orientations @ symmetry)
                 x, flips, reference = _one_orientation(system, x, turned_x, symmetry_step, reference)
                 turned.append(flips)
-            gaussian, P = _fit_with_floor(system, x.reshape(M * T, -1), weights, floor, reg)  # one per phase
+            phase_names = [f"phase P{k + 1}" for k in range(n_phases)]
+            gaussian, P = _fit_with_floor(system, x.reshape(M * T, -1), weights, floor, reg, phase_names)
             ref = _step_references(system, gaussian, h, references)
             volume = torch.zeros(
                 n_phases, dtype=positions.dtype, device=positions.device
@@ -344,7 +347,9 @@ class Skill:
                 if anchor_cov == "phase":
                     ref.means[window] = system.manifold.mean(x[:, step])
                     continue
-                key, P_key, key_volume = _fit_key_state(system, x[:, step], positions[:, step], floor, reg, criterion)
+                key, P_key, key_volume = _fit_key_state(
+                    system, x[:, step], positions[:, step], floor, reg, criterion, f"the anchor at step {step}"
+                )
                 ref.means[window], ref.covs[window] = key.mean, key.cov
                 step_score[window] = key.logdet() + key_volume
                 keys.append(key)
@@ -353,7 +358,9 @@ class Skill:
                 means, covs = torch.cat([k.mean for k in keys]), torch.cat([k.cov for k in keys])
                 anchor_gaussians.append(ManifoldGaussian(system.manifold, means, covs))
             if terminal_steps:
-                end, P_end, end_volume = _fit_key_state(system, x[:, -1], positions[:, -1], floor, reg, criterion)
+                end, P_end, end_volume = _fit_key_state(
+                    system, x[:, -1], positions[:, -1], floor, reg, criterion, "the final step (terminal_steps)"
+                )
                 ref.means[-terminal_steps:] = end.mean
                 terminals.append(end)
                 if terminal_cov == "final":
@@ -438,15 +445,19 @@ class Skill:
         scaled by each of ``factors (S,)``: ``(S, C)`` long."""
         scores = []
         for n, P in enumerate(self.regularisation):
-            data = torch.cat([g.cov for g in self._parts(n)]) - P  # the data's own covariances
+            # In float64 whatever the skill's dtype: where the regularisation dominates, the data's
+            # covariance is a small difference of large matrices that float32 loses.
+            P = P.double()
+            data = torch.cat([g.cov.double() for g in self._parts(n)]) - P  # the data's own covariances
             s2 = factors.to(P)[:, None, None, None] ** 2
-            scores.append(torch.logdet(data + s2 * P) + self._volumes[n])  # (S, C)
+            scores.append(torch.logdet(data + s2 * P) + self._volumes[n].double())  # (S, C)
         scores = torch.stack(scores)  # (N, S, C)
         N, S, C = scores.shape
         return _argmin_with_margin(scores.reshape(N, S * C), self.tie_margin).reshape(S, C)
 
     def stability(self) -> Stability:
-        """How far each phase's (and the terminal reference's) decision is from flipping."""
+        """How far each phase's (and the terminal reference's) decision is from flipping; the
+        flip factors are searched in float64 whatever the skill's dtype."""
         scores = torch.stack([torch.cat([g.logdet() for g in self._parts(n)]) for n in range(len(self.systems))])
         scores = scores + self._volumes  # (N, C)
         winner = _argmin_with_margin(scores, self.tie_margin)
@@ -728,14 +739,21 @@ def _one_orientation(
 
 
 def _fit_with_floor(
-    system: CoordinateSystem, x: Tensor, weights: Tensor, floor: tuple[float, float] | None, reg: float
+    system: CoordinateSystem,
+    x: Tensor,
+    weights: Tensor,
+    floor: tuple[float, float] | None,
+    reg: float,
+    names: Sequence[str],
 ) -> tuple[ManifoldGaussian, Tensor]:
     """Gaussians of samples ``x (..., N, ambient)`` weighted by ``weights (K, N)`` and the
     regularisation ``(K, dim, dim)`` added to their covariances: the physical floor at their
-    means plus ``reg * I``."""
+    means plus ``reg * I``. ``names`` (K,) name the Gaussians in errors."""
     d = system.manifold.dim
     P = reg * torch.eye(d, dtype=x.dtype, device=x.device).expand(weights.shape[0], d, d)
     if floor is None:
+        if reg == 0:  # nothing but the demonstrations' spread makes the covariances invertible
+            _check_spread(system, x, weights, names)
         return ManifoldGaussian.fit(system.manifold, x, weights, reg=P), P
     mean = system.manifold.mean(x, weights)  # the floor is stated at the mean
     P = P + physical_floor(system, mean, *floor)
@@ -749,15 +767,35 @@ def _fit_key_state(
     floor: tuple[float, float] | None,
     reg: float,
     criterion: str,
+    name: str,
 ) -> tuple[ManifoldGaussian, Tensor, Tensor]:
     """The Gaussian ``(1,)`` of the demonstrations' states ``x (M, ambient)`` at one step (with
     the floor), its regularisation ``(1, dim, dim)`` and its volume term ``(1,)`` (0 for
-    ``"logdet"``) from the Cartesian ``positions (M, p)``."""
-    gaussian, P = _fit_with_floor(system, x[None], x.new_ones(1, x.shape[0]), floor, reg)
+    ``"logdet"``) from the Cartesian ``positions (M, p)``; ``name`` names the step in errors."""
+    gaussian, P = _fit_with_floor(system, x[None], x.new_ones(1, x.shape[0]), floor, reg, [name])
     volume = x.new_zeros(1)
     if criterion == "likelihood":
         volume = 2 * system.log_volume(positions).mean()[None]
     return gaussian, P, volume
+
+
+def _check_spread(system: CoordinateSystem, x: Tensor, weights: Tensor, names: Sequence[str]) -> None:
+    """Refuse samples ``x (..., N, ambient)`` whose covariance under some row ``k`` of ``weights
+    (K, N)`` is singular in ``system``'s tangent coordinates (the covariance that
+    :meth:`ManifoldGaussian.fit` computes), naming the system and ``names[k]``."""
+    mean = system.manifold.mean(x, weights)
+    r = system.manifold.log(x, mean[..., None, :], check=False)
+    w = weights / weights.sum(-1, keepdim=True)
+    cov = torch.einsum("...n,...ni,...nj->...ij", w, r, r)
+    flat = torch.nonzero(torch.linalg.cholesky_ex(0.5 * (cov + cov.transpose(-1, -2))).info != 0).flatten()
+    if len(flat):
+        raise ValueError(
+            f"the demonstrations have no spread in {system.name} coordinates at "
+            f"{', '.join(names[k] for k in flat.tolist())}: they do not vary along every coordinate "
+            "(identical demonstrations, or a pose held still), so their covariance is singular, and "
+            "floor=None with reg = 0 leaves nothing to make it invertible; record more, varied "
+            "demonstrations, or pass a floor=(length, angle) or a reg > 0"
+        )
 
 
 def _step_references(system: CoordinateSystem, gaussian: ManifoldGaussian, h: Tensor, mode: str) -> References:

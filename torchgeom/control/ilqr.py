@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import operator
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -244,19 +243,6 @@ class _Problem:
         return linear, quadratic
 
 
-def _integer(name: str, value: object, minimum: int) -> int:
-    """``value`` as an int ``>= minimum``, or ``ValueError`` naming ``name``."""
-    try:
-        if isinstance(value, bool):
-            raise TypeError
-        value = operator.index(value)
-    except TypeError:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from None
-    if value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value}")
-    return value
-
-
 def _validate(
     residual,
     q0,
@@ -283,11 +269,10 @@ def _validate(
     checks.check_finite("q0", q0)
     B, D = q0.shape
     like = dict(dtype=q0.dtype, device=q0.device)
-    T = _integer("horizon", horizon, 1)
+    T = checks.check_int("horizon", horizon, 1)
     dt = checks.check_positive("dt", dt)
-    if solver not in _STEPS:
-        raise ValueError(f"solver must be one of {', '.join(map(repr, _STEPS))}, got {solver!r}")
-    max_iter = _integer("max_iter", max_iter, 0)
+    checks.check_choice("solver", solver, tuple(_STEPS))
+    max_iter = checks.check_int("max_iter", max_iter, 0)
 
     R = checks.as_float_tensor("control_weight", control_weight).detach().to(**like)
     if R.dim() == 0:
@@ -315,10 +300,7 @@ def _validate(
         if active.shape != (T,) or active.dtype != torch.bool:
             raise ValueError(f"active must be a bool tensor of shape ({T},), got {active.dtype} {tuple(active.shape)}")
         mask = mask & active
-    track_from = _integer("track_from", track_from, 0)
-    if track_from > T:
-        raise ValueError(f"track_from must be an integer in [0, {T}] (the horizon), got {track_from}")
-    mask[:track_from] = False
+    mask[: checks.check_int("track_from", track_from, 0, T, "the horizon T")] = False
 
     limits = None
     if joint_limits is not None:
@@ -336,9 +318,7 @@ def _validate(
         if bool((lower > upper).any()):
             raise ValueError("joint_limits lower must be <= upper in every joint")
         limits = (lower, upper)
-    limit_weight = float(limit_weight)
-    if not (math.isfinite(limit_weight) and limit_weight >= 0):
-        raise ValueError(f"limit_weight must be a finite number >= 0, got {limit_weight}")
+    limit_weight = checks.check_nonnegative("limit_weight", limit_weight)
 
     if u_init is None:
         u = torch.zeros(B, T, D, **like)
@@ -512,7 +492,7 @@ def ilqr(
     """
     begin = time.perf_counter()
     charged = 0.0 if timings is None else sum(timings.get(key, 0.0) for key in _Clock.KEYS)
-    with _thread_setting(None if threads is None else _integer("threads", threads, 1)):
+    with _thread_setting(None if threads is None else checks.check_int("threads", threads, 1)):
         result = _ilqr(
             residual,
             q0,
@@ -588,7 +568,7 @@ def _ilqr(
     timings,
 ) -> ILQRResult:
     """:func:`ilqr` at the thread setting in force."""
-    n_warm_starts = _integer("n_warm_starts", n_warm_starts, 0)
+    n_warm_starts = checks.check_int("n_warm_starts", n_warm_starts, 0)
     warm_start_spread = checks.check_positive("warm_start_spread", warm_start_spread)
     options = dict(
         active=active,
@@ -613,7 +593,7 @@ def _ilqr(
         raise ValueError(f"q0 must have shape (B, D), got {tuple(q0.shape)}")
     checks.check_linalg_dtype("q0", q0)  # the solver's dtype: its steps are Cholesky solves
     _check_problem_counts(residual, q0.shape[0])  # before the starts' take() repeats the problems
-    T = _integer("horizon", horizon, 1)
+    T = checks.check_int("horizon", horizon, 1)
     dt = checks.check_positive("dt", dt)
     starts = _warm_starts(residual, q0, T, dt, joint_limits, u_init, n_warm_starts, warm_start_spread)
     if starts is None or starts.shape[1] == 1:
@@ -715,12 +695,10 @@ def _solve(
     eps = torch.finfo(q0.dtype).eps
     tol = max(1e-9, 100 * eps) if tol is None else checks.check_positive("tol", tol)
     step_tol = tol if step_tol is None else checks.check_positive("step_tol", step_tol)
-    if not 0 < ls_factor < 1:
-        raise ValueError(f"ls_factor must lie in (0, 1), got {ls_factor}")
-    if not 0 <= armijo < 1:
-        raise ValueError(f"armijo must lie in [0, 1), got {armijo}")
-    ls_max_steps = _integer("ls_max_steps", ls_max_steps, 1)
-    ls_candidates = _integer("ls_candidates", ls_candidates, 1)
+    ls_factor = checks.check_number("ls_factor", ls_factor, 0, 1, low_open=True, high_open=True)
+    armijo = checks.check_number("armijo", armijo, 0, 1, high_open=True)
+    ls_max_steps = checks.check_int("ls_max_steps", ls_max_steps, 1)
+    ls_candidates = checks.check_int("ls_candidates", ls_candidates, 1)
     if not hasattr(residual, "take"):
         ls_candidates = 1  # each round then evaluates the whole batch: one step size at a time
     if damping is not None:

@@ -32,6 +32,7 @@ distance and the timing (``duration`` of the reach, ``dwell`` at the grasp).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, NamedTuple
@@ -125,90 +126,71 @@ def _uniform(rng: np.random.Generator, bounds: tuple[float, float], n: int) -> n
     return rng.uniform(bounds[0], bounds[1], n)
 
 
-# -- key kinds: each checks one value and returns it in the dataclass's form -------------
-def _number(value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"expected a finite number, got {value!r}")
-    return float(value)
+# -- key kinds: each checks the value of the key ``name`` and returns it in the dataclass's
+# form; the scalars themselves are checked by torchgeom.checks.
+Kind = Callable[[str, Any], Any]
 
 
-def _nonneg(value: Any) -> float:
-    value = _number(value)
-    if value < 0:
-        raise ValueError(f"expected a number >= 0, got {value!r}")
+def _fraction(name: str, value: Any) -> float:
+    """A number in ``[0, 1]``."""
+    return checks.check_number(name, value, 0, 1)
+
+
+def _sequence(name: str, value: Any, size: int, layout: str) -> list | tuple:
+    """``value`` if it is a list of ``size`` items, else ``ValueError`` naming ``layout``."""
+    if not isinstance(value, (list, tuple)) or len(value) != size:
+        raise ValueError(f"{name} must be {layout}, got {value!r}")
     return value
 
 
-def _positive(value: Any) -> float:
-    value = _number(value)
-    if value <= 0:
-        raise ValueError(f"expected a number > 0, got {value!r}")
-    return value
+def _numbers(name: str, value: Any, size: int, layout: str) -> tuple[float, ...]:
+    """``value`` as ``size`` finite floats (a list; ``layout`` in errors)."""
+    return tuple(checks.check_number(f"{name}[{i}]", v) for i, v in enumerate(_sequence(name, value, size, layout)))
 
 
-def _fraction(value: Any) -> float:
-    value = _number(value)
-    if not 0 <= value <= 1:
-        raise ValueError(f"expected a number in [0, 1], got {value!r}")
-    return value
-
-
-def _range(value: Any) -> tuple[float, float]:
-    if not isinstance(value, (list, tuple)) or len(value) != 2:
-        raise ValueError(f"expected [min, max], got {value!r}")
-    lo, hi = _number(value[0]), _number(value[1])
+def _range(name: str, value: Any) -> tuple[float, float]:
+    lo, hi = _numbers(name, value, 2, "[min, max]")
     if lo > hi:
-        raise ValueError(f"expected [min, max] with min <= max, got {value!r}")
+        raise ValueError(f"{name} must be [min, max] with min <= max, got {value!r}")
     return lo, hi
 
 
-def _positive_range(value: Any) -> tuple[float, float]:
-    lo, hi = _range(value)
-    if lo <= 0:
-        raise ValueError(f"expected [min, max] with min > 0, got {value!r}")
+def _positive_range(name: str, value: Any) -> tuple[float, float]:
+    lo, hi = _range(name, value)
+    checks.check_positive(f"{name}[0]", lo)
     return lo, hi
 
 
-def _bands(value: Any) -> tuple[tuple[float, float], ...]:
+def _bands(name: str, value: Any) -> tuple[tuple[float, float], ...]:
     if not isinstance(value, (list, tuple)) or not value:
-        raise ValueError(f"expected a non-empty list of [min, max] bands, got {value!r}")
-    return tuple(_range(band) for band in value)
+        raise ValueError(f"{name} must be a non-empty list of [min, max] bands, got {value!r}")
+    return tuple(_range(f"{name}[{i}]", band) for i, band in enumerate(value))
 
 
-def _vector(value: Any) -> tuple[float, float, float]:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        raise ValueError(f"expected [x, y, z], got {value!r}")
-    return tuple(_number(v) for v in value)
+def _vector(name: str, value: Any) -> tuple[float, float, float]:
+    return _numbers(name, value, 3, "[x, y, z]")
 
 
-def _direction(value: Any) -> tuple[float, float, float]:
+def _direction(name: str, value: Any) -> tuple[float, float, float]:
     """A unit vector (the value normalised)."""
-    vector = np.array(_vector(value))
+    vector = np.array(_vector(name, value))
     norm = np.linalg.norm(vector)
     if norm < 1e-9:
-        raise ValueError(f"expected a non-zero direction, got {value!r}")
+        raise ValueError(f"{name} must be a non-zero direction, got {value!r}")
     return tuple((vector / norm).tolist())
 
 
-def _point2(value: Any) -> tuple[float, float]:
-    if not isinstance(value, (list, tuple)) or len(value) != 2:
-        raise ValueError(f"expected [x, y], got {value!r}")
-    return _number(value[0]), _number(value[1])
+def _point2(name: str, value: Any) -> tuple[float, float]:
+    return _numbers(name, value, 2, "[x, y]")
 
 
-def _pair2(value: Any) -> tuple[Any, Any]:
-    if not isinstance(value, (list, tuple)) or len(value) != 2:
-        raise ValueError(f"expected a pair [[min, max], [min, max]], got {value!r}")
-    return value[0], value[1]
+def _offsets(name: str, value: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    pair = _sequence(name, value, 2, "a pair [[min, max], [min, max]]")
+    return _range(f"{name}[0]", pair[0]), _range(f"{name}[1]", pair[1])
 
 
-def _choice(*options: str) -> Callable[[Any], str]:
-    def check(value: Any) -> str:
-        if value not in options:
-            raise ValueError(f"expected one of {', '.join(map(repr, options))}, got {value!r}")
-        return value
-
-    return check
+def _choice(*options: str) -> Kind:
+    return functools.partial(checks.check_choice, options=options)
 
 
 _HAND_X = _choice("down", "up")
@@ -235,13 +217,13 @@ class Family:
     dwell: float
 
     name: ClassVar[str] = ""
-    KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
-        "pregrasp_distance": _positive,
-        "position_noise": _nonneg,
-        "angle_noise": _nonneg,
-        "start_noise": _nonneg,
+    KINDS: ClassVar[dict[str, Kind]] = {
+        "pregrasp_distance": checks.check_positive,
+        "position_noise": checks.check_nonnegative,
+        "angle_noise": checks.check_nonnegative,
+        "start_noise": checks.check_nonnegative,
         "duration": _positive_range,
-        "dwell": _nonneg,
+        "dwell": checks.check_nonnegative,
     }
 
     def sample(self, n: int, rng: np.random.Generator) -> list[Grasp]:
@@ -276,9 +258,9 @@ class Ring(Family):
     hand_x: str = "down"
 
     name: ClassVar[str] = "ring"
-    KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
+    KINDS: ClassVar[dict[str, Kind]] = {
         **Family.KINDS,
-        "grasp_height": _number,
+        "grasp_height": checks.check_number,
         "azimuth_bands": _bands,
         "tilt": _range,
         "hand_x": _HAND_X,
@@ -301,7 +283,7 @@ class Handle(Family):
     hand_x: str = "down"
 
     name: ClassVar[str] = "handle"
-    KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
+    KINDS: ClassVar[dict[str, Kind]] = {
         **Family.KINDS,
         "center": _point2,
         "height": _range,
@@ -327,9 +309,9 @@ class Cap(Family):
     roll: tuple[float, float] = (0.0, 0.0)
 
     name: ClassVar[str] = "cap"
-    KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
+    KINDS: ClassVar[dict[str, Kind]] = {
         **Family.KINDS,
-        "grasp_height": _number,
+        "grasp_height": checks.check_number,
         "polar": _range,
         "azimuth_bands": _bands,
         "roll": _range,
@@ -366,12 +348,12 @@ class Face(Family):
     roll: tuple[float, float] = (0.0, 0.0)
 
     name: ClassVar[str] = "face"
-    KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
+    KINDS: ClassVar[dict[str, Kind]] = {
         **Family.KINDS,
         "face": _choice(*_FACES),
         "close_axis": _choice(*_AXES),
         "grasp_point": _vector,
-        "offset": lambda v: tuple(_range(r) for r in _pair2(v)),
+        "offset": _offsets,
         "roll": _range,
     }
 
@@ -402,10 +384,10 @@ class Rim(Family):
     tilt: tuple[float, float] = (0.0, 0.0)
 
     name: ClassVar[str] = "rim"
-    KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
+    KINDS: ClassVar[dict[str, Kind]] = {
         **Family.KINDS,
-        "radius": _positive,
-        "height": _number,
+        "radius": checks.check_positive,
+        "height": checks.check_number,
         "azimuth_bands": _bands,
         "tilt": _range,
     }
@@ -444,7 +426,7 @@ class Hinge(Family):
     wrist_turn: float = 1.0
 
     name: ClassVar[str] = "hinge"
-    KINDS: ClassVar[dict[str, Callable[[Any], Any]]] = {
+    KINDS: ClassVar[dict[str, Kind]] = {
         **Family.KINDS,
         "grasp_point": _vector,
         "approach": _direction,
@@ -482,39 +464,38 @@ class Hinge(Family):
 FAMILIES: dict[str, type[Family]] = {f.name: f for f in (Ring, Handle, Cap, Face, Rim, Hinge)}
 
 
-def parse_family(table: Mapping[str, Any], source: str) -> Family:
+def parse_family(table: Mapping[str, Any], source: str, name: str = "teacher") -> Family:
     """The grasp family described by an object file's ``[teacher]`` table.
 
     Args:
         table: the table as read by ``tomllib`` (``family`` plus that family's keys).
         source: the file it came from, named in every error.
+        name: the table's name in the errors (``teacher.wide`` for a variant).
 
     Raises:
         ValueError: an unknown family, an unknown or missing key, or a bad value; the
-            message names ``source`` and the key (``[teacher].KEY``).
+            message names ``source`` and the key (``[NAME].KEY``).
     """
     if not isinstance(table, Mapping):
-        raise ValueError(f"{source}: [teacher] must be a table, got {type(table).__name__}")
-    family = table.get("family")
-    if family not in FAMILIES:
-        raise ValueError(f"{source}: [teacher].family must be one of {', '.join(map(repr, FAMILIES))}, got {family!r}")
+        raise ValueError(f"{source}: [{name}] must be a table, got {type(table).__name__}")
+    family = checks.check_choice(f"{source}: [{name}].family", table.get("family"), tuple(FAMILIES))
     cls = FAMILIES[family]
     kinds = cls.KINDS
     unknown = sorted(set(table) - set(kinds) - {"family"})
     if unknown:
         raise ValueError(
-            f"{source}: unknown key [teacher].{unknown[0]} for family {family!r}; expected keys: {', '.join(kinds)}"
+            f"{source}: unknown key [{name}].{unknown[0]} for family {family!r}; expected keys: {', '.join(kinds)}"
         )
     missing = [key for key in kinds if key not in table]
     if missing:
-        raise ValueError(f"{source}: missing key [teacher].{missing[0]} for family {family!r}")
+        raise ValueError(f"{source}: missing key [{name}].{missing[0]} for family {family!r}")
     values = {}
     for key, kind in kinds.items():
         try:
-            values[key] = kind(table[key])
-        except ValueError as err:
-            raise ValueError(f"{source}: [teacher].{key}: {err}") from None
+            values[key] = kind(f"[{name}].{key}", table[key])
+        except (TypeError, ValueError) as err:  # a value of the wrong type is a bad file too
+            raise ValueError(f"{source}: {err}") from None
     try:
         return cls(**values)
     except ValueError as err:
-        raise ValueError(f"{source}: [teacher]: {err}") from None
+        raise ValueError(f"{source}: [{name}]: {err}") from None

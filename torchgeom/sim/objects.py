@@ -11,11 +11,13 @@ size, a negative mass or an unknown value is a ``ValueError`` naming the file an
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import hashlib
 import math
 import os
 import shutil
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,7 @@ from typing import Any
 import numpy as np
 import tomllib
 
+from torchgeom import checks
 from torchgeom.sim.families import Family, parse_family
 
 __all__ = [
@@ -94,7 +97,9 @@ class Success:
 class ObjectSpec:
     """A parsed object file. ``position (3,)`` and ``yaw`` are the nominal world pose of the
     object frame; ``teacher`` is the ``[teacher]`` table parsed into a grasp family (``None``
-    when the file has none: such an object can be executed but not taught)."""
+    when the file has none: such an object can be executed but not taught), and
+    ``teacher_variants`` the named variants of it (``[teacher.wide]``: the keys it sets replace
+    the ``[teacher]`` table's), which :meth:`spread` selects."""
 
     name: str
     source: str
@@ -112,10 +117,26 @@ class ObjectSpec:
     hinge: Hinge | None = None
     teacher: Family | None = None
     notes: str = ""
+    teacher_variants: tuple[tuple[str, Family], ...] = ()
 
     @property
     def articulated(self) -> bool:
         return self.hinge is not None
+
+    @property
+    def spreads(self) -> tuple[str, ...]:
+        """The teacher's spreads: ``"narrow"`` (the ``[teacher]`` table) and its variants' names."""
+        return () if self.teacher is None else ("narrow", *(name for name, _ in self.teacher_variants))
+
+    def spread(self, name: str) -> ObjectSpec:
+        """This object with the teacher of spread ``name`` (one of :attr:`spreads`)."""
+        if name not in self.spreads:
+            raise ValueError(
+                f"spread must be one of {list(self.spreads)} for {self.name} ({self.source}), got {name!r}"
+            )
+        if name == "narrow":
+            return self
+        return dataclasses.replace(self, teacher=dict(self.teacher_variants)[name])
 
     def skill_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The frame a skill's coordinate systems are attached to, in the object frame,
@@ -157,8 +178,12 @@ class _Table:
     def key(self, name: str) -> str:
         return f"{self.where}.{name}" if self.where else name
 
+    def label(self, name: str) -> str:
+        """How errors name the key: the file and the key's path."""
+        return f"{self.source}: key '{self.key(name)}'"
+
     def error(self, name: str, message: str) -> ValueError:
-        return ValueError(f"{self.source}: key '{self.key(name)}' {message}")
+        return ValueError(f"{self.label(name)} {message}")
 
     def has(self, name: str) -> bool:
         return name in self.data
@@ -178,22 +203,18 @@ class _Table:
         self, name: str, default: object = ..., *, minimum: float | None = None, positive: bool = False
     ) -> float:
         value = self.get(name, default, (int, float))
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.error(name, f"must be finite, got {value}")
-        if positive and value <= 0:
-            raise self.error(name, f"must be > 0, got {value}")
-        if minimum is not None and value < minimum:
-            raise self.error(name, f"must be >= {minimum}, got {value}")
-        return value
+        low = 0 if positive else minimum
+        return checks.check_number(self.label(name), value, low, low_open=positive)
+
+    def choice(self, name: str, options: Sequence[str], default: object = ...) -> str:
+        """The string at ``name``, one of ``options``."""
+        return checks.check_choice(self.label(name), self.get(name, default, str), options)
 
     def vector(self, name: str, size: int, default: object = ...) -> tuple[float, ...]:
         value = self.get(name, default, (list, tuple))
         if len(value) != size or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
             raise self.error(name, f"must be a list of {size} numbers, got {value!r}")
-        if not all(math.isfinite(v) for v in value):
-            raise self.error(name, f"must be finite, got {value!r}")
-        return tuple(float(v) for v in value)
+        return tuple(checks.check_number(self.label(f"{name}[{i}]"), v) for i, v in enumerate(value))
 
     def sub(self, name: str, required: bool = True) -> _Table | None:
         if not required and name not in self.data:
@@ -226,9 +247,7 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
 
 
 def _shape(table: _Table, has_hinge: bool) -> Shape:
-    kind = table.get("type", kind=str)
-    if kind not in SHAPE_SIZES:
-        raise table.error("type", f"must be one of {list(SHAPE_SIZES)}, got {kind!r}")
+    kind = table.choice("type", tuple(SHAPE_SIZES))
     sizes: dict[str, Any] = {}
     for size in SHAPE_SIZES[kind]:
         if size == "size":
@@ -239,9 +258,7 @@ def _shape(table: _Table, has_hinge: bool) -> Shape:
         else:
             sizes[size] = table.number(size, positive=True)
     links = ("body", "lid") if has_hinge else ("body",)
-    link = table.get("link", "body", str)
-    if link not in links:
-        raise table.error("link", f"must be one of {list(links)}, got {link!r}")
+    link = table.choice("link", links, "body")
     color = table.vector("color", 4, (0.8, 0.5, 0.2, 1.0))
     shape = Shape(
         kind, sizes, table.vector("position", 3, (0.0, 0.0, 0.0)), table.vector("rpy", 3, (0.0, 0.0, 0.0)), link, color
@@ -276,8 +293,8 @@ def _success(table: _Table, task: str) -> Success:
     required = () if task == "grasp" else LID_REQUIRED
     values = {key: table.number(key, positive=True) for key in required}
     values |= {key: table.number(key, default, positive=True) for key, default in defaults.items()}
-    if task == "lid" and values["min_contact_fraction"] > 1:
-        raise table.error("min_contact_fraction", f"must be at most 1, got {values['min_contact_fraction']}")
+    if task == "lid":
+        checks.check_number(table.label("min_contact_fraction"), values["min_contact_fraction"], 0, 1, low_open=True)
     table.done()
     return Success(values)
 
@@ -286,9 +303,7 @@ def parse_object(data: dict, source: str) -> ObjectSpec:
     """An :class:`ObjectSpec` from a TOML document already read into ``data``."""
     top = _Table(data, source, "")
     name = top.get("name", kind=str)
-    task = top.get("task", kind=str)
-    if task not in TASKS:
-        raise top.error("task", f"must be one of {list(TASKS)}, got {task!r}")
+    task = top.choice("task", TASKS)
     hinge_table = top.sub("hinge", required=False)
     hinge = _hinge(hinge_table) if hinge_table is not None else None
     if (task == "lid") != (hinge is not None):
@@ -322,11 +337,28 @@ def parse_object(data: dict, source: str) -> ObjectSpec:
         yaw=yaw,
         success=_success(top.sub("success"), task),
         hinge=hinge,
-        teacher=parse_family(top.get("teacher", kind=dict), source) if top.has("teacher") else None,
         notes=top.get("notes", "", str),
+        **_teachers(top.get("teacher", kind=dict) if top.has("teacher") else None, source),
     )
     top.done()
     return spec
+
+
+def _teachers(table: dict | None, source: str) -> dict[str, Any]:
+    """``teacher`` and ``teacher_variants`` of a ``[teacher]`` table whose sub-tables
+    (``[teacher.wide]``) are variants: each replaces the keys it sets."""
+    if table is None:
+        return {}
+    base = {k: v for k, v in table.items() if not isinstance(v, dict)}
+    variants = {k: v for k, v in table.items() if isinstance(v, dict)}
+    if "narrow" in variants:
+        raise ValueError(f"{source}: [teacher.narrow] is the [teacher] table itself; name the variant otherwise")
+    return {
+        "teacher": parse_family(base, source),
+        "teacher_variants": tuple(
+            (name, parse_family({**base, **keys}, source, f"teacher.{name}")) for name, keys in variants.items()
+        ),
+    }
 
 
 def load_object(name_or_path: str | os.PathLike) -> ObjectSpec:
