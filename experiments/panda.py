@@ -30,7 +30,15 @@ import torch
 from torchgeom.imitation import MultiModeSkill, SkillOptions, SolverOptions, TrialOptions, object_defaults
 from torchgeom.recordings import Recording, load_recordings
 from torchgeom.sim import ObjectSpec, load_object
-from torchgeom.trials import SimCell, Timing, TrialLog, run_sweep, sim_fingerprint
+from torchgeom.trials import (
+    SimCell,
+    Timing,
+    TrialLog,
+    add_executor_arguments,
+    executor_options,
+    run_sweep,
+    sim_fingerprint,
+)
 
 #: Table I's methods: one system each (the paper's baselines), the paper's selection, fusion.
 STRATEGIES = {"M1": "system:0", "M2": "system:1", "M3": "system:2", "selected": "selected", "fusion": "fusion"}
@@ -81,7 +89,8 @@ def arguments(
     parser.add_argument("--trials", type=int, default=50, help="trials per object and method (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the demonstrations and the trials (default 0)")
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
-    parser.add_argument("--workers", type=int, default=1, help="parallel simulator processes (default 1)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel solves and simulators (default 1)")
+    add_executor_arguments(parser)
     parser.add_argument("--object-noise", action="store_true", help=noise_help)
     parser.add_argument(
         "--phases",
@@ -161,6 +170,7 @@ def run(
     library's, :func:`torchgeom.imitation.object_defaults`), fitted with ``--phases``."""
     torch.set_num_threads(1)
     specs, methods = parse_lists(args)
+    executor = executor_options(args)  # before any work: a wrong --ray-address fails here
     trial_options = TrialOptions(object_noise=noise_levels if args.object_noise else None)
     log = TrialLog(args.out)
     timing, wall = Timing(), time.perf_counter()
@@ -217,7 +227,7 @@ def run(
                     fields,
                 )
             )
-    run_sweep(cells, log, args.workers, timing)
+    run_sweep(cells, log, executor, timing)
     timing.total = time.perf_counter() - wall
     (args.out / "determinants.txt").write_text("\n\n".join(reports) + "\n")
     summary = {

@@ -42,7 +42,16 @@ from torchgeom.control.warm_start import commands_through
 from torchgeom.robots.ik import cartesian_path, solve_ik
 from torchgeom.rotations import yaw_rotation
 from torchgeom.skill import DEFAULT_FLOOR, FUSION_FADE, FUSION_POOL
-from torchgeom.trials import TrialLog, fingerprint, print_summary, run_sweep, trial_entropy, versions
+from torchgeom.trials import (
+    TrialLog,
+    add_executor_arguments,
+    executor_options,
+    fingerprint,
+    print_summary,
+    run_sweep,
+    trial_entropy,
+    versions,
+)
 
 F64 = torch.float64
 METHODS = {"M1": "system:0", "M2": "system:1", "selected": "selected", "fusion": "fusion"}
@@ -54,7 +63,19 @@ JOINT_LIMITS = {"none": None, "pi": ([-math.pi] * 3, [math.pi] * 3)}
 
 #: Options that do not change any trial's result: left out of the fingerprint, so changing
 #: them never blocks a resume. Every other option (including ones added later) counts.
-NEUTRAL_OPTIONS = ("trials", "seeds", "out", "methods", "batch", "no_plots", "threads", "shown")
+NEUTRAL_OPTIONS = (
+    "trials",
+    "seeds",
+    "out",
+    "methods",
+    "batch",
+    "no_plots",
+    "threads",
+    "shown",
+    "workers",
+    "executor",
+    "ray_address",
+)
 #: The configuration the teacher's inverse kinematics starts from (it picks the elbow's branch).
 TEACHER_HOME = (math.pi / 2, -math.pi / 2, 0.0)
 #: A trial start closer than this (rad, largest joint difference modulo a turn) to a
@@ -237,6 +258,10 @@ def arguments(description: str, default_out: str) -> argparse.ArgumentParser:
         help="torch intra-op threads (default 1: the planar problems are tiny, and extra threads "
         "slow batched small-matrix LAPACK calls by orders of magnitude on a loaded machine)",
     )
+    parser.add_argument(
+        "--workers", type=int, default=1, help="parallel solves and scorers (default 1; each on one thread)"
+    )
+    add_executor_arguments(parser)
     return parser
 
 
@@ -334,8 +359,7 @@ def motion(arm: PlanarArm, q0: Tensor, q: Tensor, resolution: float = MOTION_RES
 def score_plan(task: Task, arm: PlanarArm, q0: Tensor, q: Tensor, obj_pos: Tensor, obj_angle: Tensor) -> dict:
     """``task.score`` of the arm's motion (:func:`motion`) from ``q0 (3,)`` through ``q (T, 3)``
     for the object at ``obj_pos (2,)``, ``obj_angle ()``."""
-    position, angle, substeps = motion(arm, q0, q)
-    return task.score(position, angle, obj_pos, obj_angle, substeps)
+    return _score_job((task.score, arm, q0, q, obj_pos, obj_angle))
 
 
 def trial_generator(seed: int, trial: int) -> torch.Generator:
@@ -358,10 +382,13 @@ def trial_setups(task: Task, seed: int, n: int, avoid: Tensor | None = None) -> 
 
 @dataclass
 class PlanarCell:
-    """A batch of one method's trials of a seed, planned in one solve and scored in-process
-    (a :class:`torchgeom.trials.Cell` of :func:`torchgeom.trials.run_sweep`)."""
+    """A batch of one method's trials of a seed, planned in one solve, each trial scored by the
+    task's scorer (a :class:`torchgeom.trials.Cell` of :func:`torchgeom.trials.run_sweep`). It
+    holds the task's name and scorer, not the task, whose ``object_poses`` need not pickle: the
+    cell and its jobs travel to the workers."""
 
-    task: Task
+    name: str  #: the task's
+    score: Scorer  #: the task's
     skill: Skill
     arm: PlanarArm
     method: str
@@ -375,7 +402,7 @@ class PlanarCell:
 
     @property
     def label(self) -> str:
-        return f"{self.task.name} seed {self.seed} {self.method}"
+        return f"{self.name} seed {self.seed} {self.method}"
 
     def __len__(self) -> int:
         return len(self.trials)
@@ -387,22 +414,24 @@ class PlanarCell:
         return [
             (
                 {
-                    "task": self.task.name,
+                    "task": self.name,
                     "method": self.method,
                     "seed": self.seed,
                     "trial": int(i),
                     "solver": result.reason[j],
                     "cost": result.cost[j].item(),
                 },
-                (_score_job, (self.task, self.arm, self.q0[j], result.q[j], self.obj_pos[j], self.obj_angle[j])),
+                (_score_job, (self.score, self.arm, self.q0[j], result.q[j], self.obj_pos[j], self.obj_angle[j])),
             )
             for j, i in enumerate(self.trials.tolist())
         ]
 
 
-def _score_job(job: tuple) -> dict:
-    """:func:`score_plan` of one trial ``(task, arm, q0, q, obj_pos, obj_angle)``."""
-    return score_plan(*job)
+def _score_job(job: tuple[Scorer, PlanarArm, Tensor, Tensor, Tensor, Tensor]) -> dict:
+    """The score of one trial ``(score, arm, q0, q, obj_pos, obj_angle)`` (:func:`score_plan`)."""
+    score, arm, q0, q, obj_pos, obj_angle = job
+    position, angle, substeps = motion(arm, q0, q)
+    return score(position, angle, obj_pos, obj_angle, substeps)
 
 
 def result_config(args: argparse.Namespace) -> dict:
@@ -422,6 +451,7 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
             raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
     if any(s < 0 for s in args.seeds):
         raise SystemExit(f"--seeds must be >= 0, got {args.seeds}")
+    executor = executor_options(args)  # before any work: a wrong --ray-address fails here
     torch.set_num_threads(args.threads)
     scale = SCALES[args.scale]
     arm = scale.arm(args.joint_limits)
@@ -455,7 +485,8 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
                 idx = torch.tensor(todo[k : k + args.batch], dtype=torch.long)
                 cells.append(
                     PlanarCell(
-                        task,
+                        task.name,
+                        task.score,
                         skill,
                         arm,
                         method,
@@ -468,7 +499,7 @@ def run(make_task: Callable[[Scale, int], Task], args: argparse.Namespace) -> di
                         args,
                     )
                 )
-        run_sweep(cells, log)
+        run_sweep(cells, log, executor)
         if seed == args.seeds[0] and not args.no_plots:
             figures = draw(task, skill, arm, args, q0, obj_pos, obj_angle, starts)
             print("figures: " + ", ".join(str(f) for f in figures))

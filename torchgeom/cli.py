@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchgeom.executors import add_executor_arguments, executor_options
 from torchgeom.imitation import (
     LID_SKILL,
     CloseAnchor,
@@ -411,8 +412,12 @@ def execute(args: argparse.Namespace) -> None:
         )
     if args.workers < 1:
         raise CommandError(f"--workers: got {args.workers}; give a number >= 1")
+    try:
+        executor = executor_options(args)
+    except ImportError as error:  # --executor ray without Ray: the message says how to install it
+        raise CommandError(str(error)) from None
     wins = 0
-    for b, verdict in enumerate(execute_plans(spec, plans, seeds, args.workers)):
+    for b, verdict in enumerate(execute_plans(spec, plans, seeds, executor)):
         wins += verdict.success
         shown = ", ".join(
             f"{k} {v:.3g}" if isinstance(v, float) else f"{k}: {v}"
@@ -594,7 +599,8 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("plan", type=Path, metavar="PLAN.npz")
     _object_arguments(p, True, "")
-    p.add_argument("--workers", type=int, default=1, help="parallel simulator processes (default 1)")
+    p.add_argument("--workers", type=int, default=1, help="parallel simulators (default 1)")
+    add_executor_arguments(p)
     p.set_defaults(run=execute)
     return top
 

@@ -1,5 +1,14 @@
-"""Trials of a skill in the simulator: their set-ups, the resumable log, the parallel executor."""
+"""Trials of a skill in the simulator: their set-ups, the resumable log, the sweep and where it runs."""
 
+from torchgeom.executors import (
+    EXECUTORS,
+    Executor,
+    ExecutorOptions,
+    ProcessExecutor,
+    SerialExecutor,
+    add_executor_arguments,
+    executor_options,
+)
 from torchgeom.trials.executor import (
     Cell,
     SimCell,
@@ -24,6 +33,13 @@ __all__ = [
     "plan_path",
     "run_sweep",
     "sim_fingerprint",
+    "EXECUTORS",
+    "Executor",
+    "ExecutorOptions",
+    "ProcessExecutor",
+    "SerialExecutor",
+    "add_executor_arguments",
+    "executor_options",
     "TrialLog",
     "fingerprint",
     "print_summary",

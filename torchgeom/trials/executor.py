@@ -1,31 +1,34 @@
 """Sweeps of trials: plan every cell (a batch of trials planned together, e.g. an object and a
-method) in one batched solve, run its trials, in parallel processes, and log each record as it
+method) in one batched solve, run its trials, in parallel workers, and log each record as it
 comes.
 
 :func:`run_sweep` knows cells only by :class:`Cell`'s three calls, so the Panda sweeps
 (:class:`SimCell`: plans in the library's plan files, trials in PyBullet) and the planar
-experiments (their own cells, scored in-process) run the same loop. A cell's plans are written
-before any of its trials runs, and each record is appended to the
-:class:`~torchgeom.trials.log.TrialLog` as soon as its trial is scored, so a sweep killed at any
-moment loses only trials not yet logged, which a resume runs. With ``workers > 1`` the solves
-run in the worker processes too, one per worker at a time, each cell's trials submitted as soon
-as its plans are saved; the plans and records are those of one process.
+experiments (their own cells, scored without the simulator) run the same loop; and it knows
+workers only by the :class:`~torchgeom.executors.Executor` interface, so the loop is the same
+here, in local processes or on a Ray cluster (:class:`~torchgeom.executors.ExecutorOptions`). A
+cell's plans are written before any of its trials runs, and each record is appended to the
+:class:`~torchgeom.trials.log.TrialLog` by this process (the driver) as soon as its trial is
+scored, so a sweep killed at any moment loses only trials not yet logged, which a resume runs.
+With more than one worker the solves run in the workers too, one per worker at a time, each
+cell's trials submitted as soon as its plans are saved; the plans and records are those of one
+process.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Protocol
 
 import torch
 from tqdm import tqdm
 
+from torchgeom.executors import ExecutorOptions, ordered
 from torchgeom.imitation.multimode import MultiModeSkill
 from torchgeom.imitation.options import SolverOptions, TrialOptions
 from torchgeom.imitation.planning import Plan, plan, save_plans
@@ -80,7 +83,7 @@ class Cell(Protocol):
         """The number of trials still to run."""
 
     def plan(self) -> Any:
-        """Plan every trial (in a worker process with ``workers > 1``: the cell pickles)."""
+        """Plan every trial (in a worker process with more than one worker: the cell pickles)."""
 
     def jobs(self, planned: Any, seconds: float) -> list[tuple[dict, TrialJob]]:
         """In the driver, after :meth:`plan` took ``seconds``: save the plans, then per trial
@@ -191,15 +194,18 @@ def execute_plan(spec: ObjectSpec, plans: Plan, row: int, seed: int, record_fram
     )
 
 
-def execute_plans(spec: ObjectSpec, plans: Plan, seeds: Sequence[int], workers: int = 1) -> Iterator[Verdict]:
+def execute_plans(
+    spec: ObjectSpec, plans: Plan, seeds: Sequence[int], workers: int | ExecutorOptions = 1
+) -> Iterator[Verdict]:
     """The verdict of every plan of ``plans`` (seeded by ``seeds``), in order, from ``workers``
-    simulator processes."""
+    local simulator processes (1: this one) or the executor ``workers`` names."""
     jobs = [(spec, plans.select([b]), int(seeds[b])) for b in range(len(plans))]
-    if workers <= 1:
-        yield from map(_verdict_job, jobs)
-        return
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
-        yield from pool.map(_verdict_job, jobs)
+    with contextlib.closing(_options(workers).open()) as executor:
+        yield from ordered(executor, _verdict_job, jobs)
+
+
+def _options(workers: int | ExecutorOptions) -> ExecutorOptions:
+    return workers if isinstance(workers, ExecutorOptions) else ExecutorOptions(workers=workers)
 
 
 def _verdict_job(job: tuple[ObjectSpec, Plan, int]) -> Verdict:
@@ -213,10 +219,6 @@ def _simulate_job(job: tuple[ObjectSpec, Plan, int]) -> dict:
     verdict = _verdict_job(job)
     details = {k: v for k, v in verdict.details.items() if isinstance(v, (int, float, str, bool, list))}
     return {"success": verdict.success, "reason": verdict.reason, "details": details}
-
-
-def _worker_init() -> None:
-    torch.set_num_threads(1)
 
 
 def _plan_job(cell: Cell) -> tuple[Any, float, float]:
@@ -249,32 +251,26 @@ def trial_fields(plans: Plan, row: int) -> dict[str, Any]:
 def run_sweep(
     cells: Sequence[Cell],
     log: TrialLog,
-    workers: int = 1,
+    workers: int | ExecutorOptions = 1,
     timing: Timing | None = None,
     on_record: Callable[[dict], None] | None = None,
 ) -> Timing:
-    """Plan and run every cell's trials, logging each record as it finishes (a progress bar
-    shows the running success); returns the time spent (added to ``timing`` if given). A record
-    holds the fields of :meth:`Cell.jobs`, the trial's outcome and the seconds it took
-    (``sim_seconds``, ``sim_cpu_seconds``); ``on_record`` sees each record after it is logged."""
+    """Plan and run every cell's trials, in ``workers`` local processes (1: this one) or on the
+    executor ``workers`` names, logging each record as it finishes (a progress bar shows the
+    running success); returns the time spent (added to ``timing`` if given). A record holds the
+    fields of :meth:`Cell.jobs`, the trial's outcome and the seconds it took (``sim_seconds``,
+    ``sim_cpu_seconds``); ``on_record`` sees each record after it is logged."""
     timing = Timing() if timing is None else timing
-    bar = tqdm(total=sum(len(c) for c in cells), desc="trials", unit="trial")
     wins = done = 0
-    pool = (
-        ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init) if workers > 1 else None
-    )
-    pending: dict = {}  # future -> ("plan", cell) or ("trial", the trial's record fields)
+    pending: dict[int, tuple[str, Any]] = {}  # ticket -> ("plan", cell) or ("trial", the trial's record fields)
 
     def planned(cell: Cell, outcome: tuple[Any, float, float]) -> None:
-        """Save a cell's plans, then run (or submit) its trials."""
+        """Save a cell's plans, then submit its trials."""
         plans, seconds, cpu = outcome
         timing.planning += seconds
         timing.planning_cpu += cpu
         for fields, job in cell.jobs(plans, seconds):
-            if pool is None:
-                record(fields, _trial_job(job))
-            else:
-                pending[pool.submit(_trial_job, job)] = ("trial", fields)
+            pending[executor.submit(_trial_job, job)] = ("trial", fields)
 
     def record(fields: dict, outcome: tuple[dict, float, float]) -> None:
         nonlocal wins, done
@@ -291,37 +287,28 @@ def run_sweep(
         bar.update()
 
     def submit_plan(queue: list[Cell]) -> None:
-        """Plan the next cell of ``queue`` here, or submit its solve to the pool."""
         cell = queue.pop(0)
-        if pool is None:
-            bar.set_description(f"{cell.label}: planning {len(cell)}")
-            planned(cell, _plan_job(cell))
-        else:
-            pending[pool.submit(_plan_job, cell)] = ("plan", cell)
+        pending[executor.submit(_plan_job, cell)] = ("plan", cell)
 
     queue = [c for c in cells if len(c)]
-    try:
-        if pool is None:
-            while queue:
+    with contextlib.closing(_options(workers).open()) as executor:
+        bar = tqdm(total=sum(len(c) for c in cells), desc="trials", unit="trial")
+        try:
+            # One solve per worker in flight: each finished solve queues its trials and then the
+            # next solve behind them, so solves and trials interleave and verdicts come early
+            # (with one worker: each cell's trials right after its solve, then the next solve).
+            for _ in range(min(executor.workers, len(queue))):
                 submit_plan(queue)
-            return timing
-        # One solve per worker in flight: each finished solve queues its trials and then the
-        # next solve behind them, so solves and trials interleave and verdicts come early.
-        for _ in range(min(workers, len(queue))):
-            submit_plan(queue)
-        bar.set_description(f"{workers} workers")
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                kind, what = pending.pop(future)
+            bar.set_description(f"{executor.workers} workers" if executor.workers > 1 else "trials")
+            while pending:
+                ticket, outcome = executor.next_done()
+                kind, what = pending.pop(ticket)
                 if kind == "plan":
-                    planned(what, future.result())
+                    planned(what, outcome)
                     if queue:
                         submit_plan(queue)
                 else:
-                    record(what, future.result())
-        return timing
-    finally:
-        bar.close()
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
+                    record(what, outcome)
+            return timing
+        finally:
+            bar.close()

@@ -18,7 +18,9 @@ interrupted run resumes where it stopped: trials already logged are not run agai
 
 ``summary.json`` is ``{task: {method: {"successes", "trials", "per_seed": {seed: {"successes",
 "trials"}}, "rate_mean", "rate_std"}}}`` (the rates' mean and sample standard deviation over
-seeds; ``rate_std`` is ``null`` with one seed).
+seeds; ``rate_std`` is ``null`` with one seed), tasks, methods and seeds in their sorted order:
+the file is a function of the set of logged trials, not of the order they finished in (which
+varies with the workers), byte for byte.
 """
 
 from __future__ import annotations
@@ -99,6 +101,10 @@ class TrialLog:
 
     def _key(self, record: dict) -> tuple:
         return tuple(record.get(k) for k in self.key)
+
+    def _order(self, record: dict) -> tuple:
+        """A sort key of records by their key fields (numbers before text, each in its order)."""
+        return tuple((0, v, "") if isinstance(v, (int, float)) else (1, 0, str(v)) for v in self._key(record))
 
     def _read(self) -> list[dict]:
         """The complete lines of the log; a torn last line is dropped (and cut from the file)."""
@@ -194,7 +200,7 @@ class TrialLog:
     def summary(self) -> dict:
         """Write and return ``summary.json`` (see the module docstring)."""
         table: dict = defaultdict(dict)
-        for r in self._records.values():
+        for r in sorted(self._records.values(), key=self._order):
             cell = table[r["task"]].setdefault(r["method"], {"successes": 0, "trials": 0, "per_seed": {}})
             seed = cell["per_seed"].setdefault(str(r.get("seed")), {"successes": 0, "trials": 0})
             for c in (cell, seed):
