@@ -88,6 +88,11 @@ def arguments(
     )
     parser.add_argument("--trials", type=int, default=50, help="trials per object and method (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the demonstrations and the trials (default 0)")
+    parser.add_argument(
+        "--spread",
+        default="narrow",
+        help="the teacher's spread: narrow (default: each object file's [teacher]) or wide ([teacher.wide])",
+    )
     parser.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
     parser.add_argument("--workers", type=int, default=1, help="parallel solves and simulators (default 1)")
     add_executor_arguments(parser)
@@ -140,20 +145,29 @@ def parse_lists(args: argparse.Namespace) -> tuple[list[ObjectSpec], list[str]]:
         raise SystemExit(f"--methods: unknown {unknown or 'empty list'}; choose from {','.join(STRATEGIES)}")
     if args.trials < 1 or args.workers < 1:
         raise SystemExit(f"--trials and --workers must be >= 1, got {args.trials} and {args.workers}")
+    without = [s.name for s in specs if args.spread not in s.spreads]
+    if without:
+        raise SystemExit(f"--spread {args.spread}: no such teacher in the files of {', '.join(without)}")
     return specs, list(dict.fromkeys(methods))
 
 
-def teach_or_load(spec: ObjectSpec, out: Path, seed: int) -> tuple[list[Recording], float]:
-    """The object's demonstrations from ``out/demos/NAME`` (taught there first if missing) and
-    the teaching time spent now (s; 0 when loaded)."""
+def teach_or_load(
+    spec: ObjectSpec, root: Path, seed: int, n: int = DEMONSTRATIONS, spread: str = "narrow"
+) -> tuple[list[Recording], float]:
+    """``n`` demonstrations of the object by the teacher of ``spread`` and ``seed``, from
+    ``root/NAME`` (taught there first unless its ``teacher.json`` says they are these), and the
+    teaching time spent now (s; 0 when loaded)."""
     from experiments.teach import teach_object
 
-    folder = out / "demos" / spec.name
+    folder = root / spec.name
     report = folder / "teacher.json"
-    if report.exists() and json.loads(report.read_text()).get("seed") == seed:
-        return load_recordings(folder, spec.name), 0.0
+    if report.exists():
+        taught = json.loads(report.read_text())
+        # Files taught before spreads were recorded are narrow ones.
+        if (taught.get("seed"), taught.get("spread", "narrow"), taught.get("demonstrations")) == (seed, spread, n):
+            return load_recordings(folder, spec.name), 0.0
     started = time.perf_counter()
-    teach_object(spec, out / "demos", DEMONSTRATIONS, seed)
+    teach_object(spec, root, n, seed, spread)
     return load_recordings(folder, spec.name), time.perf_counter() - started
 
 
@@ -176,7 +190,7 @@ def run(
     timing, wall = Timing(), time.perf_counter()
     cells, skills, selections, reports, columns = [], {}, {}, [], {}
     for spec in specs:
-        recordings, seconds = teach_or_load(spec, args.out, args.seed)
+        recordings, seconds = teach_or_load(spec, args.out / "demos", args.seed, spread=args.spread)
         timing.teaching += seconds
         started = time.perf_counter()
         options, solver = settings(args.undo, dataclasses.replace(skill_options(spec), phases=args.phases))
@@ -202,6 +216,7 @@ def run(
             "trials": trial_options.to_json(),
             "undo": sorted(set(args.undo)),
             "seed": args.seed,
+            **({} if args.spread == "narrow" else {"spread": args.spread}),  # narrow: the logs as before spreads
             "source": spec.source,
             "mode_demos": skill.mode_demos,
             "skill_frame": "object" if spec.hinge is None else "hinge",

@@ -14,6 +14,7 @@ values at ``--scale paper``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -32,26 +33,27 @@ FINGER_PAD = 0.04  # m, length of the finger pads along the approach axis
 CENTRE = (0.0, 0.8)  # m, the object's mean position in the robot frame, where the teacher showed it (turned by 0)
 
 
-def demonstrations(g: torch.Generator, unit: float = 1.0) -> tuple[Tensor, Tensor]:
-    """``(positions (6, T, 2), angles (6, T))`` in the object frame, from a scripted teacher;
-    lengths in metres times ``unit``.
+def demonstrations(g: torch.Generator, unit: float = 1.0, n_demos: int = N_DEMOS) -> tuple[Tensor, Tensor]:
+    """``(positions (M, T, 2), angles (M, T))`` of ``M = n_demos`` demonstrations in the object
+    frame, from a scripted teacher; lengths in metres times ``unit``.
 
-    Directions spread over the robot's side of the object (polar angles -160 to -20 degrees),
-    each with its own drift, radius staircase timing and heading jitter.
+    Directions spread evenly over the robot's side of the object (polar angles -160 to -20
+    degrees, whatever their number), each with its own drift, radius staircase timing and
+    heading jitter.
     """
     s = torch.linspace(0, 1, N_STEPS, dtype=F64)
-    direction = torch.linspace(math.radians(-160), math.radians(-20), N_DEMOS, dtype=F64)
-    direction = direction + 0.1 * torch.randn(N_DEMOS, dtype=F64, generator=g)
-    drift = 0.05 * torch.randn(N_DEMOS, 1, dtype=F64, generator=g) * s
+    direction = torch.linspace(math.radians(-160), math.radians(-20), n_demos, dtype=F64)
+    direction = direction + 0.1 * torch.randn(n_demos, dtype=F64, generator=g)
+    drift = 0.05 * torch.randn(n_demos, 1, dtype=F64, generator=g) * s
     phi = direction[:, None] + drift
-    shift = 0.03 * torch.randn(N_DEMOS, 2, 1, dtype=F64, generator=g)  # when each step happens
+    shift = 0.03 * torch.randn(n_demos, 2, 1, dtype=F64, generator=g)  # when each step happens
     step = lambda at: torch.sigmoid(25 * (s - at))  # noqa: E731
     rho = (
         RADII[0] - (RADII[0] - RADII[1]) * step(1 / 3 + shift[:, 0]) - (RADII[1] - RADII[2]) * step(2 / 3 + shift[:, 1])
     )
-    rho = rho + 0.003 * torch.randn(N_DEMOS, N_STEPS, dtype=F64, generator=g)
+    rho = rho + 0.003 * torch.randn(n_demos, N_STEPS, dtype=F64, generator=g)
     positions = unit * rho[..., None] * torch.stack((torch.cos(phi), torch.sin(phi)), -1)
-    angles = phi + math.pi + 0.03 * torch.randn(N_DEMOS, N_STEPS, dtype=F64, generator=g)
+    angles = phi + math.pi + 0.03 * torch.randn(n_demos, N_STEPS, dtype=F64, generator=g)
     return positions, angles
 
 
@@ -104,10 +106,10 @@ class GraspScorer:
         }
 
 
-def make_task(scale: planar.Scale, seed: int) -> planar.Task:
-    """The grasping task at ``scale`` with the demonstrations of ``seed``."""
+def make_task(scale: planar.Scale, seed: int, n_demos: int = N_DEMOS) -> planar.Task:
+    """The grasping task at ``scale`` with the ``n_demos`` demonstrations of ``seed``."""
     unit = scale.unit
-    positions, angles = demonstrations(torch.Generator().manual_seed(seed), unit)
+    positions, angles = demonstrations(torch.Generator().manual_seed(seed), unit, n_demos)
     outline = [(planar.circle(unit * OBJECT_RADIUS), "-")]
     demo_pose = (unit * torch.tensor(CENTRE, dtype=F64), torch.tensor(0.0, dtype=F64))
     return planar.Task(
@@ -116,8 +118,14 @@ def make_task(scale: planar.Scale, seed: int) -> planar.Task:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    args = planar.arguments(__doc__.split("\n\n")[0], "results/planar_grasp").parse_args(argv)
-    return planar.run(make_task, args)
+    parser = planar.arguments(__doc__.split("\n\n")[0], "results/planar_grasp")
+    parser.add_argument(
+        "--demos", type=int, default=N_DEMOS, help=f"demonstrations, spread over the same arc (default {N_DEMOS})"
+    )
+    args = parser.parse_args(argv)
+    if args.demos < 2:
+        parser.error(f"--demos must be at least 2, got {args.demos}")
+    return planar.run(functools.partial(make_task, n_demos=args.demos), args)
 
 
 if __name__ == "__main__":

@@ -126,13 +126,14 @@ def demonstrations_figure(spec: ObjectSpec, recordings: Sequence[Recording], pat
     return path
 
 
-def teach_object(spec: ObjectSpec, out: Path, n_demos: int, seed: int) -> dict:
-    """Teach one object, write its recordings, report and figure; return the report."""
+def teach_object(spec: ObjectSpec, out: Path, n_demos: int, seed: int, spread: str = "narrow") -> dict:
+    """Teach one object with the teacher of ``spread`` (``ObjectSpec.spread``), write its
+    recordings, report and figure; return the report."""
     folder = out / spec.name
     folder.mkdir(parents=True, exist_ok=True)
     for old in folder.glob("demo_*.npz"):
         old.unlink()  # a folder of recordings is one teaching run, never a mix of two
-    result = run_teacher(spec, n_demos, seed)
+    result = run_teacher(spec.spread(spread), n_demos, seed)
     for m, rec in enumerate(result.recordings):
         save_recording(rec, folder / f"demo_{m:02d}.npz")
     executed = [a for a in result.attempts if a.reason != "ik"]
@@ -140,6 +141,7 @@ def teach_object(spec: ObjectSpec, out: Path, n_demos: int, seed: int) -> dict:
         "object": spec.name,
         "source": spec.source,
         "seed": seed,
+        "spread": spread,
         "demonstrations": len(result.recordings),
         "simulated_attempts": len(executed),
         "simulated_successes": sum(a.success for a in executed),
@@ -167,12 +169,24 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     parser.add_argument("--out", type=Path, required=True, help="output folder (one sub-folder per object)")
     parser.add_argument("--demos", type=int, default=6, help="demonstrations per object (default 6)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--spread",
+        default="narrow",
+        help="the teacher's spread: narrow (the object file's [teacher]) or a variant such as wide ([teacher.wide])",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    names = object_names() if args.all else [args.object or args.object_spec]
+    specs = [load_object(n) for n in (object_names() if args.all else [args.object or args.object_spec])]
+    if args.all:  # every object that has the spread
+        skipped = [s.name for s in specs if args.spread not in s.spreads]
+        specs = [s for s in specs if args.spread in s.spreads]
+        if skipped:
+            print(f"--spread {args.spread}: skipping {', '.join(skipped)} (no such teacher in the file)")
+    elif args.spread not in specs[0].spreads:
+        parser.error(f"--spread: {specs[0].name} has the spreads {list(specs[0].spreads)}, not {args.spread!r}")
     reports = []
-    for name in names:
-        report = teach_object(load_object(name), args.out, args.demos, args.seed)
+    for spec in specs:
+        report = teach_object(spec, args.out, args.demos, args.seed, args.spread)
         reports.append(report)
         print(
             f"{report['object']}: teacher success {report['simulated_successes']}/{report['simulated_attempts']} "

@@ -39,3 +39,9 @@ def test_unknown_methods_and_empty_lists_are_refused_by_option():
         _names(["--methods", "M9"])
     with pytest.raises(SystemExit, match="--objects / --object-spec: no object given"):
         _names(["--objects", ""])
+
+
+def test_a_spread_the_objects_files_lack_is_refused_by_option():
+    assert _names(["--spread", "wide"])[0] == ["chips_can", "baseball"]  # both have [teacher.wide]
+    with pytest.raises(SystemExit, match="--spread wide: no such teacher in the files of lid_box"):
+        _names(["--spread", "wide", "--objects", "chips_can,lid_box"])

@@ -37,10 +37,10 @@ def lines(path):
 @pytest.fixture(scope="module")
 def taught(tmp_path_factory):
     """The two objects' demonstrations, taught once for the module."""
-    out = tmp_path_factory.mktemp("taught")
+    demos = tmp_path_factory.mktemp("taught") / "demos"
     for name in OBJECTS:
-        panda.teach_or_load(load_object(name), out, 0)
-    return out / "demos"
+        panda.teach_or_load(load_object(name), demos, 0)
+    return demos
 
 
 def fresh(tmp_path, taught, name="out"):

@@ -33,7 +33,18 @@ from torchgeom.rotations import matrix_to_quaternion, yaw_quaternion, yaw_rotati
 from torchgeom.sim.families import GRASP_DEPTH, Family, Grasp, axis_rotations
 from torchgeom.sim.objects import ObjectSpec, load_object
 
-__all__ = ["HOME", "DT", "Attempt", "TeachResult", "teach", "run_teacher", "replay", "demonstration_plan", "flipped"]
+__all__ = [
+    "HOME",
+    "DT",
+    "Attempt",
+    "TeachResult",
+    "teach",
+    "run_teacher",
+    "demonstrate",
+    "replay",
+    "demonstration_plan",
+    "flipped",
+]
 
 #: The home configuration the starts are drawn around: the hand 0.5 m above the table, pointing down.
 HOME = np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.8, math.pi / 4])
@@ -255,6 +266,26 @@ def replay(spec: ObjectSpec | str, recording: Recording, **options):
     )
 
 
+def demonstrate(
+    spec: ObjectSpec, grasp: Grasp, rng: np.random.Generator, robot: Panda, validate: bool = True
+) -> tuple[Recording | None, bool, str]:
+    """One demonstration of ``grasp``: ``(recording, success, reason)``.
+
+    The path is planned by :func:`demonstration_plan` (the hand turned the other way where the
+    wrist stops it); ``(None, False, "ik")`` where neither way can be followed. With
+    ``validate`` the recording is executed in the simulator and ``success`` and ``reason`` are
+    its verdict's; without, they are ``True`` and ``"unchecked"``.
+    """
+    plan = _plan_either_way(spec, grasp, rng, robot)
+    if plan is None:
+        return None, False, "ik"
+    recording = _recording(spec, *plan, robot)
+    if not validate:
+        return recording, True, "unchecked"
+    verdict = replay(spec, recording)
+    return recording, verdict.success, verdict.reason
+
+
 def run_teacher(
     spec: ObjectSpec | str, n_demos: int = 6, seed: int = 0, *, max_attempts: int | None = None, validate: bool = True
 ) -> TeachResult:
@@ -302,22 +333,11 @@ def run_teacher(
             rng = np.random.default_rng([seed, salt, i, retry])
             # First tries share one stratified draw; a retry draws afresh, in the same band.
             grasps = spec.teacher.sample(n_demos, np.random.default_rng([seed, salt]) if retry == 0 else rng)
-            grasp = grasps[i]
-            plan = _plan_either_way(spec, grasp, rng, robot)
-            if plan is None:
-                attempts.append(Attempt(i, retry, False, "ik"))
+            recording, success, reason = demonstrate(spec, grasps[i], rng, robot, validate)
+            attempts.append(Attempt(i, retry, success, reason))
+            if not success:
                 retry += 1
                 continue
-            plan, close_step = plan
-            recording = _recording(spec, plan, close_step, robot)
-            if validate:
-                verdict = replay(spec, recording)
-                attempts.append(Attempt(i, retry, verdict.success, verdict.reason))
-                if not verdict.success:
-                    retry += 1
-                    continue
-            else:
-                attempts.append(Attempt(i, retry, True, "unchecked"))
             recordings.append(recording)
             break
     return TeachResult(recordings, attempts, time.perf_counter() - started)
