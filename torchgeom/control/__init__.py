@@ -7,13 +7,23 @@
 - :mod:`~torchgeom.control.cyclic`: the same step by block cyclic reduction (``log2 T`` batched levels).
 - :mod:`~torchgeom.control.residuals`: pose residuals in coordinate systems, per-step
   selection and fusion of systems.
+- :mod:`~torchgeom.control.feedback`: the plan's Riccati gains as feedback, ``u = u* + K (q - q*)``.
+- :mod:`~torchgeom.control.observation`: noisy object poses at a rate; stale or non-finite refused.
+- :mod:`~torchgeom.control.mpc`: receding-horizon re-solves from measured states and observed poses.
+- :mod:`~torchgeom.control.closed_loop`: one simulated trial's controller (``torchgeom.sim.run_trial``).
+- :mod:`~torchgeom.control.stiffness`: the gains as the hand's corrective stiffness per direction.
 """
 
+from torchgeom.control.closed_loop import TrialController
 from torchgeom.control.cyclic import cyclic_step
 from torchgeom.control.dense import dense_step, dense_system
+from torchgeom.control.feedback import FeedbackPolicy
 from torchgeom.control.ilqr import ILQRResult, ilqr, residual_jacobian, rollout
+from torchgeom.control.mpc import RecedingHorizon, TailResidual
+from torchgeom.control.observation import PoseEstimate, PoseSource
 from torchgeom.control.residuals import PoseResidual, SelectedResidual, StackedResidual
 from torchgeom.control.riccati import riccati_step
+from torchgeom.control.stiffness import cylindrical_directions, directional_stiffness, hand_stiffness
 
 __all__ = [
     "ILQRResult",
@@ -27,4 +37,13 @@ __all__ = [
     "PoseResidual",
     "SelectedResidual",
     "StackedResidual",
+    "FeedbackPolicy",
+    "PoseEstimate",
+    "PoseSource",
+    "RecedingHorizon",
+    "TailResidual",
+    "TrialController",
+    "hand_stiffness",
+    "directional_stiffness",
+    "cylindrical_directions",
 ]

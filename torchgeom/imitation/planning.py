@@ -168,10 +168,8 @@ def plan(
         raise ValueError(
             f"options.track_from must be below the skill's {skill.n_steps} steps, got {options.track_from}"
         )
-    origin, R = (x.to(q0) for x in skill.frame)
-    results = [
-        _solve(mode, robot, q0, position + rotation @ origin, rotation @ R, skill.dt, options) for mode in skill.modes
-    ]
+    frame_position, frame_rotation = skill_frame_pose(skill, position, rotation)
+    results = [_solve(mode, robot, q0, frame_position, frame_rotation, skill.dt, options) for mode in skill.modes]
     planned = [torch.tensor([r not in NO_PLAN for r in res.reason], device=q0.device) for res in results]
     cost = torch.stack([torch.where(ok, res.cost, torch.inf) for ok, res in zip(planned, results)])
     mode = cost.argmin(0)  # (B,): the first of equal costs (every mode without a plan: mode 0)
@@ -205,12 +203,23 @@ def plan(
     )
 
 
+def skill_frame_pose(skill: MultiModeSkill, position: Tensor, rotation: Tensor) -> tuple[Tensor, Tensor]:
+    """The skill frame's pose ``(position (B, 3), rotation (B, 3, 3))`` in the robot frame, for
+    object frames at ``position (B, 3)``, ``rotation (B, 3, 3)``."""
+    origin, R = (x.to(position) for x in skill.frame)
+    return position + rotation @ origin, rotation @ R
+
+
+def mode_residual(skill, robot: Robot, position: Tensor, rotation: Tensor, options: SolverOptions):
+    """``(residual, precision)`` of one mode's skill (a :class:`~torchgeom.skill.Skill`) for the
+    skill frames at ``position (B, 3)``, ``rotation (B, 3, 3)``, as ``options`` plan it."""
+    fade = options.fusion_fade if options.strategy == "fusion" else None  # single systems: no fade
+    return skill.residual(robot, options.strategy, position, rotation, fade=fade, pool=options.fusion_pool)
+
+
 def _solve(skill, robot: Robot, q0: Tensor, position: Tensor, rotation: Tensor, dt: float, options: SolverOptions):
     """One batched iLQR solve of every problem under one mode's skill."""
-    fade = options.fusion_fade if options.strategy == "fusion" else None  # single systems: no fade
-    residual, precision = skill.residual(
-        robot, options.strategy, position, rotation, fade=fade, pool=options.fusion_pool
-    )
+    residual, precision = mode_residual(skill, robot, position, rotation, options)
     warm = skill.warm_start(q0, dt) if options.warm_starts else None
     return ilqr(
         residual,

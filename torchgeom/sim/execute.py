@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -34,7 +34,7 @@ from torchgeom.robots import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path
 from torchgeom.rotations import rotation_error
 from torchgeom.sim.objects import ObjectSpec, load_object
-from torchgeom.sim.scene import Scene
+from torchgeom.sim.scene import ARM_JOINTS, Scene
 from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
 from torchgeom.sim.world import TIME_STEP
 
@@ -172,6 +172,7 @@ def run_trial(
     perturbation: Perturbation | None = None,
     solver_reason: str | None = None,
     record_frames: bool = False,
+    controller: Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> Verdict:
     """Execute one plan and score it.
 
@@ -187,6 +188,11 @@ def run_trial(
         perturbation: a :class:`Perturbation` of the object's pose, or ``None`` (off).
         solver_reason: a failed plan's reason: the trial is a ``solver`` failure, not run.
         record_frames: keep rendered frames (start, pre-grasp, grasp, lifted / opened).
+        controller: closed loop (e.g. a :class:`torchgeom.control.TrialController`): called at the
+            start of each plan step ``t`` as ``controller(t, q (7,), object_position (3,),
+            object_quaternion (4,) (w, x, y, z))`` with the measured arm joints and the object's
+            true pose, it returns that step's joint target ``(7,)`` in place of ``plan[t]`` (the
+            lift then starts from the last target). None (default): the plan open loop.
 
     Returns:
         A :class:`~torchgeom.sim.scoring.Verdict`.
@@ -208,7 +214,7 @@ def run_trial(
     if perturbation is not None:
         position, yaw = perturbation.perturb(position, yaw, np.random.default_rng(seed))
     try:
-        return _simulate(spec, plan, float(dt), q0, close, position, yaw, record_frames)
+        return _simulate(spec, plan, float(dt), q0, close, position, yaw, record_frames, controller)
     except pybullet.error as error:
         return Verdict(False, "simulator", {"error": str(error)})
 
@@ -254,6 +260,7 @@ def _simulate(
     position: np.ndarray,
     yaw: float,
     record_frames: bool,
+    controller: Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None,
 ) -> Verdict:
     scene = _scene()
     scene.reset(spec, q0, position, yaw, visuals=record_frames)
@@ -266,20 +273,25 @@ def _simulate(
     rec.frame("start")
     lid = spec.task == "lid"
     lid_start = scene.lid_angle() if lid else 0.0
-    pregrasp = max(0, close - round(PREGRASP_LEAD / dt))
+    # The pre-grasp frame's physics step (counted from the plan's start): PREGRASP_LEAD before the
+    # closing, or the first if it closes sooner; a lead in whole plan steps was up to dt / 2 off.
+    pregrasp = max(1, sum(substeps[: close + 1]) - round(PREGRASP_LEAD / step_time))
+    stepped = 0  # physics steps of the plan so far
     max_force, on_lid, opening_steps = 0.0, 0, 0
     details: dict[str, Any] = {}
     previous = q0
     for t in range(plan.shape[0]):
+        target = plan[t] if controller is None else _controlled_target(scene, controller, t)
         for k in range(1, substeps[t] + 1):
-            scene.arm_targets(previous + (plan[t] - previous) * (k / substeps[t]))
+            scene.arm_targets(previous + (target - previous) * (k / substeps[t]))
             scene.step()
+            stepped += 1
+            if stepped == pregrasp:
+                rec.frame("pre-grasp")
             if t > close:
                 max_force = max(max_force, scene.max_contact_force())
-        previous = plan[t]
+        previous = target
         rec.pose()
-        if t == pregrasp and t < close:
-            rec.frame("pre-grasp")
         if t > close and lid:
             opening_steps += 1
             # Either finger: the hinge holds the lid sideways, so when the hand is a millimetre
@@ -322,12 +334,12 @@ def _simulate(
         success, reason = score_lid(spec.success, record)
     else:
         try:
-            lift, lift_errors = _lift_path(plan[-1])
+            lift, lift_errors = _lift_path(previous)
         except IKFailure as error:
             details["lift_error"] = f"no straight lift from the plan's last pose: {error}"
             return _ended(details, max_force, rec, "unreachable")
         details |= lift_errors
-        _lift(scene, plan[-1], lift, rec)
+        _lift(scene, previous, lift, rec)
         details["rise_lifted"] = float(scene.object_pose().position[2] - start.position[2])
         scene.step(round(spec.success["hold_time"] / step_time))
         rec.pose()
@@ -352,6 +364,19 @@ def _simulate(
     if lid:
         details["lid_trajectory"] = np.array(rec.lid_angles)
     return Verdict(success, reason, details, rec.frames)
+
+
+def _controlled_target(scene: Scene, controller: Callable, t: int) -> np.ndarray:
+    """The controller's joint target ``(7,)`` for plan step ``t``, from the measured arm joints and
+    the object's pose; ``ValueError`` unless it gives 7 finite numbers."""
+    pose = scene.object_pose()
+    target = np.asarray(
+        controller(t, scene.world.joint_positions(scene.robot, ARM_JOINTS), pose.position, pose.quaternion),
+        dtype=np.float64,
+    )
+    if target.shape != (7,) or not np.isfinite(target).all():
+        raise ValueError(f"controller must return 7 finite joint targets at step {t}, got {target!r}")
+    return target
 
 
 def _closing_verdict(spec: ObjectSpec, details: dict[str, Any]) -> str:
