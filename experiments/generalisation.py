@@ -92,6 +92,9 @@ def arguments() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=Path("results/generalisation"), help="output folder")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
     parser.add_argument(
+        "--report", action="store_true", help="only summarise the trials OUT's log holds for the selection; run none"
+    )
+    parser.add_argument(
         "--planar",
         action="store_true",
         help="the planar grasp's curve instead: --demos demonstrations spread over its arc, methods M1, M2, "
@@ -200,7 +203,7 @@ def run(argv: Sequence[str] | None = None) -> dict:
     timing, wall = Timing(), time.perf_counter()
     limits = tuple(x.numpy() for x in Panda().joint_limits)
     cells = []
-    for spec in plan["specs"]:
+    for spec in [] if args.report else plan["specs"]:
         for spread in plan["spreads"]:
             for seed in plan["seeds"]:
                 root = args.out / "demos" / spread / f"seed{seed}"
@@ -264,11 +267,12 @@ def run(argv: Sequence[str] | None = None) -> dict:
                                     args.out,
                                 )
                             )
-    run_sweep(cells, log, executor, timing)
-    timing.total = time.perf_counter() - wall
+    if cells:
+        run_sweep(cells, log, executor, timing)
+        timing.total = time.perf_counter() - wall
+        (args.out / "timing.json").write_text(json.dumps(dataclasses.asdict(timing), indent=2))
     summary = summarise(log.records, plan)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    (args.out / "timing.json").write_text(json.dumps(dataclasses.asdict(timing), indent=2))
     table = markdown(summary, plan)
     (args.out / "generalisation.md").write_text(table)
     print(table)
@@ -370,13 +374,16 @@ def figure(summary: dict, task: str, plan: dict, path: Path) -> Path:
                     np.array(ns) * (1 + shift), mean, yerr=[low, high], marker="o", ms=3, capsize=2, label=method
                 )
             ax.set_xscale("log")
+            ax.minorticks_off()
             ax.set_xticks(plan["demos"], [str(n) for n in plan["demos"]])
+            ax.set_xlim(plan["demos"][0] / 1.3, plan["demos"][-1] * 1.3)
             ax.set_ylim(-0.05, 1.05)
             ax.set_title(f"{spread} demonstrations, {protocol} protocol", fontsize=9)
             ax.set_xlabel("demonstrations")
             ax.grid(alpha=0.3)
         axes[i, 0].set_ylabel("success rate")
-    axes[0, -1].legend(fontsize=7, loc="lower right")
+    if axes[0, -1].get_legend_handles_labels()[0]:
+        axes[0, -1].legend(fontsize=7, loc="lower right")
     fig.suptitle(f"{task}: success against the number of demonstrations\n(bars: the range over seeds)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
