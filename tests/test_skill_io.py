@@ -149,7 +149,7 @@ def test_malformed_files_are_refused_naming_the_file_and_the_field(tmp_path):
 
 def test_save_refuses_values_it_cannot_store_by_name(tmp_path):
     skill, _, _ = _skill(2, "logdet", "stepwise")
-    skill.extra = {"callback": print}
+    skill.extra = {"callback": len}  # not print: a Ray driver started earlier in the session replaces it
     with pytest.raises(TypeError, match=r"extra.callback: cannot save a value of type builtin_function_or_method"):
         skill.save(tmp_path / "s.pt")
 
