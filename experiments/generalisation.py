@@ -29,7 +29,6 @@ import argparse
 import dataclasses
 import json
 import time
-import zlib
 from collections import Counter, defaultdict
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,10 +38,26 @@ import torch
 
 from experiments.panda import LIKELIHOOD, OBJECT_NOISE, STRATEGIES, teach_or_load
 from torchgeom.executors import add_executor_arguments, executor_options
-from torchgeom.imitation import MultiModeSkill, SkillOptions, SolverOptions, TrialOptions, object_defaults
+from torchgeom.imitation import (
+    MultiModeSkill,
+    SkillOptions,
+    SolverOptions,
+    TrialOptions,
+    object_defaults,
+    paper_protocol,
+)
 from torchgeom.robots import Panda
 from torchgeom.sim import ObjectSpec, load_object
-from torchgeom.trials import SimCell, Timing, TrialLog, draw_setups, plan_path, run_sweep, sim_fingerprint
+from torchgeom.trials import (
+    SimCell,
+    Timing,
+    TrialLog,
+    draw_setups,
+    nested_subset,
+    plan_path,
+    run_sweep,
+    sim_fingerprint,
+)
 
 GRASP_OBJECTS = ("baseball", "bowl", "chips_can", "cracker_box", "pitcher", "rubiks_cube")
 METHODS = (*STRATEGIES, LIKELIHOOD)
@@ -57,16 +72,7 @@ KEY = ("task", "spread", "protocol", "demos", "method", "seed", "trial")
 def protocol_options(spec: ObjectSpec, protocol: str, criterion: str = "logdet") -> SkillOptions:
     """The skill options of ``protocol`` for ``spec`` (``criterion`` for ``selected:likelihood``)."""
     options = dataclasses.replace(object_defaults(spec), criterion=criterion)
-    if protocol == "paper":
-        return dataclasses.replace(options, modes=False, symmetry=False)
-    return options
-
-
-def subset(spec: ObjectSpec, seed: int, n_max: int, n: int) -> list[int]:
-    """The demonstrations of the set of ``n``: the first ``n`` of one permutation of ``n_max``
-    (seeded by the seed and the object's name), so that smaller sets nest in larger ones."""
-    order = np.random.default_rng([seed, zlib.crc32(spec.name.encode()), 7]).permutation(n_max)
-    return sorted(int(i) for i in order[:n])
+    return paper_protocol(options) if protocol == "paper" else options
 
 
 def arguments() -> argparse.ArgumentParser:
@@ -212,11 +218,8 @@ def run(argv: Sequence[str] | None = None) -> dict:
                 # One set of trials for every n, method and protocol: the whole set's start Gaussian.
                 starts = np.stack([r.start for r in taught])
                 tag = f"{spec.name} {spread}"
-                every = draw_setups(
-                    tag, starts, spec.position, spec.yaw, seed, range(args.trials), trial_options, limits
-                )
                 for n in plan["demos"]:
-                    chosen = subset(spec, seed, n_max, n)
+                    chosen = nested_subset(spec.name, seed, n_max, n)
                     recordings = [taught[i] for i in chosen]
                     for protocol in plan["protocols"]:
                         started = time.perf_counter()
@@ -261,7 +264,9 @@ def run(argv: Sequence[str] | None = None) -> dict:
                                     method,
                                     skill,
                                     dataclasses.replace(SolverOptions(), strategy=strategy),
-                                    _rows(every, todo),
+                                    draw_setups(
+                                        tag, starts, spec.position, spec.yaw, seed, todo, trial_options, limits
+                                    ),
                                     plan_path(args.out, f"{spec.name}__{label}", method),
                                     fields,
                                     args.out,
@@ -281,19 +286,6 @@ def run(argv: Sequence[str] | None = None) -> dict:
             path = figure(summary, spec.name, plan, args.out / f"{spec.name}.png")
             print(f"figure: {path}")
     return summary
-
-
-def _rows(setups, trials: Sequence[int]):
-    """The set-ups of ``trials`` (indices into ``setups``, which holds trials 0..N-1)."""
-    idx = np.asarray(trials, dtype=np.int64)
-    return dataclasses.replace(
-        setups,
-        trials=setups.trials[idx],
-        starts=setups.starts[idx],
-        object_positions=setups.object_positions[idx],
-        object_yaws=setups.object_yaws[idx],
-        seeds=setups.seeds[idx],
-    )
 
 
 def summarise(records: Sequence[dict], plan: dict) -> dict:

@@ -32,14 +32,12 @@ from pathlib import Path
 import torch
 
 from experiments.panda import STRATEGIES, teach_or_load
-from torchgeom.control import FeedbackPolicy, PoseSource, RecedingHorizon, TrialController
+from torchgeom.control import CONTROLLERS, PoseSource, trial_controller
 from torchgeom.imitation import MultiModeSkill, SolverOptions, TrialOptions, object_defaults, plan
 from torchgeom.robots import Panda
 from torchgeom.sim import Perturbation, load_object, run_trial
 from torchgeom.trials import TrialLog, sim_fingerprint
 from torchgeom.trials.setups import draw_setups
-
-CONTROLLERS = ("open", "feedback", "mpc")
 
 
 def arguments(argv: list[str] | None = None) -> argparse.Namespace:
@@ -63,19 +61,6 @@ def arguments(argv: list[str] | None = None) -> argparse.Namespace:
         setattr(args, name, values)
     args.objects = args.objects.split(",")
     return args
-
-
-def _controller(name: str, spec, skill: MultiModeSkill, planned, solver: SolverOptions, args, seed: int):
-    """The trial's closed loop (None: open loop)."""
-    if name == "open":
-        return None
-    if name == "feedback":
-        return TrialController(FeedbackPolicy.from_plan(planned))
-    source = PoseSource(args.pose_noise[0], math.radians(args.pose_noise[1]), args.rate, seed)
-    mpc = RecedingHorizon(skill, Panda(), planned, period=args.period, options=solver)
-    # A sphere's frame turns as it rolls: its heading is the plan's, its position observed.
-    yaw = float(planned.object_yaw[0]) if all(s.kind == "sphere" for s in spec.shapes) else None
-    return TrialController(mpc, source, yaw)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -121,7 +106,13 @@ def run(args: argparse.Namespace) -> dict:
                     if j not in todo[c]:
                         continue
                     started = time.perf_counter()
-                    controller = _controller(c, spec, skill, one, solver, args, seed) if one.planned[0] else None
+                    source = PoseSource(args.pose_noise[0], math.radians(args.pose_noise[1]), args.rate, seed)
+                    sphere = all(s.kind == "sphere" for s in spec.shapes)
+                    controller = (
+                        trial_controller(c, one, skill, Panda(), solver, source, args.period, sphere)
+                        if one.planned[0]
+                        else None
+                    )
                     try:
                         verdict = run_trial(
                             spec,

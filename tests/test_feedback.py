@@ -135,3 +135,14 @@ def test_the_target_is_the_single_integrators_next_state():
     expected = q + DT * (u[:, 0] - 4.0 * (q - q0))
     torch.testing.assert_close(policy.target(0, q), expected, rtol=0, atol=1e-15)
     torch.testing.assert_close(policy.planned_state(1), rollout(q0, u, DT)[:, 0], rtol=0, atol=0)
+
+
+def test_a_trial_controller_is_made_by_name():
+    from torchgeom.control import CONTROLLERS, trial_controller
+
+    assert CONTROLLERS == ("open", "feedback", "mpc")
+    assert trial_controller("open", plan=None) is None  # open loop: run_trial's default
+    with pytest.raises(ValueError, match=r"kind must be one of \['open', 'feedback', 'mpc'\], got 'pid'"):
+        trial_controller("pid", plan=None)
+    with pytest.raises(ValueError, match="an 'mpc' controller needs skill, robot and options"):
+        trial_controller("mpc", plan=None)

@@ -7,16 +7,18 @@ import pytest
 
 from experiments import generalisation as gen
 from torchgeom.sim import load_object
+from torchgeom.trials import nested_subset
 
 
 def test_smaller_sets_nest_in_larger_ones_and_differ_between_seeds():
-    can = load_object("chips_can")
-    sets = {n: gen.subset(can, 100, 10, n) for n in (2, 3, 4, 6, 10)}
+    sets = {n: nested_subset("chips_can", 100, 10, n) for n in (2, 3, 4, 6, 10)}
     assert sets[10] == list(range(10))
     for small, large in ((2, 3), (3, 4), (4, 6), (6, 10)):
         assert set(sets[small]) < set(sets[large]) and len(sets[small]) == small
-    assert gen.subset(can, 100, 10, 4) == sets[4]  # a function of the seed and the object
-    assert any(gen.subset(can, s, 10, 4) != sets[4] for s in (101, 102, 103))
+    assert nested_subset("chips_can", 100, 10, 4) == sets[4]  # a function of the seed and the object
+    assert any(nested_subset("chips_can", s, 10, 4) != sets[4] for s in (101, 102, 103))
+    with pytest.raises(ValueError, match="n must be"):
+        nested_subset("chips_can", 100, 3, 4)
 
 
 def test_the_paper_protocol_is_one_gaussian_per_phase_without_the_symmetry():

@@ -14,7 +14,7 @@
 - :mod:`~torchgeom.control.stiffness`: the gains as the hand's corrective stiffness per direction.
 """
 
-from torchgeom.control.closed_loop import TrialController
+from torchgeom.control.closed_loop import CONTROLLERS, TrialController, trial_controller
 from torchgeom.control.cyclic import cyclic_step
 from torchgeom.control.dense import dense_step, dense_system
 from torchgeom.control.feedback import FeedbackPolicy
@@ -26,6 +26,8 @@ from torchgeom.control.riccati import riccati_step
 from torchgeom.control.stiffness import cylindrical_directions, directional_stiffness, hand_stiffness
 
 __all__ = [
+    "CONTROLLERS",
+    "trial_controller",
     "ILQRResult",
     "ilqr",
     "rollout",

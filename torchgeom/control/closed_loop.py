@@ -22,7 +22,10 @@ from torchgeom.control.mpc import RecedingHorizon
 from torchgeom.control.observation import PoseSource
 from torchgeom.rotations import quaternion_to_matrix
 
-__all__ = ["TrialController", "upright_yaw", "MAX_TILT"]
+__all__ = ["TrialController", "CONTROLLERS", "trial_controller", "upright_yaw", "MAX_TILT"]
+
+#: The controllers :func:`trial_controller` makes: the plan open loop, feedback about it, MPC.
+CONTROLLERS = ("open", "feedback", "mpc")
 
 #: An object whose vertical axis tilts more than this (rad) no longer stands: it has no yaw. A
 #: settled object tilts by some 1e-4 rad on the simulated table.
@@ -78,3 +81,35 @@ class TrialController:
             estimate = self.source(step * self.policy.dt, position, yaw)
             target = self.policy.target(step, q, estimate)
         return target[0].detach().cpu().double().numpy()
+
+
+def trial_controller(
+    kind: str,
+    plan,
+    skill=None,
+    robot=None,
+    options=None,
+    source: PoseSource | None = None,
+    period: int = 2,
+    sphere: bool = False,
+) -> TrialController | None:
+    """The closed loop ``kind`` (one of :data:`CONTROLLERS`) of one trial's plan (a
+    :class:`~torchgeom.imitation.Plan` of one problem), for ``run_trial(controller=...)``.
+
+    ``"open"``: None (the plan open loop); ``"feedback"``: a :class:`FeedbackPolicy` about the
+    plan; ``"mpc"``: a :class:`RecedingHorizon` of ``skill`` on ``robot`` planned as ``options``
+    (a :class:`~torchgeom.imitation.SolverOptions`), re-solved every ``period`` steps from the
+    poses of ``source``. ``sphere``: the
+    object's heading means nothing (it turns as it rolls), so the plan's yaw is kept and only
+    its position is observed.
+    """
+    if kind not in CONTROLLERS:
+        raise ValueError(f"kind must be one of {list(CONTROLLERS)}, got {kind!r}")
+    if kind == "open":
+        return None
+    if kind == "feedback":
+        return TrialController(FeedbackPolicy.from_plan(plan))
+    if skill is None or robot is None or options is None:
+        raise ValueError("an 'mpc' controller needs skill, robot and options")
+    yaw = float(plan.object_yaw[0]) if sphere else None
+    return TrialController(RecedingHorizon(skill, robot, plan, period=period, options=options), source, yaw)

@@ -14,6 +14,7 @@ from torchgeom.imitation.options import (
     SolverOptions,
     TrialOptions,
     object_defaults,
+    paper_protocol,
 )
 from torchgeom.imitation.planning import Plan, load_plans, plan, save_plans
 
@@ -25,6 +26,7 @@ __all__ = [
     "CloseAnchor",
     "LID_SKILL",
     "object_defaults",
+    "paper_protocol",
     "Plan",
     "plan",
     "save_plans",

@@ -32,6 +32,7 @@ __all__ = [
     "LID_SKILL",
     "check_strategy",
     "object_defaults",
+    "paper_protocol",
 ]
 
 #: The coordinate systems :class:`SkillOptions` ``systems`` can name.
@@ -268,3 +269,9 @@ def object_defaults(spec: Any) -> SkillOptions:
     """The library's skill options for an object (a :class:`torchgeom.sim.ObjectSpec`):
     :data:`LID_SKILL` for an articulated one, the defaults otherwise."""
     return LID_SKILL if spec.articulated else SkillOptions()
+
+
+def paper_protocol(options: SkillOptions) -> SkillOptions:
+    """``options`` as the paper fits a skill: one Gaussian per phase of all the demonstrations
+    (no modes) and no gripper symmetry; the rest (criterion, references, floor) as given."""
+    return dataclasses.replace(options, modes=False, symmetry=False)

@@ -21,7 +21,14 @@ from torchgeom.trials.executor import (
     sim_fingerprint,
 )
 from torchgeom.trials.log import TrialLog, fingerprint, print_summary, versions
-from torchgeom.trials.setups import TrialSetups, draw_setups, trial_entropy, trial_generator, trial_seed
+from torchgeom.trials.setups import (
+    TrialSetups,
+    draw_setups,
+    nested_subset,
+    trial_entropy,
+    trial_generator,
+    trial_seed,
+)
 
 __all__ = [
     "Cell",
@@ -46,6 +53,7 @@ __all__ = [
     "versions",
     "TrialSetups",
     "draw_setups",
+    "nested_subset",
     "trial_entropy",
     "trial_generator",
     "trial_seed",

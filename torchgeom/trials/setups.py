@@ -11,6 +11,7 @@ is perturbed too (:meth:`TrialOptions.perturbation`).
 from __future__ import annotations
 
 import hashlib
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ from torchgeom import checks
 from torchgeom.imitation.options import TrialOptions
 from torchgeom.recordings import sample_starts
 
-__all__ = ["TrialSetups", "trial_entropy", "trial_generator", "trial_seed", "draw_setups"]
+__all__ = ["TrialSetups", "trial_entropy", "trial_generator", "trial_seed", "draw_setups", "nested_subset"]
 
 
 def trial_entropy(*parts: object) -> int:
@@ -109,3 +110,13 @@ def draw_setups(
         np.array(yaws),
         np.array([trial_seed(seed, i) for i in trials], dtype=np.int64),
     )
+
+
+def nested_subset(tag: str, seed: int, total: int, n: int) -> list[int]:
+    """The indices (sorted) of ``n`` of ``total`` demonstrations: the first ``n`` of one
+    permutation seeded by ``seed`` and ``tag`` (e.g. the object's name), so that for one seed
+    and tag a smaller set lies within every larger one (the 3 among the 4, the 4 among the 6)."""
+    total = checks.check_int("total", total, 1)
+    n = checks.check_int("n", n, 1, total, "total")
+    order = np.random.default_rng([seed, zlib.crc32(tag.encode()), 7]).permutation(total)
+    return sorted(int(i) for i in order[:n])
