@@ -29,7 +29,6 @@ import argparse
 import dataclasses
 import json
 import time
-from collections import Counter, defaultdict
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -57,6 +56,7 @@ from torchgeom.trials import (
     plan_path,
     run_sweep,
     sim_fingerprint,
+    tally,
 )
 
 GRASP_OBJECTS = ("baseball", "bowl", "chips_can", "cracker_box", "pitcher", "rubiks_cube")
@@ -289,22 +289,15 @@ def run(argv: Sequence[str] | None = None) -> dict:
 
 
 def summarise(records: Sequence[dict], plan: dict) -> dict:
-    """object -> spread -> protocol -> method -> n -> {successes, trials, per_seed, reasons}."""
-    cells: dict = defaultdict(lambda: {"successes": 0, "trials": 0, "per_seed": {}, "reasons": Counter()})
-    for r in records:
-        if r["task"] not in {s.name for s in plan["specs"]} or r["seed"] not in plan["seeds"]:
-            continue
-        key = (r["task"], r["spread"], r["protocol"], r["method"], r["demos"])
-        cell = cells[key]
-        seed = cell["per_seed"].setdefault(str(r["seed"]), {"successes": 0, "trials": 0})
-        for c in (cell, seed):
-            c["trials"] += 1
-            c["successes"] += int(r["success"])
-        if not r["success"]:
-            cell["reasons"][r["reason"]] += 1
+    """object -> spread -> protocol -> method -> n -> the cell of :func:`torchgeom.trials.tally`
+    (successes, trials, per seed, the rate's mean and spread over seeds, failure reasons), for
+    the objects and seeds of ``plan``."""
+    names = {s.name for s in plan["specs"]}
+    chosen = [r for r in records if r["task"] in names and r["seed"] in plan["seeds"]]
     out: dict = {}
-    for (task, spread, protocol, method, n), cell in sorted(cells.items()):
-        cell["reasons"] = dict(cell["reasons"].most_common())
+    for (task, spread, protocol, method, n), cell in sorted(
+        tally(chosen, ("task", "spread", "protocol", "method", "demos")).items()
+    ):
         out.setdefault(task, {}).setdefault(spread, {}).setdefault(protocol, {}).setdefault(method, {})[str(n)] = cell
     return out
 

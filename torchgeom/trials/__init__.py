@@ -20,7 +20,7 @@ from torchgeom.trials.executor import (
     run_sweep,
     sim_fingerprint,
 )
-from torchgeom.trials.log import TrialLog, fingerprint, print_summary, versions
+from torchgeom.trials.log import TrialLog, fingerprint, print_summary, tally, versions
 from torchgeom.trials.setups import (
     TrialSetups,
     draw_setups,
@@ -50,6 +50,7 @@ __all__ = [
     "TrialLog",
     "fingerprint",
     "print_summary",
+    "tally",
     "versions",
     "TrialSetups",
     "draw_setups",

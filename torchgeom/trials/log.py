@@ -17,8 +17,8 @@ interrupted run resumes where it stopped: trials already logged are not run agai
   and never block a resume.
 
 ``summary.json`` is ``{task: {method: {"successes", "trials", "per_seed": {seed: {"successes",
-"trials"}}, "rate_mean", "rate_std"}}}`` (the rates' mean and sample standard deviation over
-seeds; ``rate_std`` is ``null`` with one seed), tasks, methods and seeds in their sorted order:
+"trials"}}, "rate_mean", "rate_std", "reasons"}}}`` (the rates' mean and sample standard deviation
+over seeds, ``rate_std`` ``null`` with one seed; the failure reasons and their counts, :func:`tally`), tasks, methods and seeds in their sorted order:
 the file is a function of the set of logged trials, not of the order they finished in (which
 varies with the workers), byte for byte.
 """
@@ -30,8 +30,8 @@ import json
 import math
 import os
 import warnings
-from collections import defaultdict
-from collections.abc import Sequence
+from collections import Counter, defaultdict
+from collections.abc import Iterable, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -200,23 +200,36 @@ class TrialLog:
     def summary(self) -> dict:
         """Write and return ``summary.json`` (see the module docstring)."""
         table: dict = defaultdict(dict)
-        for r in sorted(self._records.values(), key=self._order):
-            cell = table[r["task"]].setdefault(r["method"], {"successes": 0, "trials": 0, "per_seed": {}})
-            seed = cell["per_seed"].setdefault(str(r.get("seed")), {"successes": 0, "trials": 0})
-            for c in (cell, seed):
-                c["trials"] += 1
-                c["successes"] += int(r["success"])
-        for methods in table.values():
-            for cell in methods.values():
-                rates = [s["successes"] / s["trials"] for s in cell["per_seed"].values()]
-                cell["rate_mean"] = sum(rates) / len(rates)
-                cell["rate_std"] = (
-                    math.sqrt(sum((x - cell["rate_mean"]) ** 2 for x in rates) / (len(rates) - 1))
-                    if len(rates) > 1
-                    else None
-                )
+        for (task, method), cell in tally(sorted(self._records.values(), key=self._order), ("task", "method")).items():
+            table[task][method] = cell
         (self.folder / "summary.json").write_text(json.dumps(table, indent=2))
         return dict(table)
+
+
+def tally(records: Iterable[dict], by: Sequence[str]) -> dict[tuple, dict]:
+    """Success counts of ``records`` per value of their fields ``by`` (keys in the order first
+    seen): per cell ``successes``, ``trials``, ``per_seed`` (seed -> successes, trials), the
+    per-seed rates' ``rate_mean`` and sample ``rate_std`` (None with one seed) and the failure
+    ``reasons`` (reason -> count, most common first)."""
+    cells: dict[tuple, dict] = {}
+    reasons: dict[tuple, Counter] = defaultdict(Counter)
+    for r in records:
+        key = tuple(r[k] for k in by)
+        cell = cells.setdefault(key, {"successes": 0, "trials": 0, "per_seed": {}})
+        seed = cell["per_seed"].setdefault(str(r.get("seed")), {"successes": 0, "trials": 0})
+        for c in (cell, seed):
+            c["trials"] += 1
+            c["successes"] += int(r["success"])
+        if not r["success"]:
+            reasons[key][str(r.get("reason", "unrecorded"))] += 1  # JSON keys are strings
+    for key, cell in cells.items():
+        rates = [s["successes"] / s["trials"] for s in cell["per_seed"].values()]
+        cell["rate_mean"] = sum(rates) / len(rates)
+        cell["rate_std"] = (
+            math.sqrt(sum((x - cell["rate_mean"]) ** 2 for x in rates) / (len(rates) - 1)) if len(rates) > 1 else None
+        )
+        cell["reasons"] = dict(reasons[key].most_common())
+    return cells
 
 
 def print_summary(summary: dict) -> None:
