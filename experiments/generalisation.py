@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from experiments.common import choices, ints
 from experiments.panda import LIKELIHOOD, OBJECT_NOISE, STRATEGIES, teach_or_load
 from torchgeom.executors import add_executor_arguments, executor_options
 from torchgeom.imitation import (
@@ -45,6 +46,7 @@ from torchgeom.imitation import (
     object_defaults,
     paper_protocol,
 )
+from torchgeom.plotting import success_curve
 from torchgeom.robots import Panda
 from torchgeom.sim import ObjectSpec, load_object
 from torchgeom.trials import (
@@ -109,24 +111,6 @@ def arguments() -> argparse.ArgumentParser:
     return parser
 
 
-def _choices(text: str, option: str, allowed: Sequence[str]) -> list[str]:
-    items = list(dict.fromkeys(x for x in text.split(",") if x))
-    unknown = [x for x in items if x not in allowed]
-    if unknown or not items:
-        raise SystemExit(f"{option}: unknown {unknown or 'empty list'}; choose from {','.join(allowed)}")
-    return items
-
-
-def _ints(text: str, option: str, low: int) -> list[int]:
-    try:
-        values = sorted({int(x) for x in text.split(",") if x})
-    except ValueError:
-        raise SystemExit(f"{option}: expected comma-separated integers, got {text!r}") from None
-    if not values or values[0] < low:
-        raise SystemExit(f"{option}: expected integers >= {low}, got {text!r}")
-    return values
-
-
 def parse(args: argparse.Namespace) -> dict:
     given = [load_object(p) for p in args.object_spec]
     names = [n for n in (args.objects or ("" if given else ",".join(GRASP_OBJECTS))).split(",") if n]
@@ -137,14 +121,14 @@ def parse(args: argparse.Namespace) -> dict:
     lids = [s.name for s in specs if s.task != "grasp"]
     if lids:
         raise SystemExit(f"--objects: {lids} are not grasp objects")
-    spreads = _choices(args.spreads, "--spreads", SPREADS)
+    spreads = choices(args.spreads, "--spreads", SPREADS)
     for spec in specs:
         missing = [s for s in spreads if s not in spec.spreads]
         if missing:
             raise SystemExit(f"--spreads: {spec.name} has no teacher for {missing} (its file has {spec.spreads})")
     if args.trials < 1 or args.workers < 1:
         raise SystemExit(f"--trials and --workers must be >= 1, got {args.trials} and {args.workers}")
-    demos = _ints(args.demos, "--demos", 2)
+    demos = ints(args.demos, "--demos", 2)
     taught = demos[-1] if args.taught is None else args.taught
     if taught < demos[-1]:
         raise SystemExit(f"--taught must be at least the largest of --demos ({demos[-1]}), got {taught}")
@@ -153,9 +137,9 @@ def parse(args: argparse.Namespace) -> dict:
         "demos": demos,
         "taught": taught,
         "spreads": spreads,
-        "methods": _choices(args.methods, "--methods", METHODS),
-        "protocols": _choices(args.protocols, "--protocols", PROTOCOLS),
-        "seeds": _ints(args.seeds, "--seeds", 0),
+        "methods": choices(args.methods, "--methods", METHODS),
+        "protocols": choices(args.protocols, "--protocols", PROTOCOLS),
+        "seeds": ints(args.seeds, "--seeds", 0),
     }
 
 
@@ -165,7 +149,7 @@ def planar_curve(args: argparse.Namespace) -> dict:
     planar summary), ``planar.md`` and ``planar_grasp.png``."""
     from experiments import planar_grasp
 
-    demos, seeds = _ints(args.demos, "--demos", 2), _ints(args.seeds, "--seeds", 0)
+    demos, seeds = ints(args.demos, "--demos", 2), ints(args.seeds, "--seeds", 0)
     out = args.out / "planar"
     curve = {}
     for n in demos:
@@ -350,14 +334,8 @@ def figure(summary: dict, task: str, plan: dict, path: Path) -> Path:
                 ns = [n for n in plan["demos"] if str(n) in cells]
                 if not ns:
                     continue
-                rates = [[s["successes"] / s["trials"] for s in cells[str(n)]["per_seed"].values()] for n in ns]
-                mean = np.array([np.mean(r) for r in rates])
-                low = mean - np.array([min(r) for r in rates])
-                high = np.array([max(r) for r in rates]) - mean
                 shift = (k - (len(plan["methods"]) - 1) / 2) * 0.06
-                ax.errorbar(
-                    np.array(ns) * (1 + shift), mean, yerr=[low, high], marker="o", ms=3, capsize=2, label=method
-                )
+                success_curve(ax, np.array(ns) * (1 + shift), [cells[str(n)] for n in ns], label=method)
             ax.set_xscale("log")
             ax.minorticks_off()
             ax.set_xticks(plan["demos"], [str(n) for n in plan["demos"]])

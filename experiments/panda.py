@@ -130,8 +130,9 @@ def settings(undo: Sequence[str] = (), skill: SkillOptions = SkillOptions()) -> 
     return skill, solver
 
 
-def parse_lists(args: argparse.Namespace) -> tuple[list[ObjectSpec], list[str]]:
-    """The object specs and methods named on the command line (errors name the option)."""
+def parse_objects(args: argparse.Namespace) -> list[ObjectSpec]:
+    """The object specs of ``--objects`` and ``--object-spec`` (``args.default_objects`` where
+    neither is given), each with a teacher of ``--spread`` (errors name the option)."""
     given = [load_object(p) for p in args.object_spec]
     objects = args.objects if args.objects is not None else "" if given else ",".join(args.default_objects)
     names = [n for n in objects.split(",") if n]
@@ -139,16 +140,22 @@ def parse_lists(args: argparse.Namespace) -> tuple[list[ObjectSpec], list[str]]:
     specs = [own.pop(n) if n in own else load_object(n) for n in names] + list(own.values())
     if not specs:
         raise SystemExit("--objects / --object-spec: no object given")
+    without = [s.name for s in specs if args.spread not in s.spreads]
+    if without:
+        raise SystemExit(f"--spread {args.spread}: no such teacher in the files of {', '.join(without)}")
+    return specs
+
+
+def parse_lists(args: argparse.Namespace) -> tuple[list[ObjectSpec], list[str]]:
+    """The object specs (:func:`parse_objects`) and methods named on the command line (errors
+    name the option)."""
     methods = [m for m in args.methods.split(",") if m]
     unknown = [m for m in methods if m not in STRATEGIES]
     if unknown or not methods:
         raise SystemExit(f"--methods: unknown {unknown or 'empty list'}; choose from {','.join(STRATEGIES)}")
     if args.trials < 1 or args.workers < 1:
         raise SystemExit(f"--trials and --workers must be >= 1, got {args.trials} and {args.workers}")
-    without = [s.name for s in specs if args.spread not in s.spreads]
-    if without:
-        raise SystemExit(f"--spread {args.spread}: no such teacher in the files of {', '.join(without)}")
-    return specs, list(dict.fromkeys(methods))
+    return parse_objects(args), list(dict.fromkeys(methods))
 
 
 def teach_or_load(

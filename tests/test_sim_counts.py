@@ -126,7 +126,7 @@ def test_a_trial_perturbs_the_object_pose_by_the_perturbations_draw(monkeypatch)
 
     seen = {}
 
-    def simulate(spec, plan, dt, q0, close, position, yaw, record_frames, controller):
+    def simulate(spec, plan, dt, q0, close, position, yaw, record_frames, controller, event):
         seen["pose"] = position, yaw
 
     monkeypatch.setattr(execute, "_simulate", simulate)

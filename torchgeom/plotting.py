@@ -1,11 +1,13 @@
 """Figures of planar skills, after the paper's Fig. 1 (Gaussians in each system), Fig. 2
-(reproductions from several initial states) and Fig. 3 (regenerated paths by phase). Headless
-(Agg); every function writes a PNG file and returns its path.
+(reproductions from several initial states) and Fig. 3 (regenerated paths by phase), and the
+sweeps' success curves (:func:`success_curve`, :func:`success_figure`). Headless (Agg); every
+figure function writes a PNG file and returns its path.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -211,4 +213,46 @@ def planar_phase_paths(
     )
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=100)
+    return path
+
+
+def success_curve(ax, xs: Sequence[float], cells: Sequence[dict], **style) -> None:
+    """One line of success rate against ``xs`` on ``ax``: at each point the mean over seeds of a
+    :func:`torchgeom.trials.tally` cell's per-seed rates, bars from the worst to the best seed;
+    ``style``: ``errorbar``'s keywords (``label``, ...)."""
+    rates = [[s["successes"] / s["trials"] for s in c["per_seed"].values()] for c in cells]
+    mean = [sum(r) / len(r) for r in rates]
+    low = [m - min(r) for m, r in zip(mean, rates)]
+    high = [max(r) - m for m, r in zip(mean, rates)]
+    ax.errorbar(list(xs), mean, yerr=[low, high], **{"marker": "o", "ms": 3, "capsize": 2, **style})
+
+
+def success_figure(
+    lines: dict[str, tuple[Sequence[float], Sequence[dict]]],
+    path: Path,
+    *,
+    title: str,
+    xlabel: str,
+    ticks: tuple[Sequence[float], Sequence[str]] | None = None,
+    styles: dict[str, dict] | None = None,
+) -> Path:
+    """Success rate against one variable, one :func:`success_curve` per entry of ``lines``
+    (label -> ``(xs, tally cells)``), each shifted sideways by a little so that bars at one x stay
+    apart; ``ticks``: the x ticks' positions and labels; ``styles``: per label ``errorbar``'s
+    keywords (colour, line style, ...)."""
+    fig, ax = _figure(1, 1, figsize=(6.4, 4.2))
+    everything = [x for xs, _ in lines.values() for x in xs]
+    width = (max(everything) - min(everything)) if everything else 0.0
+    for k, (label, (xs, cells)) in enumerate(lines.items()):
+        shift = (k - (len(lines) - 1) / 2) * 0.006 * (width or 1.0)
+        success_curve(ax, [x + shift for x in xs], cells, label=label, **(styles or {}).get(label, {}))
+    if ticks is not None:
+        ax.set_xticks(list(ticks[0]), list(ticks[1]))
+    ax.set(ylim=(-0.05, 1.05), xlabel=xlabel, ylabel="success rate", title=title)
+    ax.title.set_fontsize(9)
+    ax.grid(alpha=0.3)
+    if lines:
+        ax.legend(fontsize=7, loc="best", ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     return path

@@ -1,11 +1,14 @@
 """PyBullet evaluation: the scene (table, Panda, object), objects as data files, execution scored by physics.
 
 ``load_object`` reads an object file (``urdf/objects/NAME.toml`` or any path), ``run_trial``
-executes a joint plan and returns a ``Verdict``; ``filmstrip`` draws a trial's frames.
+executes a joint plan and returns a ``Verdict`` (the object placed off its pose by a
+``Perturbation``, or moved or the hand pushed during the approach by an ``ObjectMove`` or a
+``Push``); ``filmstrip`` draws a trial's frames.
 """
 
-from torchgeom.sim.execute import Perturbation, run_trial, run_trials, scorer_constants
+from torchgeom.sim.execute import run_trial, run_trials, scorer_constants
 from torchgeom.sim.objects import ObjectSpec, load_object, object_names
+from torchgeom.sim.perturbations import ObjectMove, Perturbation, Push
 from torchgeom.sim.render import filmstrip
 from torchgeom.sim.scene import Scene
 from torchgeom.sim.scoring import REASONS, Verdict
@@ -22,6 +25,8 @@ __all__ = [
     "run_trials",
     "scorer_constants",
     "Perturbation",
+    "ObjectMove",
+    "Push",
     "Verdict",
     "REASONS",
     "filmstrip",

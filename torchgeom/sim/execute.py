@@ -2,8 +2,10 @@
 
 A trial rebuilds the world, places the object (its nominal pose, or the caller's, plus an
 optional seeded :class:`Perturbation`), lets it settle, tracks the plan with position control
-(each plan step's target interpolated over the physics steps of ``dt``), closes the gripper at
-``close_step``, and then
+(each plan step's target interpolated over the physics steps of ``dt``; an optional seeded
+disturbance, :class:`~torchgeom.sim.perturbations.ObjectMove` or
+:class:`~torchgeom.sim.perturbations.Push`, acting once during the approach), closes the
+gripper at ``close_step``, and then
 - grasp task: stops there if the grasp has already failed (the object knocked before closing:
   ``collision``; not between both fingers: ``missed``; the lift would change neither), else
   finishes the plan with the gripper closed, lifts the hand straight up by :data:`LIFT` over
@@ -21,7 +23,6 @@ import math
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from multiprocessing import get_context
 from typing import Any
 
@@ -34,6 +35,7 @@ from torchgeom.robots import Panda
 from torchgeom.robots.ik import IKFailure, cartesian_path
 from torchgeom.rotations import rotation_error
 from torchgeom.sim.objects import ObjectSpec, load_object
+from torchgeom.sim.perturbations import Moved, ObjectMove, Perturbation, Push, Pushed
 from torchgeom.sim.scene import ARM_JOINTS, Scene
 from torchgeom.sim.scoring import GraspRecord, LidRecord, Verdict, score_grasp, score_lid
 from torchgeom.sim.world import TIME_STEP
@@ -66,34 +68,6 @@ LIFT_TOLERANCES = {"position_tol": 1e-3, "rotation_tol": 2e-2, "max_iter": 100}
 LIFT_ACCEPT = (2e-2, 0.2)
 LIFT_MAX_JOINT_JUMP = 0.5
 PREGRASP_LEAD = 1.5  # s before closing: the "pre-grasp" frame
-
-
-@dataclass(frozen=True)
-class Perturbation:
-    """Object pose perturbation: a horizontal offset uniform in the disc of radius ``position``
-    (m), a yaw offset uniform in ``[-yaw, yaw]`` (rad). Off unless passed to a trial; the Panda
-    experiments' ``--object-noise`` draws the same distribution."""
-
-    position: float = 0.02
-    yaw: float = math.radians(15)
-
-    def __post_init__(self) -> None:
-        checks.check_nonnegative("Perturbation.position", self.position)
-        checks.check_nonnegative("Perturbation.yaw", self.yaw)
-
-    def draw(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        """``(offset (3,), yaw offset)`` from ``rng`` (three uniform draws)."""
-        radius, angle = self.position * math.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * math.pi)
-        return radius * np.array([math.cos(angle), math.sin(angle), 0.0]), float(rng.uniform(-self.yaw, self.yaw))
-
-    def perturb(self, position: Sequence[float], yaw: float, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        """The object pose ``(position (3,), yaw)`` moved by offsets :meth:`draw` from ``rng``."""
-        offset, turn = self.draw(rng)
-        return np.asarray(position, dtype=np.float64) + offset, float(yaw) + turn
-
-    def sample(self, seed: int) -> tuple[np.ndarray, float]:
-        """:meth:`draw` from a generator seeded by ``seed`` (an int >= 0)."""
-        return self.draw(np.random.default_rng(checks.check_int("seed", seed, 0)))
 
 
 def scorer_constants(spec: ObjectSpec) -> dict:
@@ -173,6 +147,7 @@ def run_trial(
     solver_reason: str | None = None,
     record_frames: bool = False,
     controller: Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+    disturbance: ObjectMove | Push | None = None,
 ) -> Verdict:
     """Execute one plan and score it.
 
@@ -193,6 +168,10 @@ def run_trial(
             object_quaternion (4,) (w, x, y, z))`` with the measured arm joints and the object's
             true pose, it returns that step's joint target ``(7,)`` in place of ``plan[t]`` (the
             lift then starts from the last target). None (default): the plan open loop.
+        disturbance: an :class:`~torchgeom.sim.perturbations.ObjectMove` or
+            :class:`~torchgeom.sim.perturbations.Push` drawn from ``seed`` and the close step, acting
+            at the start of its plan step (the verdict's ``details["disturbance"]`` describes the
+            draw), or None (default: none).
 
     Returns:
         A :class:`~torchgeom.sim.scoring.Verdict`.
@@ -213,8 +192,11 @@ def run_trial(
         return Verdict(False, "solver", {"solver_reason": str(solver_reason)})
     if perturbation is not None:
         position, yaw = perturbation.perturb(position, yaw, np.random.default_rng(seed))
+    if disturbance is not None and not isinstance(disturbance, (ObjectMove, Push)):
+        raise TypeError(f"disturbance must be an ObjectMove, a Push or None, got {type(disturbance).__name__}")
+    event = None if disturbance is None else disturbance.draw(seed, close, physics_steps(T, dt, TIME_STEP), TIME_STEP)
     try:
-        return _simulate(spec, plan, float(dt), q0, close, position, yaw, record_frames, controller)
+        return _simulate(spec, plan, float(dt), q0, close, position, yaw, record_frames, controller, event)
     except pybullet.error as error:
         return Verdict(False, "simulator", {"error": str(error)})
 
@@ -261,6 +243,7 @@ def _simulate(
     yaw: float,
     record_frames: bool,
     controller: Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None,
+    event: Moved | Pushed | None = None,
 ) -> Verdict:
     scene = _scene()
     scene.reset(spec, q0, position, yaw, visuals=record_frames)
@@ -278,12 +261,14 @@ def _simulate(
     pregrasp = max(1, sum(substeps[: close + 1]) - round(PREGRASP_LEAD / step_time))
     stepped = 0  # physics steps of the plan so far
     max_force, on_lid, opening_steps = 0.0, 0, 0
-    details: dict[str, Any] = {}
+    details: dict[str, Any] = {} if event is None else {"disturbance": event.describe()}
     previous = q0
     for t in range(plan.shape[0]):
         target = plan[t] if controller is None else _controlled_target(scene, controller, t)
         for k in range(1, substeps[t] + 1):
             scene.arm_targets(previous + (target - previous) * (k / substeps[t]))
+            if event is not None and event.act(scene, stepped):
+                start = scene.object_pose()  # knocks are measured from where the move put it
             scene.step()
             stepped += 1
             if stepped == pregrasp:

@@ -12,9 +12,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import torch
 
 from torchgeom.robots import PANDA_PYBULLET_ARM_JOINTS, PANDA_PYBULLET_LINKS, panda_urdf_path
-from torchgeom.rotations import yaw_quaternion
+from torchgeom.rotations import matrix_to_quaternion, quaternion_to_matrix, yaw_quaternion, yaw_rotation
 from torchgeom.sim.objects import ObjectSpec, data_dir, urdf_path
 from torchgeom.sim.world import Pose, World
 
@@ -118,6 +119,19 @@ class Scene:
 
     def step(self, n: int = 1) -> None:
         self.world.step(n)
+
+    def move_object(self, offset: Sequence[float], turn: float) -> None:
+        """Teleport the object (velocity zeroed): its frame moved by ``offset (3,)`` (m, world
+        frame) and turned by ``turn`` (rad) about the vertical through its origin."""
+        pose = self.object_pose()
+        rotation = yaw_rotation(float(turn)) @ quaternion_to_matrix(torch.from_numpy(pose.quaternion))
+        quaternion = matrix_to_quaternion(rotation).numpy()
+        self.world.set_base_pose(self.object, Pose(pose.position + np.asarray(offset, dtype=np.float64), quaternion))
+
+    def push_hand(self, force: Sequence[float]) -> None:
+        """A force ``(3,)`` (N, world frame) on the hand at its link frame's origin, for the next
+        physics step."""
+        self.world.apply_force(self.robot, HAND_LINK, force, self.hand_pose().position)
 
     # -- readers --------------------------------------------------------------
     def finger_gap(self) -> float:

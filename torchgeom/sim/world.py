@@ -175,6 +175,13 @@ class World:
         c.resetBasePositionAndOrientation(body, pos, orn)
         c.resetBaseVelocity(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
 
+    def apply_force(self, body: int, link: int, force: Sequence[float], position: Sequence[float]) -> None:
+        """A force ``(3,)`` (N, world frame) on a link at the world point ``position (3,)``, for the
+        next physics step only (PyBullet clears external forces after each step)."""
+        self.client.applyExternalForce(
+            body, link, [float(f) for f in force], [float(p) for p in position], pybullet.WORLD_FRAME
+        )
+
     def link_pose(self, body: int, link: int) -> Pose:
         """The world pose of a link's link frame (``getLinkState(...)[4:6]``, forward kinematics)."""
         state = self.client.getLinkState(body, link, computeForwardKinematics=True)

@@ -1,4 +1,5 @@
-"""Trials of a skill in the simulator: their set-ups, the resumable log, the sweep and where it runs."""
+"""Trials of a skill in the simulator: their set-ups, the resumable log, the sweep and where it runs;
+closed-loop trials under perturbations (:mod:`~torchgeom.trials.closed_loop`)."""
 
 from torchgeom.executors import (
     EXECUTORS,
@@ -9,6 +10,7 @@ from torchgeom.executors import (
     add_executor_arguments,
     executor_options,
 )
+from torchgeom.trials.closed_loop import PERTURBATIONS, ClosedLoopCell, TrialConditions, estimates
 from torchgeom.trials.executor import (
     Cell,
     SimCell,
@@ -16,9 +18,11 @@ from torchgeom.trials.executor import (
     TrialJob,
     execute_plan,
     execute_plans,
+    panda_setups,
     plan_path,
     run_sweep,
     sim_fingerprint,
+    verdict_outcome,
 )
 from torchgeom.trials.log import TrialLog, fingerprint, print_summary, tally, versions
 from torchgeom.trials.setups import (
@@ -37,6 +41,12 @@ __all__ = [
     "Timing",
     "execute_plan",
     "execute_plans",
+    "panda_setups",
+    "verdict_outcome",
+    "ClosedLoopCell",
+    "TrialConditions",
+    "PERTURBATIONS",
+    "estimates",
     "plan_path",
     "run_sweep",
     "sim_fingerprint",

@@ -34,7 +34,7 @@ from torchgeom.imitation.options import SolverOptions, TrialOptions
 from torchgeom.imitation.planning import Plan, plan, save_plans
 from torchgeom.recordings import Recording
 from torchgeom.robots import Panda
-from torchgeom.sim import ObjectSpec, Verdict, run_trial, scorer_constants
+from torchgeom.sim import ObjectMove, ObjectSpec, Push, Verdict, run_trial, scorer_constants
 from torchgeom.trials.log import TrialLog, fingerprint, versions
 from torchgeom.trials.setups import TrialSetups, draw_setups
 
@@ -45,6 +45,8 @@ __all__ = [
     "TrialJob",
     "execute_plan",
     "execute_plans",
+    "verdict_outcome",
+    "panda_setups",
     "plan_path",
     "run_sweep",
     "sim_fingerprint",
@@ -127,11 +129,9 @@ class SimCell:
         folder: Path,
         fields: dict[str, Any],
     ) -> SimCell:
-        """The cell of ``trials`` of seed ``seed``: their set-ups drawn (:func:`draw_setups`, the
-        Panda's joint limits, the object's nominal pose), their plans kept in the sweep folder
-        ``folder`` (:func:`plan_path`)."""
-        limits = tuple(x.numpy() for x in Panda().joint_limits)
-        setups = draw_setups(spec.name, skill.starts, spec.position, spec.yaw, seed, trials, options, limits)
+        """The cell of ``trials`` of seed ``seed``: their set-ups drawn (:func:`panda_setups`),
+        their plans kept in the sweep folder ``folder`` (:func:`plan_path`)."""
+        setups = panda_setups(spec, skill, seed, trials, options)
         return cls(spec, method, skill, solver, setups, plan_path(folder, spec.name, method), fields, Path(folder))
 
     @property
@@ -162,6 +162,16 @@ class SimCell:
         return out
 
 
+def panda_setups(
+    spec: ObjectSpec, skill: MultiModeSkill, seed: int, trials: Sequence[int], options: TrialOptions
+) -> TrialSetups:
+    """The set-ups of ``trials`` of seed ``seed`` on ``spec`` (:func:`draw_setups`): starts from
+    the Gaussian of ``skill``'s demonstration starts within the Panda's joint limits, the object
+    at its nominal pose (perturbed as ``options`` says)."""
+    limits = tuple(x.numpy() for x in Panda().joint_limits)
+    return draw_setups(spec.name, skill.starts, spec.position, spec.yaw, seed, trials, options, limits)
+
+
 def sim_fingerprint(config: dict[str, Any], recordings: Sequence[Recording], spec: ObjectSpec) -> str:
     """The fingerprint of a group of simulated trials (:meth:`TrialLog.register`): the
     result-changing ``config``, everything the fit and the trials read of the recordings, the
@@ -176,21 +186,38 @@ def sim_fingerprint(config: dict[str, Any], recordings: Sequence[Recording], spe
     return fingerprint(config, arrays, scorer_constants(spec), versions())
 
 
-def execute_plan(spec: ObjectSpec, plans: Plan, row: int, seed: int, record_frames: bool = False) -> Verdict:
+def execute_plan(
+    spec: ObjectSpec,
+    plans: Plan,
+    row: int,
+    seed: int,
+    record_frames: bool = False,
+    *,
+    object_pose: tuple[Sequence[float], float] | None = None,
+    controller: Callable | None = None,
+    disturbance: ObjectMove | Push | None = None,
+) -> Verdict:
     """Run plan ``row`` of ``plans`` in the simulator (a ``solver`` failure, not run, where the
-    solver gave no plan); ``seed`` seeds the trial."""
+    solver gave no plan); ``seed`` seeds the trial. ``object_pose``: where the object stands,
+    ``(position (3,), yaw)`` (default: where the plan was made for); ``controller`` and
+    ``disturbance``: :func:`~torchgeom.sim.run_trial`'s."""
     numpy = lambda t: t.detach().cpu().double().numpy()  # noqa: E731  (plans of a skill on any device)
+    position, yaw = (
+        (numpy(plans.object_position[row]), float(plans.object_yaw[row])) if object_pose is None else object_pose
+    )
     return run_trial(
         spec,
         numpy(plans.states[row]),
         plans.dt,
         q_start=numpy(plans.start[row]),
         close_step=plans.close_step,
-        object_position=numpy(plans.object_position[row]),
-        object_yaw=float(plans.object_yaw[row]),
+        object_position=position,
+        object_yaw=yaw,
         seed=int(seed),
         solver_reason=None if plans.planned[row] else plans.status[row],
         record_frames=record_frames,
+        controller=controller,
+        disturbance=disturbance,
     )
 
 
@@ -215,9 +242,13 @@ def _verdict_job(job: tuple[ObjectSpec, Plan, int]) -> Verdict:
 
 
 def _simulate_job(job: tuple[ObjectSpec, Plan, int]) -> dict:
-    """A simulated trial's outcome for its record: success, reason and the verdict's details."""
-    verdict = _verdict_job(job)
-    details = {k: v for k, v in verdict.details.items() if isinstance(v, (int, float, str, bool, list))}
+    """A simulated trial's outcome for its record (:func:`verdict_outcome`)."""
+    return verdict_outcome(_verdict_job(job))
+
+
+def verdict_outcome(verdict: Verdict) -> dict:
+    """What a trial's record keeps of its verdict: success, reason and the JSON-able details."""
+    details = {k: v for k, v in verdict.details.items() if isinstance(v, (int, float, str, bool, list, dict))}
     return {"success": verdict.success, "reason": verdict.reason, "details": details}
 
 
