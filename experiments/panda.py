@@ -186,7 +186,7 @@ def run(
     skill_options: Callable[[ObjectSpec], SkillOptions] = object_defaults,
 ) -> dict:
     """Teach, fit, plan, execute and log every object and method of the command line; returns
-    ``{"summary", "skills", "selection", "timing", "methods", "records", "specs"}`` for the
+    ``{"summary", "skills", "selection", "step_selection", "timing", "methods", "records", "specs"}`` for the
     caller's table and figures. ``skill_options``: each object's skill options (default the
     library's, :func:`torchgeom.imitation.object_defaults`), fitted with ``--phases``."""
     torch.set_num_threads(1)
@@ -195,7 +195,7 @@ def run(
     trial_options = TrialOptions(object_noise=noise_levels if args.object_noise else None)
     log = TrialLog(args.out)
     timing, wall = Timing(), time.perf_counter()
-    cells, skills, selections, reports, columns = [], {}, {}, [], {}
+    cells, skills, selections, step_selections, reports, columns = [], {}, {}, {}, [], {}
     for spec in specs:
         recordings, seconds = teach_or_load(spec, args.out / "demos", args.seed, spread=args.spread)
         timing.teaching += seconds
@@ -205,15 +205,18 @@ def run(
         skill = MultiModeSkill.fit(recordings, options, frame)
         skills[spec.name] = {"skill": skill, "recordings": recordings}
         chosen = {"selected": skill.selection_labels()}
+        planned = {"selected": skill.step_selection_labels()}
         object_methods = [(m, skill, STRATEGIES[m]) for m in methods]
         if "selected" in methods:
             other = MultiModeSkill.fit(recordings, dataclasses.replace(options, criterion="likelihood"), frame)
             skills[spec.name]["likelihood"] = other
             chosen[LIKELIHOOD] = other.selection_labels()
-            if chosen[LIKELIHOOD] != chosen["selected"]:
+            planned[LIKELIHOOD] = other.step_selection_labels()
+            if planned[LIKELIHOOD] != planned["selected"]:  # it plans otherwise
                 object_methods.append((LIKELIHOOD, other, "selected"))
         timing.fitting += time.perf_counter() - started
         selections[spec.name] = chosen
+        step_selections[spec.name] = planned
         reports.append(f"{spec.name}\n{skill.report()}\n(likelihood criterion selects {chosen.get(LIKELIHOOD)})")
         config = {
             "task": task,
@@ -271,6 +274,7 @@ def run(
         "summary": summary,
         "skills": skills,
         "selection": selections,
+        "step_selection": step_selections,
         "timing": timing,
         "methods": list(columns),
         "records": log.records,
@@ -309,11 +313,18 @@ def markdown_table(result: dict, title: str) -> str:
     lines += [
         "",
         f"{LIKELIHOOD}: `selected` under the likelihood criterion, run only where it selects otherwise "
-        "(`=`: the same systems as `selected`). Brackets: the system selected per phase (M1 Cartesian, "
+        "(`=`: it plans the same systems as `selected`). Brackets: the system selected per phase (M1 Cartesian, "
         "M2 cylindrical, M3 spherical; `|` between the modes). Bold: under 80%. Below each count: the failure reasons. "
         "(modes N): the demonstrations grasp from N distinct directions, one skill each; every trial is "
         "planned under each and keeps the plan of lowest cost.",
+        "",
+        "Planned per step (steps first-last of each system; the per-step references blend neighbouring "
+        "phases, so near a phase boundary the system planned can differ from the phase's):",
+        "",
     ]
+    for name, planned in result.get("step_selection", {}).items():
+        runs = {m: ", ".join(labels).replace(", |, ", " | ") for m, labels in planned.items()}
+        lines += [f"- {name}: " + "; ".join(f"`{m}` {text}" for m, text in runs.items())]
     return "\n".join(lines) + "\n"
 
 

@@ -105,6 +105,23 @@ def test_the_table_names_the_modes_and_separates_their_selections():
     table = panda.markdown_table(result, "t")
     assert "| chips_can (modes 2) | 9/10 [M2 M2 | M1 M2] |" in table
     assert "| bowl | 10/10 [M1 M1] |" in table
+    result["step_selection"] = {"chips_can": {"selected": ["M2 0-39", "M1 40-59", "|", "M1 0-59"]}}
+    assert "- chips_can: `selected` M2 0-39, M1 40-59 | M1 0-59" in panda.markdown_table(result, "t")
+
+
+def test_the_step_selection_is_the_runs_of_the_per_step_winner():
+    """What ``selected`` plans, per mode: runs of one system over steps 0 .. T - 1, which may differ
+    from the per-phase labels (a phase's winner) near a boundary."""
+    winners = [torch.tensor([0, 0, 1, 1, 1, 0, 2, 2]), torch.tensor([1] * 8)]
+    fake = SimpleNamespace(modes=[SimpleNamespace(selected=w) for w in winners], systems=["a", "b", "c"])
+    runs = MultiModeSkill.step_selection(fake)
+    assert runs == [[("M1", 0, 1), ("M2", 2, 4), ("M1", 5, 5), ("M3", 6, 7)], [("M2", 0, 7)]]
+    for mode_runs, chosen in zip(runs, winners):  # the runs tile the steps and name each step's winner
+        steps = [(label, t) for label, a, b in mode_runs for t in range(a, b + 1)]
+        assert [t for _, t in steps] == list(range(len(chosen)))
+        assert [label for label, _ in steps] == [f"M{int(i) + 1}" for i in chosen]
+    fake.step_selection = lambda: runs
+    assert MultiModeSkill.step_selection_labels(fake) == ["M1 0-1", "M2 2-4", "M1 5-5", "M3 6-7", "|", "M2 0-7"]
 
 
 @pytest.fixture(scope="module")

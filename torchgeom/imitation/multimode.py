@@ -138,6 +138,29 @@ class MultiModeSkill:
         names = system_labels(len(self.systems))
         return [x for k, mode in enumerate(self.selection()) for x in (["|"] if k else []) + [names[i] for i in mode]]
 
+    def step_selection(self) -> list[list[tuple[str, int, int]]]:
+        """Per mode, what ``selected`` plans: the runs of steps of one winning system (the argmin of
+        the per-step scores, :attr:`~torchgeom.skill.Skill.selected`), as ``(label, first, last)``
+        with steps ``0 .. T - 1``. The per-phase choice (:meth:`selection`) names each phase's
+        winner; the per-step references blend neighbouring phases, so near a phase boundary the
+        system planned can be another."""
+        names = system_labels(len(self.systems))
+        out = []
+        for skill in self.modes:
+            chosen = skill.selected.tolist()
+            starts = [t for t in range(len(chosen)) if t == 0 or chosen[t] != chosen[t - 1]]
+            ends = [t - 1 for t in starts[1:]] + [len(chosen) - 1]
+            out.append([(names[chosen[a]], a, b) for a, b in zip(starts, ends)])
+        return out
+
+    def step_selection_labels(self) -> list[str]:
+        """:meth:`step_selection` as ``M1 0-53`` labels, mode after mode (``|`` between them)."""
+        return [
+            x
+            for k, runs in enumerate(self.step_selection())
+            for x in (["|"] if k else []) + [f"{label} {a}-{b}" for label, a, b in runs]
+        ]
+
     def report(self) -> str:
         """Each mode's determinant table (:meth:`Skill.report`) under a line naming its demonstrations."""
         return "\n".join(
@@ -146,12 +169,15 @@ class MultiModeSkill:
         )
 
     def describe(self) -> str:
-        """One line per mode: its demonstrations and the system selected per phase."""
+        """One line per mode: its demonstrations, the system selected per phase and the systems
+        planned per step (:meth:`step_selection`)."""
         names = system_names(self.systems)
         return "\n".join(
             f"mode {k}: demonstrations {demos}; selected per phase: "
             + ", ".join(f"P{p + 1} {names[i]}" for p, i in enumerate(chosen))
-            for k, (demos, chosen) in enumerate(zip(self.mode_demos, self.selection()))
+            + "; planned per step: "
+            + ", ".join(f"{label} {a}-{b}" for label, a, b in runs)
+            for k, (demos, chosen, runs) in enumerate(zip(self.mode_demos, self.selection(), self.step_selection()))
         )
 
     # -- files and devices --------------------------------------------------------------------
