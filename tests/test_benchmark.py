@@ -50,3 +50,28 @@ def test_quick_benchmark_writes_a_consistent_report(tmp_path, capsys):
         and "cyclic vs dense" in printed
         and "numpy reference" in printed
     )
+
+
+def test_mpc_benchmark_times_every_re_solve_of_the_batch(tmp_path, capsys, chips_can_demos):
+    from scripts import benchmark_mpc
+
+    out = tmp_path / "mpc.json"
+    report = benchmark_mpc.main(
+        ["--batch", "2", "--methods", "M1", "--period", "5", "--demos", str(chips_can_demos.parent), "--out", str(out)]
+    )
+    assert json.loads(out.read_text()) == json.loads(json.dumps(report))
+    (row,) = report["rows"]
+    assert row["method"] == "M1" and row["batch"] == 2
+    assert row["solves"] == 20  # steps 0, 5, .., 95 of the can's 100
+    assert row["period_s"] == pytest.approx(0.25)  # 5 steps of 0.05 s
+    assert 0 < row["median_s"] <= row["p95_s"] <= row["max_s"]
+    assert row["real_time"] == (row["max_s"] < row["period_s"])
+    assert "converged" in row["status"] or "max_iter" in row["status"]
+    assert "M1" in capsys.readouterr().out
+
+
+def test_mpc_benchmark_refuses_a_bad_option():
+    from scripts import benchmark_mpc
+
+    with pytest.raises(SystemExit, match="--methods"):
+        benchmark_mpc.main(["--methods", "M9"])
