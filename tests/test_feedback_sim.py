@@ -21,9 +21,9 @@ DT = 0.05
 T = 12
 
 
-def _plan() -> np.ndarray:
-    """A short motion that never reaches the can (the trial ends ``missed``)."""
-    s = np.linspace(0, 1, T)[:, None]
+def _plan(steps: int = T) -> np.ndarray:
+    """A short motion of ``steps`` steps that never reaches the can (the trial ends ``missed``)."""
+    s = np.linspace(0, 1, steps)[:, None]
     return HOME + s * np.array([0.2, 0.1, 0.0, 0.1, 0.0, -0.1, 0.0])
 
 
@@ -36,6 +36,11 @@ class Replay:
     def __call__(self, step, q, position, quaternion):
         self.calls.append((step, np.array(q), np.array(position), np.array(quaternion)))
         return self.plan[step].copy()
+
+    @property
+    def joints(self) -> list[np.ndarray]:
+        """The measured arm joints it was given, step by step."""
+        return [q for _, q, _, _ in self.calls]
 
 
 def _same(a, b) -> None:

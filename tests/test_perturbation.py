@@ -11,6 +11,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from test_feedback_sim import DT, HOME, Replay, _plan, _same
 
 from experiments import perturbation as pert
 from torchgeom.control.closed_loop import upright_yaw
@@ -20,32 +21,7 @@ from torchgeom.trials import TrialConditions, TrialSetups, estimates
 
 pytestmark = pytest.mark.pybullet
 
-HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
-DT = 0.05
 T = 40  # closes after step 39: the window is steps 8 .. 31
-
-
-def _plan() -> np.ndarray:
-    """A motion that stays clear of the can (the trial ends ``missed``)."""
-    s = np.linspace(0, 1, T)[:, None]
-    return HOME + s * np.array([0.2, 0.1, 0.0, 0.1, 0.0, -0.1, 0.0])
-
-
-class Replay:
-    """The plan's own targets (the open-loop trial), recording the measured joints per step."""
-
-    def __init__(self, plan: np.ndarray):
-        self.plan, self.joints = plan, []
-
-    def __call__(self, step, q, position, quaternion):
-        self.joints.append(np.array(q))
-        return self.plan[step].copy()
-
-
-def _same(a, b) -> None:
-    assert (a.success, a.reason) == (b.success, b.reason) and a.details.keys() == b.details.keys()
-    for k, v in a.details.items():
-        assert np.array_equal(np.asarray(v), np.asarray(b.details[k])), k
 
 
 def test_the_draws_are_seeded_within_their_window_and_ranges():
@@ -73,7 +49,7 @@ def test_the_draws_are_seeded_within_their_window_and_ranges():
 
 
 def test_the_object_moves_at_the_drawn_step_by_the_drawn_amount():
-    plan = _plan()
+    plan = _plan(T)
     base = run_trial("chips_can", plan, DT, q_start=HOME, seed=3)
     moved = run_trial("chips_can", plan, DT, q_start=HOME, seed=3, disturbance=ObjectMove(0.02, math.radians(15)))
     drawn = ObjectMove(0.02, math.radians(15)).draw(3, T - 1, [12] * T, TIME_STEP)
@@ -91,7 +67,7 @@ def test_the_object_moves_at_the_drawn_step_by_the_drawn_amount():
 
 
 def test_the_push_acts_on_the_hand_for_its_duration_and_a_zero_push_is_no_push(monkeypatch):
-    plan = _plan()
+    plan = _plan(T)
     calls = []
     apply = World.apply_force
 

@@ -28,7 +28,7 @@ from torchgeom.imitation.options import SolverOptions, TrialOptions
 from torchgeom.imitation.planning import Plan, plan, save_plans
 from torchgeom.robots import Panda
 from torchgeom.sim import ObjectMove, ObjectSpec, Push
-from torchgeom.trials.executor import TrialJob, execute_plan, panda_setups, trial_fields, verdict_outcome
+from torchgeom.trials.executor import SimCell, TrialJob, execute_plan, panda_setups, verdict_outcome
 from torchgeom.trials.setups import TrialSetups
 
 __all__ = ["PERTURBATIONS", "TrialConditions", "ClosedLoopCell", "estimates"]
@@ -114,33 +114,19 @@ def estimates(conditions: TrialConditions, setups: TrialSetups) -> tuple[torch.T
 
 
 @dataclasses.dataclass
-class ClosedLoopCell:
+class ClosedLoopCell(SimCell):
     """Trials of one object, method and :class:`TrialConditions`, planned in one batched solve per
     mode, each run by some of :data:`~torchgeom.control.CONTROLLERS`.
 
-    Attributes:
-        spec: the object.
-        method: the method's name in the log (e.g. ``"selected"``).
-        skill: the skill planned.
-        solver: how it is planned (with gains, for feedback).
-        setups: the trials with a run still to do.
+    Attributes (beyond :class:`~torchgeom.trials.executor.SimCell`'s; ``solver`` with gains for
+    feedback, ``setups`` the trials with a run still to do, ``fields`` with the perturbation and
+    its size):
         runs: ``(trial, controller)`` still to run.
         conditions: what they run under.
-        plan_file: where their plans are written.
-        fields: record fields every trial of the cell logs (task, perturbation, size, seed, ...).
-        folder: the sweep's folder (the records name the plan file relative to it).
     """
 
-    spec: ObjectSpec
-    method: str
-    skill: MultiModeSkill
-    solver: SolverOptions
-    setups: TrialSetups
     runs: list[tuple[int, str]]
     conditions: TrialConditions
-    plan_file: Path
-    fields: dict[str, Any]
-    folder: Path
 
     def __post_init__(self) -> None:
         unknown = sorted({c for _, c in self.runs} - set(CONTROLLERS))
@@ -171,11 +157,7 @@ class ClosedLoopCell:
         drawn (:func:`~torchgeom.trials.executor.panda_setups`)."""
         trials = sorted({i for i, _ in runs})
         setups = panda_setups(spec, skill, seed, trials, options)
-        return cls(spec, method, skill, solver, setups, list(runs), conditions, Path(plan_file), fields, Path(folder))
-
-    @property
-    def label(self) -> str:
-        return f"{self.spec.name} {self.method}"
+        return cls(spec, method, skill, solver, setups, Path(plan_file), fields, Path(folder), list(runs), conditions)
 
     def __len__(self) -> int:
         return len(self.runs)
@@ -193,15 +175,7 @@ class ClosedLoopCell:
         out = []
         for i, controller in self.runs:
             j = row[i]
-            fields = {
-                **self.fields,
-                "method": self.method,
-                "controller": controller,
-                "trial": i,
-                **trial_fields(planned, j),
-                "plan_file": str(self.plan_file.relative_to(self.folder)),
-                "plan_seconds": seconds / len(self.setups),
-            }
+            fields = {**self.record(planned, j, seconds), "controller": controller}
             pose = (self.setups.object_positions[j], float(self.setups.object_yaws[j]))
             skill = self.skill if controller == "mpc" else None  # only a receding horizon needs it
             job = (self.spec, planned.select([j]), int(self.setups.seeds[j]), pose, controller, skill, sphere)

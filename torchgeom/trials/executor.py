@@ -149,17 +149,21 @@ class SimCell:
         save_plans(self.plan_file, planned, self.setups.trials, self.setups.seeds, add=True)
         out = []
         for j, i in enumerate(self.setups.trials.tolist()):
-            fields = {
-                **self.fields,
-                "method": self.method,
-                "trial": i,
-                "id": f"{self.spec.name}/{self.method}/{i}",
-                **trial_fields(planned, j),
-                "plan_file": str(self.plan_file.relative_to(self.folder)),
-                "plan_seconds": seconds / len(self),
-            }
+            fields = {**self.record(planned, j, seconds), "id": f"{self.spec.name}/{self.method}/{i}"}
             out.append((fields, (_simulate_job, (self.spec, planned.select([j]), int(self.setups.seeds[j])))))
         return out
+
+    def record(self, planned: Plan, row: int, seconds: float) -> dict[str, Any]:
+        """The log fields of the trial of set-up ``row``: the cell's, its method and trial, its plan's
+        outcome (:func:`trial_fields`), the plan file and its share of the solve's ``seconds``."""
+        return {
+            **self.fields,
+            "method": self.method,
+            "trial": int(self.setups.trials[row]),
+            **trial_fields(planned, row),
+            "plan_file": str(self.plan_file.relative_to(self.folder)),
+            "plan_seconds": seconds / len(self.setups),
+        }
 
 
 def panda_setups(
