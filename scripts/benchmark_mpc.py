@@ -8,8 +8,8 @@ plant the plans model, with the observed object moved by ``--move`` (m, along x)
 steps, all trials in one batched iLQR per mode) is timed, wall and CPU, on one torch thread.
 
 Printed per method: the first re-solve (the longest horizon), the median, the 95th percentile
-and the largest, and the control rate at which the largest still fits in its period; saved as
-JSON in ``--out``. MPC runs in real time at ``1 / (period * dt)`` Hz when the largest re-solve
+and the largest, and the control rate at which the largest still fits in its period (wall seconds; the CPU
+seconds beside them are the better estimate on a shared machine); saved as JSON in ``--out``. MPC runs in real time at ``1 / (period * dt)`` Hz when the largest re-solve
 takes less than ``period * dt`` s.
 
     python -m scripts.benchmark_mpc                       # 50 trials, M1, selected, fusion, 10 Hz
@@ -80,6 +80,8 @@ def measure(skill: MultiModeSkill, setups, method: str, args: argparse.Namespace
         "median_s": float(np.median(wall)),
         "p95_s": float(np.percentile(wall, 95)),
         "max_s": float(wall.max()),
+        "cpu_median_s": float(np.median(cpu)),
+        "cpu_max_s": float(cpu.max()),
         "cpu_total_s": float(cpu.sum()),
         "real_time": bool(wall.max() < period_s),
         "rate_hz_at_max": float(1.0 / wall.max()),
@@ -120,14 +122,16 @@ def main(argv: list[str] | None = None) -> dict:
     )
     rows = []
     print(
-        f"{'method':9s} {'B':>3s} {'solves':>6s} {'first':>7s} {'median':>7s} {'p95':>7s} {'max':>7s}  period  real time"
+        f"{'method':9s} {'B':>3s} {'solves':>6s} {'first':>7s} {'median':>7s} {'p95':>7s} {'max':>7s} "
+        f"{'cpu med':>7s} {'cpu max':>7s}  period  real time"
     )
     for method in methods:
         row = measure(skill, setups, method, args)
         rows.append(row)
         print(
             f"{method:9s} {row['batch']:3d} {row['solves']:6d} {row['first_s']:7.3f} {row['median_s']:7.3f} "
-            f"{row['p95_s']:7.3f} {row['max_s']:7.3f}  {row['period_s']:.2f} s  "
+            f"{row['p95_s']:7.3f} {row['max_s']:7.3f} {row['cpu_median_s']:7.3f} {row['cpu_max_s']:7.3f}  "
+            f"{row['period_s']:.2f} s  "
             f"{'yes' if row['real_time'] else 'no'} (max fits {row['rate_hz_at_max']:.1f} Hz)",
             flush=True,
         )

@@ -64,7 +64,7 @@ def test_mpc_benchmark_times_every_re_solve_of_the_batch(tmp_path, capsys, chips
     assert row["method"] == "M1" and row["batch"] == 2
     assert row["solves"] == 20  # steps 0, 5, .., 95 of the can's 100
     assert row["period_s"] == pytest.approx(0.25)  # 5 steps of 0.05 s
-    assert 0 < row["median_s"] <= row["p95_s"] <= row["max_s"]
+    assert 0 < row["median_s"] <= row["p95_s"] <= row["max_s"] and 0 < row["cpu_median_s"] <= row["cpu_max_s"]
     assert row["real_time"] == (row["max_s"] < row["period_s"])
     assert "converged" in row["status"] or "max_iter" in row["status"]
     assert "M1" in capsys.readouterr().out
