@@ -53,10 +53,12 @@ from torchgeom.trials import (
     SimCell,
     Timing,
     TrialLog,
+    cell_text,
     draw_setups,
     nested_subset,
     plan_path,
     run_sweep,
+    select,
     sim_fingerprint,
     tally,
 )
@@ -100,7 +102,9 @@ def arguments() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=Path("results/generalisation"), help="output folder")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
     parser.add_argument(
-        "--report", action="store_true", help="only summarise the trials OUT's log holds for the selection; run none"
+        "--report",
+        action="store_true",
+        help="only summarise the trials OUT's log holds for the selection (its first --trials per cell); run none",
     )
     parser.add_argument(
         "--planar",
@@ -140,6 +144,7 @@ def parse(args: argparse.Namespace) -> dict:
         "methods": choices(args.methods, "--methods", METHODS),
         "protocols": choices(args.protocols, "--protocols", PROTOCOLS),
         "seeds": ints(args.seeds, "--seeds", 0),
+        "trials": args.trials,
     }
 
 
@@ -164,10 +169,7 @@ def planar_curve(args: argparse.Namespace) -> dict:
     lines += ["", "| method | " + " | ".join(f"n={n}" for n in demos) + " |", "|---" * (len(demos) + 1) + "|"]
     for m in methods:
         cells = [curve[str(n)][m] for n in demos]
-        row = [
-            f"{c['successes']}/{c['trials']} ({' '.join(str(s['successes']) for s in c['per_seed'].values())})"
-            for c in cells
-        ]
+        row = [cell_text(c) for c in cells]
         lines.append(f"| {m} | " + " | ".join(row) + " |")
     (out / "planar.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -275,9 +277,8 @@ def run(argv: Sequence[str] | None = None) -> dict:
 def summarise(records: Sequence[dict], plan: dict) -> dict:
     """object -> spread -> protocol -> method -> n -> the cell of :func:`torchgeom.trials.tally`
     (successes, trials, per seed, the rate's mean and spread over seeds, failure reasons), for
-    the objects and seeds of ``plan``."""
-    names = {s.name for s in plan["specs"]}
-    chosen = [r for r in records if r["task"] in names and r["seed"] in plan["seeds"]]
+    the objects, seeds and first ``trials`` trials of ``plan``."""
+    chosen = select(records, task={s.name for s in plan["specs"]}, seed=plan["seeds"], trial=range(plan["trials"]))
     out: dict = {}
     for (task, spread, protocol, method, n), cell in sorted(
         tally(chosen, ("task", "spread", "protocol", "method", "demos")).items()
@@ -302,13 +303,7 @@ def markdown(summary: dict, plan: dict) -> str:
                 for method in plan["methods"]:
                     cells = methods.get(method, {})
                     row = [spread, protocol, method]
-                    for n in demos:
-                        c = cells.get(str(n))
-                        if c is None:
-                            row.append("")
-                            continue
-                        seeds = " ".join(str(s["successes"]) for _, s in sorted(c["per_seed"].items()))
-                        row.append(f"{c['successes']}/{c['trials']} ({seeds})")
+                    row += [cell_text(cells.get(str(n))) for n in demos]
                     lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 

@@ -51,9 +51,11 @@ from torchgeom.trials import (
     TrialConditions,
     TrialLog,
     add_executor_arguments,
+    cell_text,
     executor_options,
     plan_path,
     run_sweep,
+    select,
     sim_fingerprint,
     tally,
 )
@@ -154,6 +156,7 @@ def parse(args: argparse.Namespace) -> dict:
         "sizes": parse_sizes(args.sizes or SIZES[kind], kind),
         "pose_noise": (noise[0] / 1000, math.radians(noise[1])),
         "seeds": ints(args.seeds, "--seeds", 0),
+        "trials": args.trials,
     }
 
 
@@ -217,7 +220,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 def summarise(records: Sequence[dict], chosen: dict) -> dict:
     """object -> ``method/controller`` -> size label -> :func:`~torchgeom.trials.tally` cell, for
-    the selection of ``chosen`` only."""
+    the selection of ``chosen`` only (its first ``trials`` trials)."""
     wanted = {
         "task": {s.name for s in chosen["specs"]},
         "perturbation": {chosen["kind"]},
@@ -225,8 +228,9 @@ def summarise(records: Sequence[dict], chosen: dict) -> dict:
         "method": set(chosen["methods"]),
         "controller": set(chosen["controllers"]),
         "seed": set(chosen["seeds"]),
+        "trial": range(chosen["trials"]),
     }
-    mine = [r for r in records if all(r.get(k) in v for k, v in wanted.items())]
+    mine = select(records, **wanted)
     out: dict = {}
     for (task, method, controller, size), cell in tally(mine, ("task", "method", "controller", "size")).items():
         out.setdefault(task, {}).setdefault(f"{method}/{controller}", {})[size] = cell
@@ -262,10 +266,7 @@ def markdown(summary: dict, chosen: dict) -> str:
         for name in _columns(chosen):
             cells = rows.get(name, {})
             row = [name]
-            for label in labels:
-                c = cells.get(label)
-                seeds = "" if c is None else " ".join(str(s["successes"]) for _, s in sorted(c["per_seed"].items()))
-                row.append("" if c is None else f"{c['successes']}/{c['trials']} ({seeds})")
+            row += [cell_text(cells.get(label)) for label in labels]
             lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 

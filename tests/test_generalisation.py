@@ -48,7 +48,7 @@ def test_the_command_line_refuses_by_option(argv, message):
 
 
 def test_the_summary_counts_per_seed_and_reasons():
-    plan = {"specs": [load_object("chips_can")], "seeds": [100, 101], "demos": [2, 6], "methods": ["M1"]}
+    plan = {"specs": [load_object("chips_can")], "seeds": [100, 101], "demos": [2, 6], "methods": ["M1"], "trials": 2}
     base = {"task": "chips_can", "spread": "wide", "protocol": "paper", "method": "M1"}
     records = [
         {**base, "demos": 2, "seed": 100, "trial": 0, "success": True, "reason": "success"},
@@ -56,6 +56,7 @@ def test_the_summary_counts_per_seed_and_reasons():
         {**base, "demos": 2, "seed": 101, "trial": 0, "success": False, "reason": "missed"},
         {**base, "demos": 6, "seed": 101, "trial": 0, "success": True, "reason": "success"},
         {**base, "demos": 6, "seed": 7, "trial": 0, "success": False, "reason": "missed"},  # not a reported seed
+        {**base, "demos": 6, "seed": 101, "trial": 2, "success": False, "reason": "missed"},  # beyond --trials
     ]
     cells = gen.summarise(records, plan)["chips_can"]["wide"]["paper"]["M1"]
     assert cells["2"]["successes"] == 1 and cells["2"]["trials"] == 3

@@ -188,3 +188,21 @@ def test_sigkill_mid_run_then_resume_neither_repeats_nor_loses_a_trial(tmp_path)
     for r in records:
         e = expected[(r["method"], r["trial"])]
         assert r["success"] == e["success"] and r["cost"] == pytest.approx(e["cost"], rel=1e-9)
+
+
+def test_select_keeps_the_records_of_the_allowed_values_and_cell_text_lists_the_seeds():
+    from torchgeom.trials import cell_text, select, tally
+
+    records = [
+        {"task": "a", "seed": s, "trial": t, "success": (s + t) % 2 == 0, "reason": "x"}
+        for s in (101, 100)
+        for t in range(3)
+    ] + [{"task": "b", "seed": 100, "trial": 0, "success": True}]
+    kept = select(records, task={"a"}, trial=range(2))
+    assert [(r["seed"], r["trial"]) for r in kept] == [(101, 0), (101, 1), (100, 0), (100, 1)]
+    assert select(records) == records
+    (cell,) = tally(kept, ("task",)).values()
+    assert cell_text(cell) == "2/4 (1 1)" and cell_text(None) == ""
+    assert cell_text({"successes": 3, "trials": 4, "per_seed": {"2": {"successes": 1}, "1": {"successes": 2}}}) == (
+        "3/4 (2 1)"  # seeds in order, whatever order they were counted in
+    )

@@ -24,7 +24,7 @@ from torchgeom.trials.executor import (
     sim_fingerprint,
     verdict_outcome,
 )
-from torchgeom.trials.log import TrialLog, fingerprint, print_summary, tally, versions
+from torchgeom.trials.log import TrialLog, cell_text, fingerprint, print_summary, select, tally, versions
 from torchgeom.trials.setups import (
     TrialSetups,
     draw_setups,
@@ -61,6 +61,8 @@ __all__ = [
     "fingerprint",
     "print_summary",
     "tally",
+    "select",
+    "cell_text",
     "versions",
     "TrialSetups",
     "draw_setups",

@@ -31,7 +31,7 @@ import math
 import os
 import warnings
 from collections import Counter, defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -230,6 +230,20 @@ def tally(records: Iterable[dict], by: Sequence[str]) -> dict[tuple, dict]:
         )
         cell["reasons"] = dict(reasons[key].most_common())
     return cells
+
+
+def select(records: Iterable[dict], **allowed: Collection) -> list[dict]:
+    """The records whose field ``k`` lies in ``allowed[k]`` for every field given (e.g.
+    ``trial=range(n)``: the first ``n`` trials of a log that holds more)."""
+    return [r for r in records if all(r.get(k) in values for k, values in allowed.items())]
+
+
+def cell_text(cell: dict | None) -> str:
+    """A :func:`tally` cell as ``successes/trials (per-seed successes)``, seeds in order; "" for None."""
+    if cell is None:
+        return ""
+    seeds = " ".join(str(s["successes"]) for _, s in sorted(cell["per_seed"].items()))
+    return f"{cell['successes']}/{cell['trials']} ({seeds})"
 
 
 def print_summary(summary: dict) -> None:
